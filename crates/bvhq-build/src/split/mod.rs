@@ -1,0 +1,3 @@
+//! Triangle splitting: turning one triangle into several references with tight fragment boxes.
+
+pub mod presplit;

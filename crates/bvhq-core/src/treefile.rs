@@ -1,0 +1,249 @@
+//! The `.bvhq` tree file: versioned, little-endian, loads back bit-exactly.
+//!
+//! Layout (documented in docs/formats.md):
+//! ```text
+//! magic   8 bytes  "BVHQTREE"
+//! version u32      1
+//! hlen    u32      length of the JSON header
+//! header  hlen     JSON: {"info": BuildInfo, "nodes": N, "refs": R, "extra": {...}}
+//! nodes   N × 32   min xyz f32, max xyz f32, a u32, b u32 with the top bit of b set for a leaf
+//!                  (inner: a = left, b = right; leaf: a = first, b = count | 0x8000_0000)
+//! refs    R × 28   tri u32, min xyz f32, max xyz f32
+//! check   16 bytes blake3 of everything before, truncated
+//! ```
+//! Hand-written rather than bincode: the format is a documented contract for other tools, so
+//! its bytes are spelled out here rather than left to a serialiser's conventions.
+
+use crate::{Aabb, BuildInfo, Bvh, InputError, Node, NodeKind, Reference, Vec3};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+pub const MAGIC: &[u8; 8] = b"BVHQTREE";
+pub const VERSION: u32 = 1;
+const LEAF_BIT: u32 = 0x8000_0000;
+
+#[derive(Serialize, Deserialize)]
+struct Header {
+    info: BuildInfo,
+    nodes: u64,
+    refs: u64,
+    /// Free-form extra data (metrics computed when the tree was written, etc.).
+    #[serde(default)]
+    extra: serde_json::Value,
+}
+
+fn put_vec3(out: &mut Vec<u8>, v: Vec3) {
+    for c in v.to_array() {
+        out.extend_from_slice(&c.to_le_bytes());
+    }
+}
+
+/// Serialises a tree (with optional extra JSON, e.g. metrics) to bytes.
+pub fn to_bytes(bvh: &Bvh, extra: serde_json::Value) -> Vec<u8> {
+    let header = Header { info: bvh.info.clone(), nodes: bvh.nodes.len() as u64, refs: bvh.refs.len() as u64, extra };
+    let hjson = serde_json::to_vec(&header).expect("header serialises");
+    let mut out = Vec::with_capacity(32 + hjson.len() + bvh.nodes.len() * 32 + bvh.refs.len() * 28);
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&VERSION.to_le_bytes());
+    out.extend_from_slice(&(hjson.len() as u32).to_le_bytes());
+    out.extend_from_slice(&hjson);
+    for n in &bvh.nodes {
+        put_vec3(&mut out, n.bounds.min);
+        put_vec3(&mut out, n.bounds.max);
+        let (a, b) = match n.kind {
+            NodeKind::Inner { left, right } => (left, right),
+            NodeKind::Leaf { first, count } => (first, count | LEAF_BIT),
+        };
+        out.extend_from_slice(&a.to_le_bytes());
+        out.extend_from_slice(&b.to_le_bytes());
+    }
+    for r in &bvh.refs {
+        out.extend_from_slice(&r.tri.to_le_bytes());
+        put_vec3(&mut out, r.bounds.min);
+        put_vec3(&mut out, r.bounds.max);
+    }
+    let check = blake3::hash(&out);
+    out.extend_from_slice(&check.as_bytes()[..16]);
+    out
+}
+
+struct Reader<'a> {
+    bytes: &'a [u8],
+    pos: usize,
+    file: &'a str,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], InputError> {
+        if self.bytes.len() - self.pos < n {
+            return Err(InputError::at(
+                self.file,
+                format!("byte {}", self.pos),
+                format!("file is truncated: {what} needs {n} bytes, {} left", self.bytes.len() - self.pos),
+            ));
+        }
+        let s = &self.bytes[self.pos..self.pos + n];
+        self.pos += n;
+        Ok(s)
+    }
+    fn u32(&mut self, what: &str) -> Result<u32, InputError> {
+        Ok(u32::from_le_bytes(self.take(4, what)?.try_into().unwrap()))
+    }
+    fn vec3(&mut self, what: &str) -> Result<Vec3, InputError> {
+        let s = self.take(12, what)?;
+        let f = |i: usize| f32::from_le_bytes(s[i * 4..i * 4 + 4].try_into().unwrap());
+        Ok(Vec3::new(f(0), f(1), f(2)))
+    }
+}
+
+/// Parses a tree file's bytes; `file` names it in errors. Returns the tree and the extra JSON.
+pub fn from_bytes(bytes: &[u8], file: &str) -> Result<(Bvh, serde_json::Value), InputError> {
+    let mut r = Reader { bytes, pos: 0, file };
+    let magic = r.take(8, "magic")?;
+    if magic != MAGIC {
+        return Err(InputError::at(file, "byte 0", "not a bvhq tree file (bad magic)"));
+    }
+    let version = r.u32("version")?;
+    if version != VERSION {
+        return Err(InputError::at(
+            file,
+            "byte 8",
+            format!("tree file format version {version}, this bvhq reads version {VERSION}"),
+        ));
+    }
+    let hlen = r.u32("header length")? as usize;
+    let hstart = r.pos;
+    let hbytes = r.take(hlen, "JSON header")?;
+    let header: Header = serde_json::from_slice(hbytes)
+        .map_err(|e| InputError::at(file, format!("byte {hstart}"), format!("bad JSON header: {e}")))?;
+    let body = header.nodes.saturating_mul(32).saturating_add(header.refs.saturating_mul(28)).saturating_add(16);
+    if (bytes.len() - r.pos) as u64 != body {
+        return Err(InputError::at(
+            file,
+            format!("byte {}", r.pos),
+            format!(
+                "header promises {} nodes and {} references ({} bytes) but {} bytes follow: truncated or corrupt",
+                header.nodes,
+                header.refs,
+                body,
+                bytes.len() - r.pos
+            ),
+        ));
+    }
+    let check_at = bytes.len() - 16;
+    if blake3::hash(&bytes[..check_at]).as_bytes()[..16] != bytes[check_at..] {
+        return Err(InputError::at(file, format!("byte {check_at}"), "checksum mismatch: the file is corrupt"));
+    }
+    let mut nodes = Vec::with_capacity(header.nodes as usize);
+    for i in 0..header.nodes {
+        let what = format!("node {i}");
+        let min = r.vec3(&what)?;
+        let max = r.vec3(&what)?;
+        let a = r.u32(&what)?;
+        let b = r.u32(&what)?;
+        let bounds = Aabb::new(min, max);
+        nodes.push(if b & LEAF_BIT != 0 { Node::leaf(bounds, a, b & !LEAF_BIT) } else { Node::inner(bounds, a, b) });
+    }
+    let mut refs = Vec::with_capacity(header.refs as usize);
+    for i in 0..header.refs {
+        let what = format!("reference {i}");
+        let tri = r.u32(&what)?;
+        let min = r.vec3(&what)?;
+        let max = r.vec3(&what)?;
+        refs.push(Reference { tri, bounds: Aabb::new(min, max) });
+    }
+    let bvh = Bvh { nodes, refs, info: header.info };
+    // Structural sanity that does not need the scene: indices in range.
+    let n = bvh.nodes.len() as u64;
+    for (i, node) in bvh.nodes.iter().enumerate() {
+        let bad = match node.kind {
+            NodeKind::Inner { left, right } => left as u64 >= n || right as u64 >= n,
+            NodeKind::Leaf { first, count } => first as u64 + count as u64 > bvh.refs.len() as u64,
+        };
+        if bad {
+            return Err(InputError::at(file, format!("node {i}"), "index out of range"));
+        }
+    }
+    if bvh.nodes.is_empty() {
+        return Err(InputError::new(file, "tree has no nodes"));
+    }
+    Ok((bvh, header.extra))
+}
+
+/// Writes a tree file atomically (temporary file in the same folder, then rename).
+pub fn write(path: &Path, bvh: &Bvh, extra: serde_json::Value) -> std::io::Result<()> {
+    write_atomic(path, &to_bytes(bvh, extra))
+}
+
+/// Reads a tree file.
+pub fn read(path: &Path) -> Result<(Bvh, serde_json::Value), InputError> {
+    let name = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|e| InputError::new(&name, format!("cannot read: {e}")))?;
+    from_bytes(&bytes, &name)
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename, so that readers never see
+/// a half-written file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let fname = path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{fname}.tmp{}", std::process::id()));
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Scene;
+
+    fn tree() -> (Scene, Bvh) {
+        let p = vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(5.0, 0.0, 0.0), Vec3::new(6.0, 0.0, 0.0), Vec3::new(5.0, 1.0, 0.0)];
+        let s = Scene::new("t", "<test>", p, vec![[0, 1, 2], [3, 4, 5]]).unwrap();
+        let r0 = Reference { tri: 0, bounds: s.triangle_bounds(0) };
+        let r1 = Reference { tri: 1, bounds: s.triangle_bounds(1) };
+        let b = Bvh {
+            nodes: vec![Node::inner(r0.bounds.union(&r1.bounds), 1, 2), Node::leaf(r0.bounds, 0, 1), Node::leaf(r1.bounds, 1, 1)],
+            refs: vec![r0, r1],
+            info: BuildInfo::manual(&s),
+        };
+        (s, b)
+    }
+
+    #[test]
+    fn round_trip_is_bit_exact() {
+        let (_, b) = tree();
+        let bytes = to_bytes(&b, serde_json::json!({"sah": 1.5}));
+        let (back, extra) = from_bytes(&bytes, "t.bvhq").unwrap();
+        assert_eq!(back, b);
+        assert_eq!(extra["sah"], 1.5);
+        assert_eq!(to_bytes(&back, extra), bytes);
+    }
+
+    #[test]
+    fn truncation_and_corruption_are_errors() {
+        let (_, b) = tree();
+        let bytes = to_bytes(&b, serde_json::Value::Null);
+        for cut in [0, 5, 10, 14, 30, bytes.len() - 1] {
+            let e = from_bytes(&bytes[..cut], "t.bvhq").unwrap_err();
+            assert!(e.to_string().starts_with("t.bvhq: byte"), "{e}");
+        }
+        let mut bad = bytes.clone();
+        let n = bad.len();
+        bad[n - 20] ^= 1;
+        assert!(from_bytes(&bad, "t.bvhq").unwrap_err().message.contains("checksum"));
+        let mut v2 = bytes.clone();
+        v2[8] = 2;
+        assert!(from_bytes(&v2, "t.bvhq").unwrap_err().message.contains("version 2"));
+    }
+
+    #[test]
+    fn atomic_write_then_read() {
+        let (_, b) = tree();
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("x.bvhq");
+        write(&p, &b, serde_json::Value::Null).unwrap();
+        assert_eq!(read(&p).unwrap().0, b);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+}

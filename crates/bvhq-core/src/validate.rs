@@ -1,0 +1,245 @@
+//! `Bvh::validate`: every structural invariant of a tree against its scene, reporting the
+//! first one broken.
+
+use crate::{Bvh, NodeKind, Scene};
+use std::fmt;
+
+/// The first broken invariant found by [`Bvh::validate`].
+#[derive(Clone, Debug, PartialEq)]
+pub enum ValidationError {
+    Empty,
+    SceneMismatch { tree: String, scene: String },
+    ChildOutOfRange { node: usize, child: u32 },
+    ReachedTwice { node: usize },
+    Unreachable { node: usize },
+    ChildOutsideParent { node: usize, child: u32 },
+    EmptyLeaf { node: usize },
+    LeafRangeOutOfBounds { node: usize },
+    LeafTooLarge { node: usize, size: u32, max: u32 },
+    RefOutsideLeaf { node: usize, reference: usize },
+    RefCoverage { reference: usize, times: u32 },
+    BadTriangleId { reference: usize, tri: u32 },
+    RefBoundsBad { reference: usize },
+    RefOutsideTriangle { reference: usize, tri: u32 },
+    TriangleMissing { tri: usize },
+    TriangleDuplicated { tri: usize, times: u32 },
+    NodeCount { nodes: usize, leaves: usize },
+    NonFiniteBounds { node: usize },
+}
+
+impl fmt::Display for ValidationError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        use ValidationError::*;
+        match self {
+            Empty => write!(f, "the tree has no nodes"),
+            SceneMismatch { tree, scene } => write!(f, "tree was built for scene {tree}, not {scene}"),
+            ChildOutOfRange { node, child } => write!(f, "node {node}: child index {child} out of range"),
+            ReachedTwice { node } => write!(f, "node {node} is reached more than once from the root"),
+            Unreachable { node } => write!(f, "node {node} is not reachable from the root"),
+            ChildOutsideParent { node, child } => write!(f, "node {node}: box of child {child} is not inside it"),
+            EmptyLeaf { node } => write!(f, "leaf {node} has no references"),
+            LeafRangeOutOfBounds { node } => write!(f, "leaf {node}: reference range past the array"),
+            LeafTooLarge { node, size, max } => write!(f, "leaf {node} holds {size} references, limit {max}"),
+            RefOutsideLeaf { node, reference } => {
+                write!(f, "leaf {node}: box of reference {reference} is not inside it")
+            }
+            RefCoverage { reference, times } => {
+                write!(f, "reference {reference} is in {times} leaves (must be exactly one)")
+            }
+            BadTriangleId { reference, tri } => write!(f, "reference {reference}: triangle id {tri} out of range"),
+            RefBoundsBad { reference } => write!(f, "reference {reference}: box is empty or not finite"),
+            RefOutsideTriangle { reference, tri } => {
+                write!(f, "reference {reference}: box is not inside triangle {tri}'s box")
+            }
+            TriangleMissing { tri } => write!(f, "triangle {tri} is not referenced"),
+            TriangleDuplicated { tri, times } => {
+                write!(f, "triangle {tri} is referenced {times} times by a non-splitting builder")
+            }
+            NodeCount { nodes, leaves } => write!(f, "{nodes} nodes for {leaves} leaves (must be 2·leaves − 1)"),
+            NonFiniteBounds { node } => write!(f, "node {node}: box is empty or not finite"),
+        }
+    }
+}
+
+impl std::error::Error for ValidationError {}
+
+impl Bvh {
+    /// Checks every invariant against `scene`; limits come from `self.info`
+    /// (`max_leaf_size`, `splits_references`).
+    ///
+    /// Checks: child boxes inside the parent's; every node reachable exactly once; leaves
+    /// non-empty, within the reference array and the leaf size limit, containing their
+    /// references' boxes; every reference in exactly one leaf; each reference box non-empty,
+    /// finite and inside its triangle's box; every triangle referenced (exactly once unless
+    /// the builder splits references); node count = 2·leaves − 1.
+    pub fn validate(&self, scene: &Scene) -> Result<(), ValidationError> {
+        use ValidationError::*;
+        if self.nodes.is_empty() {
+            return Err(Empty);
+        }
+        if self.info.scene_hash != scene.hash() {
+            return Err(SceneMismatch { tree: self.info.scene_hash.clone(), scene: scene.hash().to_string() });
+        }
+        let n = self.nodes.len();
+        let mut seen = vec![false; n];
+        let mut ref_times = vec![0u32; self.refs.len()];
+        let mut stack = vec![0usize];
+        seen[0] = true;
+        let mut leaves = 0usize;
+        while let Some(i) = stack.pop() {
+            let node = &self.nodes[i];
+            if !node.bounds.is_finite() {
+                return Err(NonFiniteBounds { node: i });
+            }
+            match node.kind {
+                NodeKind::Inner { left, right } => {
+                    for c in [left, right] {
+                        if c as usize >= n {
+                            return Err(ChildOutOfRange { node: i, child: c });
+                        }
+                        if seen[c as usize] {
+                            return Err(ReachedTwice { node: c as usize });
+                        }
+                        seen[c as usize] = true;
+                        if !node.bounds.contains_aabb(&self.nodes[c as usize].bounds) {
+                            return Err(ChildOutsideParent { node: i, child: c });
+                        }
+                        stack.push(c as usize);
+                    }
+                }
+                NodeKind::Leaf { first, count } => {
+                    leaves += 1;
+                    if count == 0 {
+                        return Err(EmptyLeaf { node: i });
+                    }
+                    if first as u64 + count as u64 > self.refs.len() as u64 {
+                        return Err(LeafRangeOutOfBounds { node: i });
+                    }
+                    if let Some(max) = self.info.max_leaf_size {
+                        if count > max {
+                            return Err(LeafTooLarge { node: i, size: count, max });
+                        }
+                    }
+                    for r in first as usize..(first + count) as usize {
+                        ref_times[r] += 1;
+                        if !node.bounds.contains_aabb(&self.refs[r].bounds) {
+                            return Err(RefOutsideLeaf { node: i, reference: r });
+                        }
+                    }
+                }
+            }
+        }
+        if let Some(i) = seen.iter().position(|&s| !s) {
+            return Err(Unreachable { node: i });
+        }
+        if let Some(r) = ref_times.iter().position(|&t| t != 1) {
+            return Err(RefCoverage { reference: r, times: ref_times[r] });
+        }
+        let nt = scene.triangle_count();
+        let mut tri_times = vec![0u32; nt];
+        for (ri, r) in self.refs.iter().enumerate() {
+            if r.tri as usize >= nt {
+                return Err(BadTriangleId { reference: ri, tri: r.tri });
+            }
+            if r.bounds.is_empty() || !r.bounds.is_finite() {
+                return Err(RefBoundsBad { reference: ri });
+            }
+            if !scene.triangle_bounds(r.tri as usize).contains_aabb(&r.bounds) {
+                return Err(RefOutsideTriangle { reference: ri, tri: r.tri });
+            }
+            tri_times[r.tri as usize] += 1;
+        }
+        for (t, &times) in tri_times.iter().enumerate() {
+            if times == 0 {
+                return Err(TriangleMissing { tri: t });
+            }
+            if times > 1 && !self.info.splits_references {
+                return Err(TriangleDuplicated { tri: t, times });
+            }
+        }
+        if n != 2 * leaves - 1 {
+            return Err(NodeCount { nodes: n, leaves });
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::{Aabb, BuildInfo, Bvh, Node, Reference, Scene, ValidationError, Vec3};
+
+    fn two_tris() -> Scene {
+        let p = vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(5.0, 0.0, 0.0), Vec3::new(6.0, 0.0, 0.0), Vec3::new(5.0, 1.0, 0.0)];
+        Scene::new("t", "<test>", p, vec![[0, 1, 2], [3, 4, 5]]).unwrap()
+    }
+
+    fn good(scene: &Scene) -> Bvh {
+        let r0 = Reference { tri: 0, bounds: scene.triangle_bounds(0) };
+        let r1 = Reference { tri: 1, bounds: scene.triangle_bounds(1) };
+        Bvh {
+            nodes: vec![
+                Node::inner(r0.bounds.union(&r1.bounds), 1, 2),
+                Node::leaf(r0.bounds, 0, 1),
+                Node::leaf(r1.bounds, 1, 1),
+            ],
+            refs: vec![r0, r1],
+            info: BuildInfo::manual(scene),
+        }
+    }
+
+    #[test]
+    fn accepts_good_and_reports_each_break() {
+        let s = two_tris();
+        let b = good(&s);
+        assert_eq!(b.validate(&s), Ok(()));
+
+        let mut t = b.clone();
+        t.nodes[0].bounds = Aabb::new(Vec3::ZERO, Vec3::ONE);
+        assert!(matches!(t.validate(&s), Err(ValidationError::ChildOutsideParent { .. })));
+
+        let mut t = b.clone();
+        t.nodes[0] = Node::inner(t.nodes[0].bounds, 1, 1);
+        assert!(matches!(t.validate(&s), Err(ValidationError::ReachedTwice { node: 1 })));
+
+        let mut t = b.clone();
+        t.nodes[2] = Node::leaf(t.nodes[2].bounds, 0, 1);
+        t.nodes[2].bounds = t.nodes[0].bounds;
+        assert!(matches!(t.validate(&s), Err(ValidationError::RefCoverage { .. })));
+
+        let mut t = b.clone();
+        t.refs[1].tri = 0;
+        assert!(t.validate(&s).is_err());
+
+        let mut t = b.clone();
+        t.info.max_leaf_size = Some(1);
+        t.nodes = vec![Node::leaf(t.nodes[0].bounds, 0, 2)];
+        assert!(matches!(t.validate(&s), Err(ValidationError::LeafTooLarge { .. })));
+        t.info.max_leaf_size = Some(2);
+        assert_eq!(t.validate(&s), Ok(()));
+
+        let mut t = b.clone();
+        t.nodes.push(Node::leaf(t.nodes[1].bounds, 0, 1));
+        assert!(matches!(t.validate(&s), Err(ValidationError::Unreachable { node: 3 })));
+
+        let mut t = b.clone();
+        t.refs[0].bounds.max.x = 3.0;
+        t.nodes[1].bounds.max.x = 3.0;
+        assert!(matches!(t.validate(&s), Err(ValidationError::RefOutsideTriangle { .. })));
+    }
+
+    #[test]
+    fn reorder_and_refit_keep_validity() {
+        let s = two_tris();
+        let mut b = good(&s);
+        b.nodes.swap(0, 2);
+        // fix indices after the swap: root now at 2 -> put it back through a manual relabel
+        b.nodes.swap(0, 2);
+        b.nodes[0].bounds = Aabb::new(Vec3::splat(-1.0), Vec3::splat(9.0));
+        b.refit();
+        assert_eq!(b.nodes[0].bounds, s.bounds());
+        b.reorder_depth_first();
+        assert_eq!(b.validate(&s), Ok(()));
+        assert_eq!(b.bottom_up_order().last(), Some(&0));
+        assert_eq!(b.max_depth(), 1);
+    }
+}

@@ -1,0 +1,321 @@
+//! `bvhq builders`, `build`, `metrics`, `validate`, `export`, `compare`, `bench`.
+
+use crate::error::CliError;
+use bvhq_build::{params::split_kv, registry};
+use bvhq_core::{treefile, Bvh, Scene};
+use bvhq_metrics::{tree_metrics, CostModel, TreeMetrics};
+use clap::Args;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct BuildersArgs {
+    /// Print JSON (name, summary, paper, default parameters).
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct BuildArgs {
+    /// A scene file or `zoo:KIND[:BUDGET[:SEED]]`.
+    pub scene: String,
+    #[arg(long)]
+    pub builder: String,
+    /// Parameter override `key=value` (repeatable); see `bvhq builders`.
+    #[arg(long = "param", value_name = "K=V")]
+    pub params: Vec<String>,
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct MetricsArgs {
+    pub tree: PathBuf,
+    /// The scene (default: the source recorded in the tree file).
+    #[arg(long)]
+    pub scene: Option<String>,
+    #[arg(long, default_value_t = bvhq_core::C_INN)]
+    pub c_inn: f64,
+    #[arg(long, default_value_t = bvhq_core::C_TRI)]
+    pub c_tri: f64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct ValidateArgs {
+    pub tree: PathBuf,
+    #[arg(long)]
+    pub scene: Option<String>,
+}
+
+#[derive(Args)]
+pub struct ExportArgs {
+    pub tree: PathBuf,
+    #[arg(long)]
+    pub json: PathBuf,
+    #[arg(long)]
+    pub scene: Option<String>,
+}
+
+#[derive(Args)]
+pub struct CompareArgs {
+    /// A scene file or `zoo:KIND[:BUDGET[:SEED]]`.
+    #[arg(default_value = "zoo:scanned:100000:1")]
+    pub scene: String,
+    /// Comma-separated builder names (default: all registered).
+    #[arg(long)]
+    pub builders: Option<String>,
+}
+
+#[derive(Args)]
+pub struct BenchArgs {
+    /// Scenes: files or zoo specs (repeatable).
+    #[arg(default_value = "zoo:scanned:100000:1")]
+    pub scenes: Vec<String>,
+    #[arg(long)]
+    pub builders: Option<String>,
+    /// Timed repetitions per builder (median reported).
+    #[arg(long, default_value_t = 5)]
+    pub reps: usize,
+}
+
+fn check_cost(c_inn: f64, c_tri: f64) -> Result<CostModel, CliError> {
+    if !(c_inn.is_finite() && c_inn > 0.0 && c_tri.is_finite() && c_tri > 0.0) {
+        return Err(CliError::usage(format!("--c-inn {c_inn} --c-tri {c_tri}: costs must be finite and > 0")));
+    }
+    Ok(CostModel { c_inn, c_tri })
+}
+
+/// Builder names from a comma list, or every registered builder.
+pub fn builder_names(list: &Option<String>) -> Result<Vec<String>, CliError> {
+    let all: Vec<String> = registry().iter().map(|e| e.name.to_string()).collect();
+    match list {
+        None => Ok(all),
+        Some(s) => {
+            let names: Vec<String> = s.split(',').map(|x| x.trim().to_string()).filter(|x| !x.is_empty()).collect();
+            for n in &names {
+                if !all.contains(n) {
+                    return Err(CliError::usage(format!("unknown builder '{n}' (known: {})", all.join(", "))));
+                }
+            }
+            Ok(names)
+        }
+    }
+}
+
+pub fn builders(a: BuildersArgs) -> Result<(), CliError> {
+    let mut rows = Vec::new();
+    for e in registry() {
+        let b = (e.make)(&[])?;
+        rows.push(serde_json::json!({"name": e.name, "summary": e.summary, "paper": e.paper, "params": b.params()}));
+        if !a.json {
+            println!("{:<12} {}\n             paper: {}\n             params: {}", e.name, e.summary, e.paper, b.params());
+        }
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&rows).unwrap());
+    }
+    Ok(())
+}
+
+/// Builds and validates one tree; returns it with its wall-clock build time in seconds.
+pub fn build_one(scene: &Scene, name: &str, kv: &[(String, String)]) -> Result<(Bvh, f64), CliError> {
+    let b = bvhq_build::make_builder(name, kv)?;
+    let t0 = Instant::now();
+    let bvh = b.build(scene)?;
+    let secs = t0.elapsed().as_secs_f64();
+    bvh.validate(scene)
+        .map_err(|e| CliError::other(format!("builder {name} produced an invalid tree on {}: {e}", scene.name)))?;
+    Ok((bvh, secs))
+}
+
+pub fn build(a: BuildArgs) -> Result<(), CliError> {
+    let kv = split_kv(&a.params)?;
+    // make the builder first so that bad parameters fail before a scene is loaded
+    bvhq_build::make_builder(&a.builder, &kv)?;
+    let scene = bvhq_scenes::open_scene(&a.scene)?;
+    let (bvh, secs) = build_one(&scene, &a.builder, &kv)?;
+    let m = tree_metrics(&bvh, &scene, CostModel::default());
+    let extra = serde_json::json!({"scene_source": a.scene, "metrics": m, "build_seconds": secs});
+    treefile::write(&a.out, &bvh, extra)?;
+    println!(
+        "{}: {} nodes, {} leaves, SAH {:.3}, built in {:.3} s ({:.2} Mtris/s) -> {}",
+        a.builder,
+        m.stats.nodes,
+        m.stats.leaves,
+        m.sah,
+        secs,
+        scene.triangle_count() as f64 / secs / 1e6,
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// Loads a tree and its scene (from `--scene` or the source recorded in the file), checking
+/// that the scene is the one the tree was built for.
+pub fn load_tree_and_scene(tree: &Path, scene: &Option<String>) -> Result<(Bvh, Scene, serde_json::Value), CliError> {
+    let (bvh, extra) = treefile::read(tree)?;
+    let spec = match scene {
+        Some(s) => s.clone(),
+        None => extra["scene_source"]
+            .as_str()
+            .ok_or_else(|| CliError::usage(format!("{}: no scene recorded; pass --scene", tree.display())))?
+            .to_string(),
+    };
+    let scene = bvhq_scenes::open_scene(&spec)?;
+    if scene.hash() != bvh.info.scene_hash {
+        return Err(CliError::usage(format!(
+            "{}: built for scene {} (hash {}), but {} has hash {}",
+            tree.display(),
+            bvh.info.scene_name,
+            bvh.info.scene_hash,
+            spec,
+            scene.hash()
+        )));
+    }
+    Ok((bvh, scene, extra))
+}
+
+fn print_metrics(m: &TreeMetrics) {
+    println!("SAH           {:.4}  (inner {:.4}, leaves {:.4})", m.sah, m.sah_inner, m.sah_leaf);
+    println!("nodes         {} ({} inner, {} leaves)", m.stats.nodes, m.stats.inner_nodes, m.stats.leaves);
+    println!("references    {} for {} triangles (duplicates {:.2}%)", m.stats.references, m.stats.triangles, 100.0 * m.stats.duplicate_fraction);
+    println!("leaf size     mean {:.2}, max {}", m.stats.mean_leaf_size, m.stats.max_leaf_size);
+    println!("depth         max {}, mean leaf depth {:.2}", m.stats.max_depth, m.stats.mean_leaf_depth);
+}
+
+pub fn metrics(a: MetricsArgs) -> Result<(), CliError> {
+    let cost = check_cost(a.c_inn, a.c_tri)?;
+    let (bvh, scene, _) = load_tree_and_scene(&a.tree, &a.scene)?;
+    let m = tree_metrics(&bvh, &scene, cost);
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({"info": bvh.info, "metrics": m})).unwrap());
+    } else {
+        println!("tree          {} ({} on {})", a.tree.display(), bvh.info.builder, bvh.info.scene_name);
+        println!("params        {}", bvh.info.params);
+        print_metrics(&m);
+    }
+    Ok(())
+}
+
+pub fn validate(a: ValidateArgs) -> Result<(), CliError> {
+    let (bvh, scene, _) = load_tree_and_scene(&a.tree, &a.scene)?;
+    match bvh.validate(&scene) {
+        Ok(()) => {
+            println!("{}: valid ({} nodes, {} references)", a.tree.display(), bvh.nodes.len(), bvh.refs.len());
+            Ok(())
+        }
+        Err(e) => Err(CliError { code: 1, message: format!("{}: invalid: {e}", a.tree.display()) }),
+    }
+}
+
+pub fn export(a: ExportArgs) -> Result<(), CliError> {
+    let (bvh, scene, _) = load_tree_and_scene(&a.tree, &a.scene)?;
+    let m = tree_metrics(&bvh, &scene, CostModel::default());
+    let json = export_json(&bvh, &m);
+    let bytes = serde_json::to_vec_pretty(&json).map_err(|e| CliError::other(e.to_string()))?;
+    treefile::write_atomic(&a.json, &bytes)?;
+    println!("wrote {}", a.json.display());
+    Ok(())
+}
+
+/// The documented JSON form of a tree (docs/formats.md).
+pub fn export_json(bvh: &Bvh, m: &TreeMetrics) -> serde_json::Value {
+    let nodes: Vec<serde_json::Value> = bvh
+        .nodes
+        .iter()
+        .map(|n| {
+            let b = serde_json::json!({"min": n.bounds.min.to_array(), "max": n.bounds.max.to_array()});
+            match n.kind {
+                bvhq_core::NodeKind::Inner { left, right } => serde_json::json!({"bounds": b, "children": [left, right]}),
+                bvhq_core::NodeKind::Leaf { first, count } => {
+                    serde_json::json!({"bounds": b, "refs": (first..first + count).collect::<Vec<u32>>()})
+                }
+            }
+        })
+        .collect();
+    let refs: Vec<serde_json::Value> = bvh
+        .refs
+        .iter()
+        .map(|r| serde_json::json!({"tri": r.tri, "min": r.bounds.min.to_array(), "max": r.bounds.max.to_array()}))
+        .collect();
+    serde_json::json!({
+        "format": "bvhq-tree-json",
+        "version": 1,
+        "builder": bvh.info.builder,
+        "params": bvh.info.params,
+        "scene": {"name": bvh.info.scene_name, "hash": bvh.info.scene_hash, "triangles": bvh.info.scene_triangles},
+        "metrics": m,
+        "root": 0,
+        "nodes": nodes,
+        "references": refs,
+    })
+}
+
+pub fn compare(a: CompareArgs) -> Result<(), CliError> {
+    let names = builder_names(&a.builders)?;
+    let scene = bvhq_scenes::open_scene(&a.scene)?;
+    println!("scene {} ({} triangles, hash {})", scene.name, scene.triangle_count(), scene.hash());
+    println!("{:<12} {:>9} {:>9} {:>9} {:>8} {:>7} {:>9} {:>9}", "builder", "SAH", "nodes", "leaves", "leaf μ", "depth", "build s", "Mtris/s");
+    for name in names {
+        let (bvh, secs) = build_one(&scene, &name, &[])?;
+        let m = tree_metrics(&bvh, &scene, CostModel::default());
+        println!(
+            "{:<12} {:>9.3} {:>9} {:>9} {:>8.2} {:>7} {:>9.3} {:>9.2}",
+            name,
+            m.sah,
+            m.stats.nodes,
+            m.stats.leaves,
+            m.stats.mean_leaf_size,
+            m.stats.max_depth,
+            secs,
+            scene.triangle_count() as f64 / secs / 1e6
+        );
+    }
+    Ok(())
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+pub fn bench(a: BenchArgs) -> Result<(), CliError> {
+    if a.reps == 0 || a.reps > 1000 {
+        return Err(CliError::usage(format!("--reps {}: must be in 1..=1000", a.reps)));
+    }
+    let names = builder_names(&a.builders)?;
+    println!("threads: {}", rayon::current_num_threads());
+    println!("{:<24} {:<12} {:>10} {:>10} {:>10} {:>9}", "scene", "builder", "tris", "median s", "Mtris/s", "SAH");
+    for spec in &a.scenes {
+        let scene = bvhq_scenes::open_scene(spec)?;
+        for name in &names {
+            let b = bvhq_build::make_builder(name, &[])?;
+            let mut times = Vec::new();
+            let mut sah = 0.0;
+            for _ in 0..a.reps {
+                let t0 = Instant::now();
+                let bvh = b.build(&scene)?;
+                times.push(t0.elapsed().as_secs_f64());
+                sah = bvhq_metrics::sah::sah_cost(&bvh, CostModel::default());
+            }
+            let med = median(&mut times);
+            println!(
+                "{:<24} {:<12} {:>10} {:>10.4} {:>10.3} {:>9.3}",
+                scene.name,
+                name,
+                scene.triangle_count(),
+                med,
+                scene.triangle_count() as f64 / med / 1e6,
+                sah
+            );
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,82 @@
+//! `bvhq scenes list|gen|info`.
+
+use crate::error::CliError;
+use bvhq_scenes::zoo;
+use clap::{Args, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Subcommand)]
+pub enum ScenesCommand {
+    /// List the built-in procedural scene kinds.
+    List,
+    /// Generate a built-in scene and write it as binary PLY (with its .views.json beside it).
+    Gen(GenArgs),
+    /// Describe a scene file or zoo scene: triangles, bounds, area, degenerate triangles, views.
+    Info(InfoArgs),
+}
+
+#[derive(Args)]
+pub struct GenArgs {
+    /// Zoo kind (see `bvhq scenes list`).
+    pub kind: String,
+    /// Triangle budget (the scene lands close to it).
+    #[arg(long, default_value_t = 100_000)]
+    pub budget: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output .ply path.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct InfoArgs {
+    /// A scene file (.obj, .ply, .gltf, .glb) or `zoo:KIND[:BUDGET[:SEED]]`.
+    pub scene: String,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(cmd: ScenesCommand) -> Result<(), CliError> {
+    match cmd {
+        ScenesCommand::List => {
+            println!("{:<14} {:<28} {:>10}  summary", "kind", "paper family", "budget");
+            for k in zoo::kinds() {
+                println!("{:<14} {:<28} {:>10}  {}", k.name, k.family, k.default_budget, k.summary);
+            }
+            Ok(())
+        }
+        ScenesCommand::Gen(a) => {
+            let scene = zoo::generate(&a.kind, a.budget, a.seed)?;
+            bvhq_scenes::ply::write_binary(&a.out, &scene)?;
+            bvhq_scenes::views::write(&a.out.with_extension("views.json"), &scene)?;
+            println!(
+                "wrote {} ({} triangles, {} viewpoints, hash {})",
+                a.out.display(),
+                scene.triangle_count(),
+                scene.viewpoints.len(),
+                scene.hash()
+            );
+            Ok(())
+        }
+        ScenesCommand::Info(a) => {
+            let scene = bvhq_scenes::open_scene(&a.scene)?;
+            let info = scene.info();
+            if a.json {
+                println!("{}", serde_json::to_string_pretty(&info).map_err(|e| CliError::other(e.to_string()))?);
+            } else {
+                println!("name        {}", info.name);
+                println!("source      {}", info.source);
+                println!("hash        {}", info.hash);
+                println!("triangles   {}", info.triangles);
+                println!("vertices    {}", info.vertices);
+                println!("degenerate  {}", info.degenerate_triangles);
+                println!("bounds      {:?} .. {:?}", info.bounds.min.to_array(), info.bounds.max.to_array());
+                println!("area        {:.6e}", info.total_area);
+                println!("viewpoints  {}", info.viewpoints.join(", "));
+            }
+            Ok(())
+        }
+    }
+}
