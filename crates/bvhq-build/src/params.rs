@@ -28,7 +28,12 @@ pub trait Params: Default + Clone + Serialize + DeserializeOwned + Send + Sync +
 
 /// Makes the error for a parameter out of range.
 pub fn invalid(builder: &str, name: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> BuildError {
-    BuildError::InvalidParam { builder: builder.into(), name: name.into(), value: value.to_string(), reason: reason.into() }
+    BuildError::InvalidParam {
+        builder: builder.into(),
+        name: name.into(),
+        value: value.to_string(),
+        reason: reason.into(),
+    }
 }
 
 /// Lays `key=value` pairs over `P::default()`: values are read as JSON (numbers, booleans,

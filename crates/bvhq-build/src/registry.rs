@@ -28,6 +28,7 @@ static ENTRIES: [BuilderEntry; 0] = [
 
 /// Finds a builder by name and makes it with the given parameter overrides.
 pub fn make_builder(name: &str, kv: &[(String, String)]) -> Result<Box<dyn Builder>, BuildError> {
-    let entry = registry().iter().find(|e| e.name == name).ok_or_else(|| BuildError::UnknownBuilder(name.to_string()))?;
+    let entry =
+        registry().iter().find(|e| e.name == name).ok_or_else(|| BuildError::UnknownBuilder(name.to_string()))?;
     (entry.make)(kv)
 }

@@ -14,7 +14,9 @@ pub mod aabb;
 pub mod bvh;
 pub mod error;
 pub mod hash;
+pub mod rng;
 pub mod scene;
+pub mod testing;
 pub mod treefile;
 pub mod validate;
 

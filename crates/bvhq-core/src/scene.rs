@@ -131,15 +131,8 @@ impl Scene {
             let idx_bytes: Vec<u8> = indices.iter().flatten().flat_map(|i| i.to_le_bytes()).collect();
             content_hash(&[&pos_bytes, &idx_bytes])
         };
-        let mut scene = Scene {
-            name: name.into(),
-            source,
-            positions,
-            indices,
-            viewpoints: Vec::new(),
-            up: Vec3::Y,
-            hash,
-        };
+        let mut scene =
+            Scene { name: name.into(), source, positions, indices, viewpoints: Vec::new(), up: Vec3::Y, hash };
         scene.viewpoints = Viewpoint::around_bounds(&scene.bounds(), scene.up);
         Ok(scene)
     }
@@ -232,13 +225,9 @@ impl Scene {
         let rot = Quat::from_axis_angle(axis.normalize(), angle_deg.to_radians());
         let pivot = self.bounds().center();
         let positions = self.positions.iter().map(|&p| pivot + rot * (p - pivot)).collect();
-        let mut s = Scene::new(
-            format!("{}@rot{}", self.name, angle_deg),
-            self.source.clone(),
-            positions,
-            self.indices.clone(),
-        )
-        .expect("rotating a valid scene keeps it valid");
+        let mut s =
+            Scene::new(format!("{}@rot{}", self.name, angle_deg), self.source.clone(), positions, self.indices.clone())
+                .expect("rotating a valid scene keeps it valid");
         s.up = rot * self.up;
         s.viewpoints = self.viewpoints.iter().map(|v| v.rotated(rot, pivot)).collect();
         s

@@ -198,12 +198,23 @@ mod tests {
     use crate::Scene;
 
     fn tree() -> (Scene, Bvh) {
-        let p = vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(5.0, 0.0, 0.0), Vec3::new(6.0, 0.0, 0.0), Vec3::new(5.0, 1.0, 0.0)];
+        let p = vec![
+            Vec3::ZERO,
+            Vec3::X,
+            Vec3::Y,
+            Vec3::new(5.0, 0.0, 0.0),
+            Vec3::new(6.0, 0.0, 0.0),
+            Vec3::new(5.0, 1.0, 0.0),
+        ];
         let s = Scene::new("t", "<test>", p, vec![[0, 1, 2], [3, 4, 5]]).unwrap();
         let r0 = Reference { tri: 0, bounds: s.triangle_bounds(0) };
         let r1 = Reference { tri: 1, bounds: s.triangle_bounds(1) };
         let b = Bvh {
-            nodes: vec![Node::inner(r0.bounds.union(&r1.bounds), 1, 2), Node::leaf(r0.bounds, 0, 1), Node::leaf(r1.bounds, 1, 1)],
+            nodes: vec![
+                Node::inner(r0.bounds.union(&r1.bounds), 1, 2),
+                Node::leaf(r0.bounds, 0, 1),
+                Node::leaf(r1.bounds, 1, 1),
+            ],
             refs: vec![r0, r1],
             info: BuildInfo::manual(&s),
         };

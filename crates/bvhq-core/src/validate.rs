@@ -169,7 +169,14 @@ mod tests {
     use crate::{Aabb, BuildInfo, Bvh, Node, Reference, Scene, ValidationError, Vec3};
 
     fn two_tris() -> Scene {
-        let p = vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(5.0, 0.0, 0.0), Vec3::new(6.0, 0.0, 0.0), Vec3::new(5.0, 1.0, 0.0)];
+        let p = vec![
+            Vec3::ZERO,
+            Vec3::X,
+            Vec3::Y,
+            Vec3::new(5.0, 0.0, 0.0),
+            Vec3::new(6.0, 0.0, 0.0),
+            Vec3::new(5.0, 1.0, 0.0),
+        ];
         Scene::new("t", "<test>", p, vec![[0, 1, 2], [3, 4, 5]]).unwrap()
     }
 

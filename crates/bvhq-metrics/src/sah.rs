@@ -132,11 +132,7 @@ mod tests {
         let leaf = Bvh { nodes: vec![Node::leaf(root, 0, 2)], refs: bvh.refs.clone(), info: bvh.info.clone() };
         assert!((sah_cost(&leaf, CostModel::default()) - 2.0).abs() < 1e-12);
         // duplicate ids in a leaf count once
-        let dup = Bvh {
-            nodes: vec![Node::leaf(root, 0, 3)],
-            refs: vec![r0, r0, r1],
-            info: bvh.info.clone(),
-        };
+        let dup = Bvh { nodes: vec![Node::leaf(root, 0, 3)], refs: vec![r0, r0, r1], info: bvh.info.clone() };
         assert!((sah_cost(&dup, CostModel::default()) - 2.0).abs() < 1e-12);
         let st = tree_stats(&bvh);
         assert_eq!((st.nodes, st.leaves, st.max_depth, st.max_leaf_size), (3, 2, 1, 1));

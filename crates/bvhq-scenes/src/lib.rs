@@ -33,7 +33,10 @@ pub fn load_scene(path: &Path) -> Result<Scene, InputError> {
         "ply" => ply::load(path)?,
         "gltf" | "glb" => gltf::load(path)?,
         _ => {
-            return Err(InputError::new(&file, format!("unknown scene format '.{ext}' (bvhq reads .obj, .ply, .gltf, .glb)")))
+            return Err(InputError::new(
+                &file,
+                format!("unknown scene format '.{ext}' (bvhq reads .obj, .ply, .gltf, .glb)"),
+            ))
         }
     };
     let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or("scene").to_string();

@@ -110,7 +110,13 @@ pub fn builders(a: BuildersArgs) -> Result<(), CliError> {
         let b = (e.make)(&[])?;
         rows.push(serde_json::json!({"name": e.name, "summary": e.summary, "paper": e.paper, "params": b.params()}));
         if !a.json {
-            println!("{:<12} {}\n             paper: {}\n             params: {}", e.name, e.summary, e.paper, b.params());
+            println!(
+                "{:<12} {}\n             paper: {}\n             params: {}",
+                e.name,
+                e.summary,
+                e.paper,
+                b.params()
+            );
         }
     }
     if a.json {
@@ -180,7 +186,12 @@ pub fn load_tree_and_scene(tree: &Path, scene: &Option<String>) -> Result<(Bvh, 
 fn print_metrics(m: &TreeMetrics) {
     println!("SAH           {:.4}  (inner {:.4}, leaves {:.4})", m.sah, m.sah_inner, m.sah_leaf);
     println!("nodes         {} ({} inner, {} leaves)", m.stats.nodes, m.stats.inner_nodes, m.stats.leaves);
-    println!("references    {} for {} triangles (duplicates {:.2}%)", m.stats.references, m.stats.triangles, 100.0 * m.stats.duplicate_fraction);
+    println!(
+        "references    {} for {} triangles (duplicates {:.2}%)",
+        m.stats.references,
+        m.stats.triangles,
+        100.0 * m.stats.duplicate_fraction
+    );
     println!("leaf size     mean {:.2}, max {}", m.stats.mean_leaf_size, m.stats.max_leaf_size);
     println!("depth         max {}, mean leaf depth {:.2}", m.stats.max_depth, m.stats.mean_leaf_depth);
 }
@@ -228,7 +239,9 @@ pub fn export_json(bvh: &Bvh, m: &TreeMetrics) -> serde_json::Value {
         .map(|n| {
             let b = serde_json::json!({"min": n.bounds.min.to_array(), "max": n.bounds.max.to_array()});
             match n.kind {
-                bvhq_core::NodeKind::Inner { left, right } => serde_json::json!({"bounds": b, "children": [left, right]}),
+                bvhq_core::NodeKind::Inner { left, right } => {
+                    serde_json::json!({"bounds": b, "children": [left, right]})
+                }
                 bvhq_core::NodeKind::Leaf { first, count } => {
                     serde_json::json!({"bounds": b, "refs": (first..first + count).collect::<Vec<u32>>()})
                 }
@@ -257,7 +270,10 @@ pub fn compare(a: CompareArgs) -> Result<(), CliError> {
     let names = builder_names(&a.builders)?;
     let scene = bvhq_scenes::open_scene(&a.scene)?;
     println!("scene {} ({} triangles, hash {})", scene.name, scene.triangle_count(), scene.hash());
-    println!("{:<12} {:>9} {:>9} {:>9} {:>8} {:>7} {:>9} {:>9}", "builder", "SAH", "nodes", "leaves", "leaf μ", "depth", "build s", "Mtris/s");
+    println!(
+        "{:<12} {:>9} {:>9} {:>9} {:>8} {:>7} {:>9} {:>9}",
+        "builder", "SAH", "nodes", "leaves", "leaf μ", "depth", "build s", "Mtris/s"
+    );
     for name in names {
         let (bvh, secs) = build_one(&scene, &name, &[])?;
         let m = tree_metrics(&bvh, &scene, CostModel::default());
