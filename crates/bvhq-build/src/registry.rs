@@ -21,7 +21,79 @@ pub fn registry() -> &'static [BuilderEntry] {
     &ENTRIES
 }
 
-static ENTRIES: [BuilderEntry; 0] = [
+static ENTRIES: [BuilderEntry; 12] = [
+    BuilderEntry {
+        name: "lbvh",
+        summary: "Morton-code radix tree, one triangle per leaf",
+        paper: "Karras 2012, Maximizing Parallelism in the Construction of BVHs, Octrees, and k-d Trees (after Lauterbach et al. 2009)",
+        make: |kv| Ok(Box::new(crate::builders::lbvh::Lbvh::new(crate::parse_params("lbvh", kv)?))),
+    },
+    BuilderEntry {
+        name: "sweep_sah",
+        summary: "top-down full-sweep SAH object splits (the paper's BBVH)",
+        paper: "MacDonald & Booth 1990, Heuristics for Ray Tracing Using Space Subdivision",
+        make: |kv| Ok(Box::new(crate::builders::sweep_sah::SweepSah::new(crate::parse_params("sweep_sah", kv)?))),
+    },
+    BuilderEntry {
+        name: "binned_sah",
+        summary: "top-down binned SAH object splits over centroid bounds (16 bins)",
+        paper: "Wald 2007, On fast Construction of SAH-based Bounding Volume Hierarchies",
+        make: |kv| Ok(Box::new(crate::builders::binned_sah::BinnedSah::new(crate::parse_params("binned_sah", kv)?))),
+    },
+    BuilderEntry {
+        name: "agglo",
+        summary: "exact greedy agglomerative clustering (surface-area distance), then the SAH leaf collapse",
+        paper: "Walter, Bala, Kulkarni & Pingali 2008, Fast Agglomerative Clustering for Rendering",
+        make: |kv| Ok(Box::new(crate::builders::agglo::Agglo::new(crate::parse_params("agglo", kv)?))),
+    },
+    BuilderEntry {
+        name: "ploc",
+        summary: "parallel locally-ordered clustering over Morton order, then the SAH leaf collapse",
+        paper: "Meister & Bittner 2018, Parallel Locally-Ordered Clustering for Bounding Volume Hierarchy Construction",
+        make: |kv| Ok(Box::new(crate::builders::ploc::Ploc::new(crate::parse_params("ploc", kv)?))),
+    },
+    BuilderEntry {
+        name: "reinsertion",
+        summary: "parallel reinsertion optimiser started from PLOC or LBVH, then the SAH leaf collapse",
+        paper: "Meister & Bittner 2018, Parallel Reinsertion for Bounding Volume Hierarchy Optimization",
+        make: |kv| Ok(Box::new(crate::optimize::reinsertion::Reinsertion::new(crate::parse_params("reinsertion", kv)?))),
+    },
+    BuilderEntry {
+        name: "sbvh",
+        summary: "full-sweep SAH with spatial splits (chopped binning, reference unsplitting), alpha = 1e-5",
+        paper: "Stich, Friedrich & Dietrich 2009, Spatial Splits in Bounding Volume Hierarchies",
+        make: |kv| Ok(Box::new(crate::builders::sbvh::Sbvh::new(crate::parse_params("sbvh", kv)?))),
+    },
+    BuilderEntry {
+        name: "streelet",
+        summary: "triangle-splitting pre-pass (30% quota), LBVH, treelet restructuring, SAH leaf collapse",
+        paper: "Karras & Aila 2013, Fast Parallel Construction of High-Quality Bounding Volume Hierarchies",
+        make: |kv| Ok(Box::new(crate::builders::streelet::Streelet::new(crate::parse_params("streelet", kv)?))),
+    },
+    BuilderEntry {
+        name: "bittner",
+        summary: "LBVH optimised by removing and reinserting inefficient nodes (branch and bound), then SAH leaf collapse",
+        paper: "Bittner, Hapala & Havran 2013, Fast Insertion-Based Optimization of Bounding Volume Hierarchies",
+        make: |kv| Ok(Box::new(crate::optimize::bittner::Bittner::new(crate::parse_params("bittner", kv)?))),
+    },
+    BuilderEntry {
+        name: "hill_climb",
+        summary: "LBVH optimised by greedy tree rotations (hill climbing), then SAH leaf collapse",
+        paper: "Kensler 2008, Tree Rotations for Improving Bounding Volume Hierarchies",
+        make: |kv| Ok(Box::new(crate::optimize::rotations::HillClimb::new(crate::parse_params("hill_climb", kv)?))),
+    },
+    BuilderEntry {
+        name: "anneal",
+        summary: "LBVH optimised by tree rotations under simulated annealing, then SAH leaf collapse",
+        paper: "Kensler 2008, Tree Rotations for Improving Bounding Volume Hierarchies",
+        make: |kv| Ok(Box::new(crate::optimize::rotations::Anneal::new(crate::parse_params("anneal", kv)?))),
+    },
+    BuilderEntry {
+        name: "treelet",
+        summary: "LBVH optimised by treelet restructuring (7-leaf DP, 3 rounds), then SAH leaf collapse",
+        paper: "Karras & Aila 2013, Fast Parallel Construction of High-Quality Bounding Volume Hierarchies",
+        make: |kv| Ok(Box::new(crate::optimize::treelet::Treelet::new(crate::parse_params("treelet", kv)?))),
+    },
     // REGISTRY: each builder module adds one entry here, e.g.
     // BuilderEntry { name: "lbvh", summary: "...", paper: "...", make: |kv| Ok(Box::new(crate::builders::lbvh::Lbvh::new(crate::parse_params("lbvh", kv)?))) },
 ];

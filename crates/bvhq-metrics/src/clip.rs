@@ -1,1 +1,208 @@
-//! (not written yet)
+//! Exact area of a triangle inside an axis-aligned box, the geometric kernel of EPO
+//! (Aila, Karras & Laine 2013, Eq. 3): Sutherland–Hodgman clipping of the triangle against the
+//! six box planes in f64, then the polygon's area by fan triangulation (vector area), f64.
+//!
+//! Semantics: boxes are **closed**. A point on a box face is inside the box, so a triangle
+//! lying in a face plane counts in full, and one lying in the shared face of two boxes counts
+//! in both. This is what a ray–box slab test does (it accepts boundary points, so a ray end
+//! point on a shared face makes the traversal visit both boxes), and it is what keeps
+//! A(Q(n)) ⊆ box(n) for flat boxes (planar geometry gives boxes of zero thickness, which an
+//! open box would leave empty). An empty box holds nothing; a degenerate (zero-area) triangle
+//! has area 0 in every box.
+//!
+//! A triangle clipped by six planes has at most 9 vertices, so polygons live on the stack.
+
+use bvhq_core::{Aabb, Vec3};
+use glam::DVec3;
+
+/// The most vertices a triangle can have after clipping by the six planes of a box.
+pub const MAX_CLIPPED_VERTICES: usize = 9;
+
+/// A convex planar polygon of at most [`MAX_CLIPPED_VERTICES`] vertices, in f64.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvexPolygon {
+    vertices: [DVec3; MAX_CLIPPED_VERTICES],
+    len: usize,
+}
+
+impl ConvexPolygon {
+    pub const EMPTY: ConvexPolygon = ConvexPolygon { vertices: [DVec3::ZERO; MAX_CLIPPED_VERTICES], len: 0 };
+
+    /// The triangle `tri` (f32 corners, converted exactly to f64).
+    #[inline]
+    pub fn triangle(tri: &[Vec3; 3]) -> ConvexPolygon {
+        let mut p = ConvexPolygon::EMPTY;
+        p.vertices[0] = tri[0].as_dvec3();
+        p.vertices[1] = tri[1].as_dvec3();
+        p.vertices[2] = tri[2].as_dvec3();
+        p.len = 3;
+        p
+    }
+
+    #[inline]
+    pub fn vertices(&self) -> &[DVec3] {
+        &self.vertices[..self.len]
+    }
+
+    #[inline]
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    #[inline]
+    fn push(&mut self, v: DVec3) {
+        // A convex polygon cut by one plane gains at most one vertex, so 3 + 6 = 9 bounds it;
+        // the guard only protects against a (theoretically impossible) overflow from rounding.
+        if self.len < MAX_CLIPPED_VERTICES {
+            self.vertices[self.len] = v;
+            self.len += 1;
+        }
+    }
+
+    /// Area by fan triangulation from the first vertex: half the length of the summed cross
+    /// products (the vector area, exact for a planar polygon).
+    #[inline]
+    pub fn area(&self) -> f64 {
+        if self.len < 3 {
+            return 0.0;
+        }
+        let v = &self.vertices;
+        let mut sum = DVec3::ZERO;
+        for i in 1..self.len - 1 {
+            sum += (v[i] - v[0]).cross(v[i + 1] - v[0]);
+        }
+        0.5 * sum.length()
+    }
+
+    /// Keeps the part with `sign · (x_axis − plane) ≥ 0` (closed half-space).
+    /// Returns `self` unchanged when every vertex is already inside.
+    #[inline]
+    fn clip_half_space(&self, axis: usize, plane: f64, sign: f64) -> ConvexPolygon {
+        let n = self.len;
+        let mut d = [0.0f64; MAX_CLIPPED_VERTICES];
+        let mut all_in = true;
+        let mut any_in = false;
+        for i in 0..n {
+            d[i] = sign * (self.vertices[i][axis] - plane);
+            all_in &= d[i] >= 0.0;
+            any_in |= d[i] >= 0.0;
+        }
+        if all_in {
+            return *self;
+        }
+        if !any_in {
+            return ConvexPolygon::EMPTY;
+        }
+        let mut out = ConvexPolygon::EMPTY;
+        for i in 0..n {
+            let j = if i + 1 == n { 0 } else { i + 1 };
+            let (a, b) = (self.vertices[i], self.vertices[j]);
+            if d[i] >= 0.0 {
+                out.push(a);
+            }
+            // a strict sign change: the edge crosses the plane between its ends
+            if (d[i] > 0.0 && d[j] < 0.0) || (d[i] < 0.0 && d[j] > 0.0) {
+                let t = d[i] / (d[i] - d[j]);
+                let mut p = a + (b - a) * t;
+                p[axis] = plane; // exactly on the plane
+                out.push(p);
+            }
+        }
+        out
+    }
+
+    /// The part of the polygon inside the closed box `b` (empty if `b` is empty).
+    pub fn clip_to_box(&self, b: &Aabb) -> ConvexPolygon {
+        if b.is_empty() {
+            return ConvexPolygon::EMPTY;
+        }
+        let (lo, hi) = (b.min.as_dvec3(), b.max.as_dvec3());
+        let mut p = *self;
+        for axis in 0..3 {
+            p = p.clip_half_space(axis, lo[axis], 1.0);
+            if p.is_empty() {
+                return p;
+            }
+            p = p.clip_half_space(axis, hi[axis], -1.0);
+            if p.is_empty() {
+                return p;
+            }
+        }
+        p
+    }
+
+    /// A point of the polygon from three uniform numbers in [0, 1): uniform by area
+    /// (a fan triangle chosen by area with `u0`, then a uniform point in it).
+    pub fn sample(&self, u0: f64, u1: f64, u2: f64) -> DVec3 {
+        let v = &self.vertices;
+        if self.len < 3 {
+            return if self.len == 0 { DVec3::ZERO } else { v[0] };
+        }
+        let mut areas = [0.0f64; MAX_CLIPPED_VERTICES];
+        let mut total = 0.0;
+        for i in 1..self.len - 1 {
+            areas[i] = 0.5 * (v[i] - v[0]).cross(v[i + 1] - v[0]).length();
+            total += areas[i];
+        }
+        let mut target = u0 * total;
+        let mut k = self.len - 2;
+        for (i, &a) in areas.iter().enumerate().take(self.len - 1).skip(1) {
+            if target < a {
+                k = i;
+                break;
+            }
+            target -= a;
+        }
+        sample_triangle(v[0], v[k], v[k + 1], u1, u2)
+    }
+}
+
+/// A uniform point of triangle (a, b, c) from two uniform numbers (square-root warping).
+#[inline]
+pub fn sample_triangle(a: DVec3, b: DVec3, c: DVec3, u1: f64, u2: f64) -> DVec3 {
+    let s = u1.sqrt();
+    a * (1.0 - s) + b * (s * (1.0 - u2)) + c * (s * u2)
+}
+
+/// Area of a triangle in f64 (the same formula as `Scene::triangle_area`).
+#[inline]
+pub fn triangle_area(tri: &[Vec3; 3]) -> f64 {
+    let [a, b, c] = tri.map(|v| v.as_dvec3());
+    0.5 * (b - a).cross(c - a).length()
+}
+
+/// The part of triangle `tri` inside the closed box `b`, as a convex polygon.
+pub fn clip_triangle_to_box(tri: &[Vec3; 3], b: &Aabb) -> ConvexPolygon {
+    ConvexPolygon::triangle(tri).clip_to_box(b)
+}
+
+/// Area of triangle `tri` inside the closed box `b`.
+///
+/// Fast paths: a triangle whose box lies inside `b` has its whole area (no clipping), one whose
+/// box misses `b` has 0; otherwise only the planes that cut the triangle's box are clipped.
+#[inline]
+pub fn triangle_box_area(tri: &[Vec3; 3], b: &Aabb) -> f64 {
+    let tb = Aabb::from_points(tri);
+    if !tb.overlaps(b) {
+        return 0.0;
+    }
+    if b.contains_aabb(&tb) {
+        return triangle_area(tri);
+    }
+    clip_triangle_to_box(tri, b).area()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unit_triangle_and_half_box() {
+        let t = [Vec3::ZERO, Vec3::X, Vec3::Y];
+        let b = Aabb::new(Vec3::splat(-1.0), Vec3::splat(1.0));
+        assert_eq!(triangle_box_area(&t, &b), 0.5);
+        // x ≤ 0.5 keeps the triangle minus the corner triangle of legs 0.5: 0.5 − 0.125
+        let h = Aabb::new(Vec3::splat(-1.0), Vec3::new(0.5, 1.0, 1.0));
+        assert!((triangle_box_area(&t, &h) - 0.375).abs() < 1e-15);
+    }
+}

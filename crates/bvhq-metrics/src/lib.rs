@@ -31,17 +31,43 @@ pub struct TreeMetrics {
     pub sah: f64,
     pub sah_inner: f64,
     pub sah_leaf: f64,
+    /// EPO (Eq. 3 of the paper, exact: [`epo::end_point_overlap`]) = `epo_inner + epo_leaf`.
+    #[serde(default)]
+    pub epo: f64,
+    #[serde(default)]
+    pub epo_inner: f64,
+    #[serde(default)]
+    pub epo_leaf: f64,
+    /// Eq. 2 of the paper: the EPO sum without removing each node's own geometry.
+    #[serde(default)]
+    pub eq2: f64,
     pub stats: sah::TreeStats,
 }
 
-/// Computes [`TreeMetrics`] for `bvh` over `scene`.
-pub fn tree_metrics(bvh: &bvhq_core::Bvh, _scene: &bvhq_core::Scene, cost: CostModel) -> TreeMetrics {
+/// Computes [`TreeMetrics`] for `bvh` over `scene` (EPO included: seconds for millions of
+/// triangles; see [`tree_metrics_with_progress`]).
+pub fn tree_metrics(bvh: &bvhq_core::Bvh, scene: &bvhq_core::Scene, cost: CostModel) -> TreeMetrics {
+    tree_metrics_with_progress(bvh, scene, cost, None)
+}
+
+/// [`tree_metrics`] reporting the progress of the EPO computation (in nodes).
+pub fn tree_metrics_with_progress(
+    bvh: &bvhq_core::Bvh,
+    scene: &bvhq_core::Scene,
+    cost: CostModel,
+    progress: Option<epo::Progress>,
+) -> TreeMetrics {
     let parts = sah::sah_parts(bvh, cost);
+    let e = epo::end_point_overlap(bvh, scene, cost, progress);
     TreeMetrics {
         cost,
         sah: parts.inner + parts.leaf,
         sah_inner: parts.inner,
         sah_leaf: parts.leaf,
+        epo: e.total,
+        epo_inner: e.inner,
+        epo_leaf: e.leaf,
+        eq2: e.eq2_total,
         stats: sah::tree_stats(bvh),
     }
 }

@@ -1,1 +1,20 @@
+//! bvhq-study: the main job. Runs the paper's experiments over a scene set and writes the
+//! report.
+//!
+//! - [`runner`]: scenes × builders × kernels, crash-safe and resumable,
+//! - [`analysis`]: Pearson correlation, exact α/β blends, fixed weights across scenes,
+//! - [`record`]: one result row per (scene, builder, rotation, layout, kernel),
+//! - [`store`]: the result store keyed by everything that determines a cell,
+//! - [`summary`]: the paper's tables computed from rows alone,
+//! - [`report`]: report.md, report.html (self-contained), results.csv, results.json,
+//! - [`images`]: Figure 2 leaf-count images,
+//! - [`layout_test`]: the node-permutation test (§6).
 
+pub mod analysis;
+pub mod images;
+pub mod layout_test;
+pub mod record;
+pub mod report;
+pub mod runner;
+pub mod store;
+pub mod summary;

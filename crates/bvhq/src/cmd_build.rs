@@ -185,6 +185,8 @@ pub fn load_tree_and_scene(tree: &Path, scene: &Option<String>) -> Result<(Bvh, 
 
 fn print_metrics(m: &TreeMetrics) {
     println!("SAH           {:.4}  (inner {:.4}, leaves {:.4})", m.sah, m.sah_inner, m.sah_leaf);
+    println!("EPO           {:.4}  (inner {:.4}, leaves {:.4})", m.epo, m.epo_inner, m.epo_leaf);
+    println!("Eq. 2         {:.4}  (EPO without removing each node's own geometry)", m.eq2);
     println!("nodes         {} ({} inner, {} leaves)", m.stats.nodes, m.stats.inner_nodes, m.stats.leaves);
     println!(
         "references    {} for {} triangles (duplicates {:.2}%)",

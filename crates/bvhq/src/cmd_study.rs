@@ -1,16 +1,280 @@
-//! `bvhq study` and `bvhq report` (not written yet).
+//! `bvhq study` (the main job) and `bvhq report`.
 
 use crate::error::CliError;
+use bvhq_study::runner::{run_study, StudyConfig};
+use bvhq_trace::{RayKind, RayParams, TimingParams};
 use clap::Args;
+use std::path::{Path, PathBuf};
 
 #[derive(Args)]
-pub struct StudyArgs {}
-#[derive(Args)]
-pub struct ReportArgs {}
-
-pub fn study(_a: StudyArgs) -> Result<(), CliError> {
-    Err(CliError::other("not written yet"))
+pub struct StudyArgs {
+    /// A few small scenes, small images: a first look in under 3 minutes (also used by CI).
+    #[arg(long, conflicts_with = "full")]
+    pub quick: bool,
+    /// Scene sizes like the paper's and paper-like ray counts (hours).
+    #[arg(long)]
+    pub full: bool,
+    /// Comma-separated scenes: zoo specs (`zoo:KIND[:BUDGET[:SEED]]` or kind names), scene
+    /// files, or folders of scene files. Default: the built-in set of the preset.
+    #[arg(long)]
+    pub scenes: Option<String>,
+    /// Comma-separated builders (default: all registered).
+    #[arg(long)]
+    pub builders: Option<String>,
+    /// Comma-separated kernels: scalar, simd.
+    #[arg(long, default_value = "scalar,simd")]
+    pub kernels: String,
+    /// Comma-separated viewpoint names (default: all of each scene).
+    #[arg(long)]
+    pub viewpoints: Option<String>,
+    /// Diffuse rays per pixel (default: the preset's).
+    #[arg(long)]
+    pub rays_per_pixel: Option<u32>,
+    /// Image resolution WxH of the primary rays (default: the preset's).
+    #[arg(long)]
+    pub res: Option<String>,
+    /// Timed repetitions per cell (median reported; default: the preset's).
+    #[arg(long)]
+    pub reps: Option<u32>,
+    /// Lanes of the SIMD kernel (8, 16 or 32).
+    #[arg(long, default_value_t = 32)]
+    pub simd_width: usize,
+    /// Ray seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Skip the rotated study (§4.4).
+    #[arg(long)]
+    pub no_rotated: bool,
+    /// Skip the node-layout test (§6).
+    #[arg(long)]
+    pub no_layout_test: bool,
+    /// Run the K-th of N deterministic shards of the scene list (`K/N`, 1-based).
+    #[arg(long)]
+    pub shard: Option<String>,
+    /// Output folder (re-running with the same folder skips finished cells).
+    #[arg(long, default_value = "bvhq-study-out")]
+    pub out: PathBuf,
 }
-pub fn report(_a: ReportArgs) -> Result<(), CliError> {
-    Err(CliError::other("not written yet"))
+
+#[derive(Args)]
+pub struct ReportArgs {
+    /// Study output folders to merge.
+    #[arg(required = true)]
+    pub folders: Vec<PathBuf>,
+    /// Where to write the merged report (default: the first folder).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// The built-in scene sets of the presets.
+fn preset_scenes(quick: bool, full: bool) -> Vec<String> {
+    if quick {
+        return ["zoo:scanned:12000:1", "zoo:conference:15000:1", "zoo:hair:12000:1"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+    }
+    bvhq_scenes::zoo::kinds()
+        .iter()
+        .map(|k| {
+            if full {
+                format!("zoo:{}:{}:1", k.name, (k.default_budget * 5).min(2_000_000))
+            } else {
+                format!("zoo:{}:{}:1", k.name, k.default_budget)
+            }
+        })
+        .collect()
+}
+
+fn parse_res(s: &str) -> Result<(u32, u32), CliError> {
+    let bad = || CliError::usage(format!("--res {s}: expected WxH with 1 ≤ W, H ≤ 16384"));
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let (w, h): (u32, u32) = (w.trim().parse().map_err(|_| bad())?, h.trim().parse().map_err(|_| bad())?);
+    if !(1..=16384).contains(&w) || !(1..=16384).contains(&h) {
+        return Err(bad());
+    }
+    Ok((w, h))
+}
+
+fn list(s: &str) -> Vec<String> {
+    s.split(',').map(|x| x.trim().to_string()).filter(|x| !x.is_empty()).collect()
+}
+
+/// Expands folders into the scene files they hold.
+fn expand_scenes(items: Vec<String>) -> Result<Vec<String>, CliError> {
+    let mut out = Vec::new();
+    for it in items {
+        let p = Path::new(&it);
+        if p.is_dir() {
+            let mut files: Vec<String> = std::fs::read_dir(p)?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| matches!(f.extension().and_then(|e| e.to_str()), Some("ply" | "obj" | "gltf" | "glb")))
+                .map(|f| f.display().to_string())
+                .collect();
+            files.sort();
+            if files.is_empty() {
+                return Err(CliError::usage(format!("{it}: folder holds no .ply/.obj/.gltf/.glb scene")));
+            }
+            out.extend(files);
+        } else {
+            out.push(it);
+        }
+    }
+    Ok(out)
+}
+
+pub fn study(a: StudyArgs) -> Result<(), CliError> {
+    let builders = crate::cmd_build::builder_names(&a.builders)?;
+    let kernels = list(&a.kernels);
+    for k in &kernels {
+        if k != "scalar" && k != "simd" {
+            return Err(CliError::usage(format!("--kernels: unknown kernel '{k}' (scalar, simd)")));
+        }
+    }
+    if kernels.is_empty() {
+        return Err(CliError::usage("--kernels: give at least one of scalar, simd"));
+    }
+    if ![8, 16, 32].contains(&a.simd_width) {
+        return Err(CliError::usage(format!("--simd-width {}: must be 8, 16 or 32", a.simd_width)));
+    }
+    let shard = match &a.shard {
+        None => None,
+        Some(s) => {
+            let bad = || CliError::usage(format!("--shard {s}: expected K/N with 1 ≤ K ≤ N"));
+            let (k, n) = s.split_once('/').ok_or_else(bad)?;
+            let (k, n): (usize, usize) = (k.trim().parse().map_err(|_| bad())?, n.trim().parse().map_err(|_| bad())?);
+            if k == 0 || n == 0 || k > n {
+                return Err(bad());
+            }
+            Some((k, n))
+        }
+    };
+    let scenes = match &a.scenes {
+        Some(s) => expand_scenes(list(s))?,
+        None => preset_scenes(a.quick, a.full),
+    };
+    // Fail on a bad scene name before any work starts.
+    for s in &scenes {
+        if let Some(z) = bvhq_scenes::zoo::parse_spec(s)? {
+            let _ = z;
+        } else if !Path::new(s).exists() {
+            return Err(CliError::usage(format!(
+                "{s}: no such scene file and not a zoo scene (see `bvhq scenes list`)"
+            )));
+        }
+    }
+    let (res, spp, reps) = if a.quick {
+        ((64, 48), 4, 3)
+    } else if a.full {
+        ((512, 384), 16, 7)
+    } else {
+        ((128, 96), 4, 5)
+    };
+    let res = match &a.res {
+        Some(r) => parse_res(r)?,
+        None => res,
+    };
+    let spp = a.rays_per_pixel.unwrap_or(spp);
+    if spp == 0 || spp > 4096 {
+        return Err(CliError::usage(format!("--rays-per-pixel {spp}: must be in 1..=4096")));
+    }
+    let reps = a.reps.unwrap_or(reps);
+    if reps == 0 || reps > 1000 {
+        return Err(CliError::usage(format!("--reps {reps}: must be in 1..=1000")));
+    }
+    let viewpoints = a.viewpoints.as_deref().map(list).unwrap_or_default();
+    let rays =
+        RayParams { kind: RayKind::Diffuse, width: res.0, height: res.1, spp, seed: a.seed, ..RayParams::default() };
+    rays.check().map_err(CliError::usage)?;
+    let timing = TimingParams { reps: reps as usize, ..TimingParams::default() };
+    let cfg = StudyConfig {
+        scenes,
+        builders,
+        kernels,
+        viewpoints,
+        rays,
+        simd_width: a.simd_width,
+        timing,
+        rotated: !a.no_rotated,
+        layout_test: !a.no_layout_test,
+        layout_seed: 1,
+        image_width: if a.quick { 64 } else { 128 },
+        image_height: if a.quick { 48 } else { 96 },
+        cost: bvhq_metrics::CostModel::default(),
+        ray_builder: "binned_sah".into(),
+        shard,
+        out: a.out.clone(),
+    };
+    let rows = run_study(&cfg).map_err(CliError::other)?;
+    let images = bvhq_study::images::stored_images(&[a.out.as_path()]);
+    let summary = bvhq_study::report::write_report(&a.out, &rows, &notes(&cfg), &images)?;
+    print_main_table(&summary);
+    println!("report: {}", a.out.join("report.html").display());
+    Ok(())
+}
+
+fn notes(cfg: &StudyConfig) -> String {
+    format!(
+        "Rays: {} {}×{} × {} spp, seed {}; SIMD width {}; {} timed repetitions per cell (median, interleaved across builders); C_inn {}, C_tri {}.",
+        cfg.rays.kind.name(),
+        cfg.rays.width,
+        cfg.rays.height,
+        cfg.rays.spp,
+        cfg.rays.seed,
+        cfg.simd_width,
+        cfg.timing.reps,
+        cfg.cost.c_inn,
+        cfg.cost.c_tri
+    )
+}
+
+fn print_main_table(s: &bvhq_study::summary::Summary) {
+    let f = |v: Option<f64>| v.map(|x| format!("{x:.3}")).unwrap_or("–".into());
+    println!(
+        "{:<8} {:>6} {:>8} {:>9} {:>13}   (correlation with ns/ray: average / minimum)",
+        "kernel", "scenes", "SAH", "SAH+EPO", "SAH+EPO+LCV"
+    );
+    for a in &s.aggregates {
+        println!(
+            "{:<8} {:>6} {:>8} {:>9} {:>13}   average",
+            a.kernel,
+            a.scenes,
+            f(a.mean_sah),
+            f(a.mean_sah_epo),
+            f(a.mean_sah_epo_lcv)
+        );
+        println!(
+            "{:<8} {:>6} {:>8} {:>9} {:>13}   minimum",
+            "",
+            "",
+            f(a.min_sah),
+            f(a.min_sah_epo),
+            f(a.min_sah_epo_lcv)
+        );
+    }
+}
+
+pub fn report(a: ReportArgs) -> Result<(), CliError> {
+    let mut rows = Vec::new();
+    for f in &a.folders {
+        if !f.join("cells").is_dir() {
+            return Err(CliError::usage(format!("{}: not a study folder (no cells/)", f.display())));
+        }
+        let store = bvhq_study::store::Store { root: f.clone() };
+        rows.extend(store.rows()?);
+    }
+    bvhq_study::store::sort_rows(&mut rows);
+    let out = a.out.clone().unwrap_or_else(|| a.folders[0].clone());
+    std::fs::create_dir_all(&out)?;
+    let folders: Vec<&Path> = a.folders.iter().map(|p| p.as_path()).collect();
+    let images = bvhq_study::images::stored_images(&folders);
+    let s = bvhq_study::report::write_report(
+        &out,
+        &rows,
+        &format!("Merged from {} folder(s), {} rows.", a.folders.len(), rows.len()),
+        &images,
+    )?;
+    print_main_table(&s);
+    println!("report: {}", out.join("report.html").display());
+    Ok(())
 }

@@ -1,1 +1,340 @@
-//! (not written yet)
+//! Binned SAH builder: Wald, *On fast Construction of SAH-based Bounding Volume Hierarchies*
+//! (IEEE RT 2007).
+//!
+//! Per node, the reference centroids are put into K bins (default 16) spanning the node's
+//! *centroid* bounds on each of the three axes; prefix and suffix sweeps over the bins price
+//! every bin boundary with C_inn·A + C_tri·(A_L·N_L + A_R·N_R) against the leaf cost
+//! C_tri·A·N. Leaf and split rules, defaults (max_leaf_size 8, C_inn 1.2, C_tri 1.0,
+//! max_depth 64) and the median fallback (at max_depth, for zero-area boxes and for nodes
+//! whose centroids all coincide) are those of the sweep builder, so large K approaches the
+//! sweep result.
+//!
+//! Speed: references are partitioned in place (child boxes and centroid bounds gathered in
+//! the same pass), subtrees above a size threshold are built in parallel (rayon::join), and
+//! large nodes bin in parallel chunks merged by exact unions and integer sums, so the tree
+//! does not depend on thread timing.
+
+use super::sweep_sah::{check_sah_params, compact_slots, decide, Decision, UNUSED_SLOT};
+use crate::common::{build_info, triangle_references};
+use crate::params::{invalid, BuildError, Params};
+use crate::Builder;
+use bvhq_core::{Aabb, Bvh, Node, Reference, Scene, Vec3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BinnedSahParams {
+    /// Bins per axis (2..=1024).
+    pub bins: u32,
+    /// The largest leaf, in references (1..=64).
+    pub max_leaf_size: u32,
+    /// SAH cost of an inner node (the seed's C_inn).
+    pub c_inn: f64,
+    /// SAH cost of one triangle test (the seed's C_tri).
+    pub c_tri: f64,
+    /// Depth from which nodes are no longer split by the SAH (0..=1024).
+    pub max_depth: u32,
+}
+
+impl Default for BinnedSahParams {
+    fn default() -> Self {
+        BinnedSahParams { bins: 16, max_leaf_size: 8, c_inn: bvhq_core::C_INN, c_tri: bvhq_core::C_TRI, max_depth: 64 }
+    }
+}
+
+impl Params for BinnedSahParams {
+    fn check(&self, builder: &str) -> Result<(), BuildError> {
+        if !(2..=1024).contains(&self.bins) {
+            return Err(invalid(builder, "bins", self.bins, "must be in 2..=1024"));
+        }
+        check_sah_params(builder, self.max_leaf_size, self.c_inn, self.c_tri, self.max_depth)
+    }
+}
+
+pub struct BinnedSah {
+    pub params: BinnedSahParams,
+}
+
+impl BinnedSah {
+    pub fn new(params: BinnedSahParams) -> Self {
+        BinnedSah { params }
+    }
+}
+
+impl Builder for BinnedSah {
+    fn name(&self) -> &'static str {
+        "binned_sah"
+    }
+
+    fn params(&self) -> serde_json::Value {
+        serde_json::to_value(&self.params).expect("params serialise")
+    }
+
+    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
+        self.params.check(self.name())?;
+        let refs = triangle_references(scene);
+        Ok(binned_sah_from_refs(scene, refs, &self.params, self.name(), self.params(), false))
+    }
+}
+
+/// A reference as the builder moves it: its box and its index in the input array.
+#[derive(Clone, Copy, Debug)]
+struct Item {
+    bounds: Aabb,
+    id: u32,
+}
+
+impl Item {
+    /// Twice the box centre (the factor cancels in the binning and saves a multiply).
+    #[inline]
+    fn centroid2(&self) -> Vec3 {
+        self.bounds.min + self.bounds.max
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Bin {
+    bounds: Aabb,
+    count: u32,
+}
+
+const EMPTY_BIN: Bin = Bin { bounds: Aabb::EMPTY, count: 0 };
+
+/// Maps doubled centroids to bins on each axis over the node's (doubled) centroid bounds.
+#[derive(Clone, Copy)]
+struct Binning {
+    origin: Vec3,
+    /// Bins per unit length, 0 on axes where all centroids coincide.
+    scale: Vec3,
+    bins: usize,
+}
+
+impl Binning {
+    fn new(centroid2_bounds: &Aabb, bins: usize) -> Binning {
+        let e = centroid2_bounds.extent();
+        let inv = |d: f32| if d > 0.0 { bins as f32 / d } else { 0.0 };
+        Binning { origin: centroid2_bounds.min, scale: Vec3::new(inv(e.x), inv(e.y), inv(e.z)), bins }
+    }
+
+    /// Bin index per axis (the float-to-int cast saturates; NaN from 0·inf goes to bin 0).
+    #[inline]
+    fn bin(&self, c2: Vec3) -> [usize; 3] {
+        let q = (c2 - self.origin) * self.scale;
+        let last = self.bins - 1;
+        [(q.x as usize).min(last), (q.y as usize).min(last), (q.z as usize).min(last)]
+    }
+}
+
+/// Bins of one chunk of items: `bins` per axis, axis-major.
+fn bin_items(items: &[Item], binning: &Binning) -> Vec<Bin> {
+    let k = binning.bins;
+    let mut bins = vec![EMPTY_BIN; 3 * k];
+    for it in items {
+        let b = binning.bin(it.centroid2());
+        for axis in 0..3 {
+            let bin = &mut bins[axis * k + b[axis]];
+            bin.bounds.grow_aabb(&it.bounds);
+            bin.count += 1;
+        }
+    }
+    bins
+}
+
+/// Items at or above this count bin in parallel chunks.
+const PARALLEL_BINNING: usize = 1 << 16;
+const BINNING_CHUNK: usize = 1 << 14;
+/// Subtrees with at least this many references are built in parallel with their sibling.
+const PARALLEL_SUBTREE: usize = 4096;
+
+struct Context<'a> {
+    params: &'a BinnedSahParams,
+}
+
+/// The best bin boundary: (Σ A·N in half areas, axis, first bin of the right side).
+fn best_bin_split(
+    bins: &[Bin],
+    binning: &Binning,
+    right_area: &mut [f32],
+    right_count: &mut [u32],
+) -> (f32, usize, usize) {
+    let k = binning.bins;
+    let mut best = (f32::INFINITY, 0usize, 0usize);
+    for axis in 0..3 {
+        if binning.scale[axis] == 0.0 {
+            continue;
+        }
+        let bins = &bins[axis * k..(axis + 1) * k];
+        let mut b = Aabb::EMPTY;
+        let mut c = 0u32;
+        for i in (1..k).rev() {
+            b.grow_aabb(&bins[i].bounds);
+            c += bins[i].count;
+            right_area[i] = b.half_area();
+            right_count[i] = c;
+        }
+        let mut b = Aabb::EMPTY;
+        let mut c = 0u32;
+        for i in 1..k {
+            b.grow_aabb(&bins[i - 1].bounds);
+            c += bins[i - 1].count;
+            if c == 0 || right_count[i] == 0 {
+                continue;
+            }
+            let cost = b.half_area() * c as f32 + right_area[i] * right_count[i] as f32;
+            if cost < best.0 {
+                best = (cost, axis, i);
+            }
+        }
+    }
+    best
+}
+
+/// Partitions `items` in place so that those with `goes_left` come first; returns the
+/// count on the left and the (box, doubled-centroid box) of both sides.
+fn partition(items: &mut [Item], goes_left: impl Fn(&Item) -> bool) -> (usize, [Aabb; 2], [Aabb; 2]) {
+    let mut boxes = [Aabb::EMPTY; 2];
+    let mut centroids = [Aabb::EMPTY; 2];
+    let (mut i, mut j) = (0usize, items.len());
+    while i < j {
+        let it = items[i];
+        if goes_left(&it) {
+            boxes[0].grow_aabb(&it.bounds);
+            centroids[0].grow(it.centroid2());
+            i += 1;
+        } else {
+            boxes[1].grow_aabb(&it.bounds);
+            centroids[1].grow(it.centroid2());
+            j -= 1;
+            items.swap(i, j);
+        }
+    }
+    (i, boxes, centroids)
+}
+
+/// Bounds of items (box, doubled-centroid box).
+fn item_bounds(items: &[Item]) -> (Aabb, Aabb) {
+    let mut b = Aabb::EMPTY;
+    let mut c = Aabb::EMPTY;
+    for it in items {
+        b.grow_aabb(&it.bounds);
+        c.grow(it.centroid2());
+    }
+    (b, c)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn build_node(
+    ctx: &Context,
+    items: &mut [Item],
+    slots: &mut [Node],
+    slot_base: u32,
+    ref_base: u32,
+    bounds: Aabb,
+    centroid2_bounds: Aabb,
+    depth: u32,
+) {
+    let n = items.len();
+    let p = ctx.params;
+    if n <= 1 {
+        slots[0] = Node::leaf(bounds, ref_base, n as u32);
+        return;
+    }
+    let k = p.bins as usize;
+    let binning = Binning::new(&centroid2_bounds, k);
+    let mut best = (f32::INFINITY, 0usize, 0usize);
+    if depth < p.max_depth && bounds.half_area() > 0.0 && binning.scale != Vec3::ZERO {
+        let bins = if n >= PARALLEL_BINNING {
+            items.par_chunks(BINNING_CHUNK).map(|c| bin_items(c, &binning)).reduce_with(merge_bins).unwrap()
+        } else {
+            bin_items(items, &binning)
+        };
+        let mut right_area = [0.0f32; 1024];
+        let mut right_count = [0u32; 1024];
+        best = best_bin_split(&bins, &binning, &mut right_area[..k], &mut right_count[..k]);
+    }
+    let decision = decide(n, depth, bounds.half_area(), best.0, p.max_leaf_size, p.max_depth, p.c_inn, p.c_tri);
+    let (split, boxes, centroids) = match decision {
+        Decision::Leaf => {
+            slots[0] = Node::leaf(bounds, ref_base, n as u32);
+            return;
+        }
+        Decision::Sah => {
+            let (_, axis, first_right) = best;
+            partition(items, |it| binning.bin(it.centroid2())[axis] < first_right)
+        }
+        Decision::Median => {
+            // Object median on the largest axis of the centroid bounds, ties by id.
+            let axis = if centroid2_bounds.extent() == Vec3::ZERO {
+                bounds.largest_axis()
+            } else {
+                centroid2_bounds.largest_axis()
+            };
+            let key = |it: &Item| (it.centroid2()[axis], it.id);
+            items.select_nth_unstable_by(n / 2, |a, b| key(a).partial_cmp(&key(b)).expect("finite centroids"));
+            let (l, r) = items.split_at(n / 2);
+            let (lb, lc) = item_bounds(l);
+            let (rb, rc) = item_bounds(r);
+            (n / 2, [lb, rb], [lc, rc])
+        }
+    };
+    debug_assert!(split > 0 && split < n);
+    slots[0] = Node::inner(bounds, slot_base + 1, slot_base + 2 * split as u32);
+    let (left_items, right_items) = items.split_at_mut(split);
+    let (left_slots, right_slots) = slots[1..].split_at_mut(2 * split - 1);
+    let mut left =
+        move || build_node(ctx, left_items, left_slots, slot_base + 1, ref_base, boxes[0], centroids[0], depth + 1);
+    let mut right = move || {
+        build_node(
+            ctx,
+            right_items,
+            right_slots,
+            slot_base + 2 * split as u32,
+            ref_base + split as u32,
+            boxes[1],
+            centroids[1],
+            depth + 1,
+        )
+    };
+    if n >= PARALLEL_SUBTREE {
+        rayon::join(left, right);
+    } else {
+        left();
+        right();
+    }
+}
+
+fn merge_bins(mut a: Vec<Bin>, b: Vec<Bin>) -> Vec<Bin> {
+    for (x, y) in a.iter_mut().zip(&b) {
+        x.bounds.grow_aabb(&y.bounds);
+        x.count += y.count;
+    }
+    a
+}
+
+/// A binned SAH tree over `refs` (which must not be empty). `builder_name`, `builder_params`
+/// and `splits_references` go into the tree's [`bvhq_core::BuildInfo`].
+pub fn binned_sah_from_refs(
+    scene: &Scene,
+    refs: Vec<Reference>,
+    params: &BinnedSahParams,
+    builder_name: &str,
+    builder_params: serde_json::Value,
+    splits_references: bool,
+) -> Bvh {
+    assert!(!refs.is_empty(), "binned_sah_from_refs needs at least one reference");
+    let info = build_info(scene, builder_name, builder_params, Some(params.max_leaf_size), splits_references);
+    let n = refs.len();
+    let mut items: Vec<Item> =
+        refs.par_iter().enumerate().map(|(i, r)| Item { bounds: r.bounds, id: i as u32 }).collect();
+    let (bounds, centroid2_bounds) = items
+        .par_chunks(BINNING_CHUNK)
+        .map(item_bounds)
+        .reduce(|| (Aabb::EMPTY, Aabb::EMPTY), |a, b| (a.0.union(&b.0), a.1.union(&b.1)));
+    let mut slots = vec![UNUSED_SLOT; 2 * n - 1];
+    let ctx = Context { params };
+    build_node(&ctx, &mut items, &mut slots, 0, 0, bounds, centroid2_bounds, 0);
+    let nodes = compact_slots(slots);
+    let out_refs = items.par_iter().map(|it| refs[it.id as usize]).collect();
+    Bvh { nodes, refs: out_refs, info }
+}

@@ -1,1 +1,358 @@
-//! (not written yet)
+//! The SAH leaf collapse: the optimal cut of a fixed topology into variable-size leaves, as
+//! used after LBVH-initialised optimisers and agglomerative clustering (Karras & Aila 2013
+//! §4; the same pass as in NVIDIA's and atrbvh's code). Defaults C_inn = 1.2, C_tri = 1.0,
+//! no leaf-size cap (or a cap, e.g. 8).
+//!
+//! Bottom-up: a leaf costs C_tri·A·T; an inner node costs
+//! C(n) = min(C_inn·A + C(l) + C(r), C_tri·A·T(n)), and n is marked when the second term wins
+//! (strictly, and only when T(n) ≤ cap). Top-down, every topmost marked subtree becomes one
+//! leaf. T counts *distinct* triangle ids, as the SAH does: fragments of one triangle (split
+//! references) that meet in a leaf are merged into one reference whose box is the union of
+//! theirs (still inside the triangle's box), so no leaf tests a triangle twice. Distinct counts
+//! per subtree come from the classic "distinct colours in a subtree" trick (one −1 at the
+//! lowest common ancestor of each pair of DFS-consecutive fragments of a triangle), so the
+//! whole pass is O(N) plus O(depth) per duplicate reference.
+
+use bvhq_core::{Aabb, Bvh, Node, NodeKind, Reference};
+
+/// Per-node subtree data the collapse (and its callers' tests) need.
+pub(crate) struct SubtreeCounts {
+    /// Distinct triangle ids in each node's subtree.
+    pub distinct: Vec<u32>,
+    /// True when some triangle has several references in the tree.
+    pub has_duplicates: bool,
+}
+
+/// Distinct triangle ids per subtree, for every node.
+pub(crate) fn subtree_distinct_counts(bvh: &Bvh) -> SubtreeCounts {
+    let n = bvh.nodes.len();
+    let order = bvh.bottom_up_order();
+    let tri_count = bvh.refs.iter().map(|r| r.tri as usize + 1).max().unwrap_or(0);
+    let mut seen = vec![0u32; tri_count];
+    let mut has_duplicates = false;
+    for r in &bvh.refs {
+        seen[r.tri as usize] += 1;
+        has_duplicates |= seen[r.tri as usize] > 1;
+    }
+    // minus[n]: the number of DFS-consecutive same-triangle reference pairs whose lowest
+    // common ancestor is n.
+    let mut minus = vec![0u32; n];
+    if has_duplicates {
+        let parents = bvh.parents();
+        let depths = bvh.depths();
+        // references in DFS (pre-order) leaf order, with their leaf
+        let mut dfs_refs: Vec<(u32, u32)> = Vec::with_capacity(bvh.refs.len()); // (tri, leaf)
+        let mut stack = vec![0u32];
+        while let Some(i) = stack.pop() {
+            let node = &bvh.nodes[i as usize];
+            match node.kind {
+                NodeKind::Inner { left, right } => {
+                    stack.push(right);
+                    stack.push(left);
+                }
+                NodeKind::Leaf { .. } => {
+                    dfs_refs.extend(bvh.leaf_refs(node).iter().map(|r| (r.tri, i)));
+                }
+            }
+        }
+        // stable sort by triangle keeps each triangle's references in DFS order
+        dfs_refs.sort_by_key(|&(tri, _)| tri);
+        for w in dfs_refs.windows(2) {
+            if w[0].0 == w[1].0 {
+                let (mut a, mut b) = (w[0].1, w[1].1);
+                while depths[a as usize] > depths[b as usize] {
+                    a = parents[a as usize];
+                }
+                while depths[b as usize] > depths[a as usize] {
+                    b = parents[b as usize];
+                }
+                while a != b {
+                    a = parents[a as usize];
+                    b = parents[b as usize];
+                }
+                minus[a as usize] += 1;
+            }
+        }
+    }
+    // distinct(n) = references(n) − Σ_{m in subtree(n)} minus[m]
+    let mut refs_in = vec![0u32; n];
+    let mut minus_in = vec![0u32; n];
+    for &i in &order {
+        let i = i as usize;
+        let (r, m) = match bvh.nodes[i].kind {
+            NodeKind::Inner { left, right } => {
+                (refs_in[left as usize] + refs_in[right as usize], minus_in[left as usize] + minus_in[right as usize])
+            }
+            NodeKind::Leaf { count, .. } => (count, 0),
+        };
+        refs_in[i] = r;
+        minus_in[i] = m + minus[i];
+    }
+    let distinct = refs_in.iter().zip(&minus_in).map(|(&r, &m)| r - m).collect();
+    SubtreeCounts { distinct, has_duplicates }
+}
+
+/// Replaces the topmost subtrees whose SAH is lower as a single leaf by that leaf: the optimal
+/// cut of `bvh`'s topology for the SAH with costs `c_inn`, `c_tri`, with leaves of at most
+/// `max_leaf` distinct triangles when capped.
+///
+/// The result is in depth-first order, its leaves hold one reference per distinct triangle
+/// (fragments of a triangle in one leaf merged), and `info` is `bvh.info` with
+/// `max_leaf_size` set to the cap (`None` when uncapped). A leaf of the input that already
+/// exceeds the cap cannot be split here: it is kept, and `max_leaf_size` is raised to its size.
+pub fn collapse_leaves(bvh: &Bvh, c_inn: f64, c_tri: f64, max_leaf: Option<u32>) -> Bvh {
+    let counts = subtree_distinct_counts(bvh);
+    let n = bvh.nodes.len();
+    let mut cost = vec![0.0f64; n];
+    let mut collapse = vec![false; n];
+    for i in bvh.bottom_up_order() {
+        let i = i as usize;
+        let node = &bvh.nodes[i];
+        let area = node.bounds.surface_area_f64();
+        let leaf_cost = c_tri * area * counts.distinct[i] as f64;
+        match node.kind {
+            NodeKind::Leaf { .. } => cost[i] = leaf_cost,
+            NodeKind::Inner { left, right } => {
+                let inner_cost = c_inn * area + cost[left as usize] + cost[right as usize];
+                let allowed = max_leaf.is_none_or(|cap| counts.distinct[i] <= cap);
+                if allowed && leaf_cost < inner_cost {
+                    collapse[i] = true;
+                    cost[i] = leaf_cost;
+                } else {
+                    cost[i] = inner_cost;
+                }
+            }
+        }
+    }
+
+    // Top-down: emit the kept inner nodes and one leaf per topmost collapsed subtree.
+    let mut nodes: Vec<Node> = Vec::with_capacity(n);
+    let mut refs: Vec<Reference> = Vec::with_capacity(bvh.refs.len());
+    let mut largest_leaf = 0u32;
+    let mut gathered: Vec<Reference> = Vec::new();
+    // (old index, (new parent, is right child))
+    let mut stack: Vec<(u32, Option<(usize, bool)>)> = vec![(0, None)];
+    while let Some((old, patch)) = stack.pop() {
+        let new_index = nodes.len() as u32;
+        if let Some((p, is_right)) = patch {
+            if let NodeKind::Inner { left, right } = &mut nodes[p].kind {
+                *(if is_right { right } else { left }) = new_index;
+            }
+        }
+        let node = bvh.nodes[old as usize];
+        match node.kind {
+            NodeKind::Inner { left, right } if !collapse[old as usize] => {
+                nodes.push(Node::inner(node.bounds, u32::MAX, u32::MAX));
+                stack.push((right, Some((new_index as usize, true))));
+                stack.push((left, Some((new_index as usize, false))));
+            }
+            _ => {
+                gathered.clear();
+                gather_subtree_refs(bvh, old, &mut gathered);
+                if counts.has_duplicates {
+                    merge_fragments(&mut gathered);
+                }
+                let first = refs.len() as u32;
+                refs.extend_from_slice(&gathered);
+                let count = gathered.len() as u32;
+                largest_leaf = largest_leaf.max(count);
+                nodes.push(Node::leaf(node.bounds, first, count));
+            }
+        }
+    }
+    let mut info = bvh.info.clone();
+    info.max_leaf_size = max_leaf.map(|cap| cap.max(largest_leaf));
+    Bvh { nodes, refs, info }
+}
+
+/// Collapses both `start` and `optimised` and returns the cheaper (by SAH; `optimised` on a
+/// tie): an optimiser run before the collapse must never come out worse than its start.
+pub(crate) fn collapse_and_keep_better(
+    start: &Bvh,
+    optimised: &Bvh,
+    c_inn: f64,
+    c_tri: f64,
+    max_leaf: Option<u32>,
+) -> Bvh {
+    let a = collapse_leaves(optimised, c_inn, c_tri, max_leaf);
+    let b = collapse_leaves(start, c_inn, c_tri, max_leaf);
+    if sah_sum(&a, c_inn, c_tri) <= sah_sum(&b, c_inn, c_tri) {
+        a
+    } else {
+        b
+    }
+}
+
+/// Appends the references of every leaf under `root`, in depth-first order.
+fn gather_subtree_refs(bvh: &Bvh, root: u32, out: &mut Vec<Reference>) {
+    let mut stack = vec![root];
+    while let Some(i) = stack.pop() {
+        let node = &bvh.nodes[i as usize];
+        match node.kind {
+            NodeKind::Inner { left, right } => {
+                stack.push(right);
+                stack.push(left);
+            }
+            NodeKind::Leaf { .. } => out.extend_from_slice(bvh.leaf_refs(node)),
+        }
+    }
+}
+
+/// Merges references to the same triangle into one whose box is the union of theirs; the
+/// result is ordered by first appearance.
+fn merge_fragments(refs: &mut Vec<Reference>) {
+    if refs.len() < 2 {
+        return;
+    }
+    let mut keyed: Vec<(u32, usize)> = refs.iter().enumerate().map(|(k, r)| (r.tri, k)).collect();
+    keyed.sort_unstable();
+    let mut merged: Vec<(usize, Reference)> = Vec::with_capacity(refs.len());
+    for &(tri, k) in &keyed {
+        match merged.last_mut() {
+            Some((_, last)) if last.tri == tri => last.bounds.grow_aabb(&refs[k].bounds),
+            _ => merged.push((k, Reference { tri, bounds: refs[k].bounds })),
+        }
+    }
+    merged.sort_unstable_by_key(|&(k, _)| k);
+    refs.clear();
+    refs.extend(merged.into_iter().map(|(_, r)| r));
+}
+
+/// The unnormalised SAH sum C_inn·ΣA_inner + C_tri·Σ T_l·A_l (T = distinct ids), in f64: the
+/// quantity the collapse minimises, for tests and for optimisers that compare trees.
+pub fn sah_sum(bvh: &Bvh, c_inn: f64, c_tri: f64) -> f64 {
+    let mut sum = 0.0;
+    let mut ids: Vec<u32> = Vec::new();
+    for node in &bvh.nodes {
+        let area = node.bounds.surface_area_f64();
+        match node.kind {
+            NodeKind::Inner { .. } => sum += c_inn * area,
+            NodeKind::Leaf { .. } => {
+                ids.clear();
+                ids.extend(bvh.leaf_refs(node).iter().map(|r| r.tri));
+                ids.sort_unstable();
+                ids.dedup();
+                sum += c_tri * area * ids.len() as f64;
+            }
+        }
+    }
+    sum
+}
+
+/// The root-area-normalised SAH (0 … ∞; a zero-area root gives C_tri·references).
+pub fn sah(bvh: &Bvh, c_inn: f64, c_tri: f64) -> f64 {
+    let root_area = bvh.root().bounds.surface_area_f64();
+    if root_area <= 0.0 {
+        return c_tri * bvh.refs.len() as f64;
+    }
+    sah_sum(bvh, c_inn, c_tri) / root_area
+}
+
+/// Union of the boxes of a slice of references.
+#[allow(dead_code)]
+pub(crate) fn refs_bounds(refs: &[Reference]) -> Aabb {
+    let mut b = Aabb::EMPTY;
+    for r in refs {
+        b.grow_aabb(&r.bounds);
+    }
+    b
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bvhq_core::{BuildInfo, Scene, Vec3};
+
+    /// Unit triangles in a row on the x axis, `gap` apart; a balanced tree over one reference
+    /// per entry of `ref_tris` (repeated ids are split references: each gets half of its
+    /// triangle's box, alternating halves).
+    fn row_tree(ref_tris: &[u32], gap: f32) -> (Scene, Bvh) {
+        let k = *ref_tris.iter().max().unwrap() as usize + 1;
+        let mut p = Vec::new();
+        let mut idx = Vec::new();
+        for t in 0..k {
+            let x = t as f32 * gap;
+            let v = p.len() as u32;
+            p.extend([Vec3::new(x, 0.0, 0.0), Vec3::new(x + 1.0, 0.0, 0.0), Vec3::new(x, 1.0, 1.0)]);
+            idx.push([v, v + 1, v + 2]);
+        }
+        let scene = Scene::new("row", "test:row", p, idx).unwrap();
+        let mut uses = vec![0usize; k];
+        let refs: Vec<Reference> = ref_tris
+            .iter()
+            .map(|&tri| {
+                let mut bounds = scene.triangle_bounds(tri as usize);
+                if ref_tris.iter().filter(|&&t| t == tri).count() > 1 {
+                    let mid = bounds.center().x;
+                    if uses[tri as usize] % 2 == 0 {
+                        bounds.max.x = mid;
+                    } else {
+                        bounds.min.x = mid;
+                    }
+                }
+                uses[tri as usize] += 1;
+                Reference { tri, bounds }
+            })
+            .collect();
+        let mut nodes = Vec::new();
+        fn build(nodes: &mut Vec<Node>, lo: usize, hi: usize) -> u32 {
+            let me = nodes.len();
+            nodes.push(Node::leaf(Aabb::EMPTY, lo as u32, (hi - lo) as u32));
+            if hi - lo > 1 {
+                let mid = (lo + hi) / 2;
+                let l = build(nodes, lo, mid);
+                let r = build(nodes, mid, hi);
+                nodes[me] = Node::inner(Aabb::EMPTY, l, r);
+            }
+            me as u32
+        }
+        build(&mut nodes, 0, ref_tris.len());
+        let mut info = BuildInfo::manual(&scene);
+        info.splits_references = true;
+        let mut bvh = Bvh { nodes, refs, info };
+        bvh.refit();
+        (scene, bvh)
+    }
+
+    #[test]
+    fn touching_triangles_collapse_and_far_ones_do_not() {
+        // gap 0: identical boxes, one leaf of 4 costs 4A, the tree 3·1.2A + 4A
+        let (scene, bvh) = row_tree(&[0, 1, 2, 3], 0.0);
+        let c = collapse_leaves(&bvh, 1.2, 1.0, None);
+        c.validate(&scene).unwrap();
+        assert_eq!(c.nodes.len(), 1);
+        assert_eq!(c.info.max_leaf_size, None);
+        let (scene, bvh) = row_tree(&[0, 1, 2, 3], 100.0);
+        let c = collapse_leaves(&bvh, 1.2, 1.0, None);
+        c.validate(&scene).unwrap();
+        assert_eq!(c.nodes.len(), 7);
+        // a cap of 2 forbids the 4-leaf
+        let (scene, bvh) = row_tree(&[0, 1, 2, 3], 0.0);
+        let c = collapse_leaves(&bvh, 1.2, 1.0, Some(2));
+        c.validate(&scene).unwrap();
+        assert_eq!(c.nodes.len(), 3);
+        assert_eq!(c.info.max_leaf_size, Some(2));
+    }
+
+    #[test]
+    fn fragments_of_one_triangle_merge_and_count_once() {
+        // refs 0 and 1 are the two halves of triangle 0; triangles 1 and 2 are far away
+        let (scene, bvh) = row_tree(&[0, 0, 1, 2], 100.0);
+        let counts = subtree_distinct_counts(&bvh);
+        assert!(counts.has_duplicates);
+        assert_eq!(counts.distinct[0], 3);
+        assert_eq!(counts.distinct[1], 1);
+        let c = collapse_leaves(&bvh, 1.2, 1.0, None);
+        c.validate(&scene).unwrap();
+        // the two halves meet in one leaf holding one reference with the whole box
+        assert_eq!(c.refs.len(), 3);
+        assert_eq!(c.refs[0].bounds, scene.triangle_bounds(0));
+        assert!(sah_sum(&c, 1.2, 1.0) < sah_sum(&bvh, 1.2, 1.0));
+        // halves in different leaves stay two references (cheap inner nodes: no collapse)
+        let (scene, bvh) = row_tree(&[0, 1, 2, 0], 100.0);
+        let c = collapse_leaves(&bvh, 0.01, 1.0, None);
+        c.validate(&scene).unwrap();
+        assert_eq!(subtree_distinct_counts(&bvh).distinct[0], 3);
+        assert_eq!(c.refs.len(), 4);
+    }
+}

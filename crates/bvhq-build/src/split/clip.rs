@@ -1,0 +1,299 @@
+//! Clipping a triangle to axis-aligned boxes and half-spaces, for the splitting builders
+//! (SBVH: Stich, Friedrich & Dietrich 2009; the STreelet pre-pass: Karras & Aila 2013).
+//!
+//! A split reference stands for the *fragment* triangle ∩ reference box. Splitting a fragment
+//! at a plane clips the actual triangle (Sutherland–Hodgman in f64, not just the box), takes
+//! the bounds of each side's polygon, rounds them outward to f32 and intersects them with the
+//! side's half of the old box, so every new box is conservative, lies inside its old box and
+//! inside the triangle's box.
+//!
+//! The plane belongs to one side only: [`split_fragment`] reports a side only when the polygon
+//! reaches *strictly* beyond the plane on that side. A fragment lying in the plane (or touching
+//! it) therefore never gets a reference on both sides, and the fragments of a triangle keep
+//! partitioning it: two boxes of one triangle meet at most in a split plane, which the triangle
+//! crosses in a set of zero area.
+
+use bvhq_core::{Aabb, Vec3};
+use glam::DVec3;
+
+/// Vertex capacity of a clipped polygon. A triangle clipped by k planes has at most 3 + k
+/// vertices; every caller clips by at most 8, so this is never reached in practice. When it
+/// would be, clipping reports `None` and callers fall back to box-only bounds (still
+/// conservative).
+pub const MAX_POLYGON: usize = 24;
+
+/// A convex polygon in f64 (the part of a triangle inside some box).
+#[derive(Clone, Copy, Debug)]
+pub struct Polygon {
+    points: [DVec3; MAX_POLYGON],
+    len: usize,
+}
+
+impl Polygon {
+    pub fn triangle(tri: &[Vec3; 3]) -> Polygon {
+        let mut points = [DVec3::ZERO; MAX_POLYGON];
+        for (p, v) in points.iter_mut().zip(tri) {
+            *p = v.as_dvec3();
+        }
+        Polygon { points, len: 3 }
+    }
+
+    #[inline]
+    pub fn points(&self) -> &[DVec3] {
+        &self.points[..self.len]
+    }
+
+    #[inline]
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// The part with coordinate `axis` ≤ `pos` (`keep_below`) or ≥ `pos` (closed half-spaces).
+    /// New vertices get exactly `pos` on `axis`. `None` only if the capacity would overflow.
+    pub fn clip_half_space(&self, axis: usize, pos: f64, keep_below: bool) -> Option<Polygon> {
+        let inside = |p: &DVec3| if keep_below { p[axis] <= pos } else { p[axis] >= pos };
+        let pts = self.points();
+        if pts.iter().all(inside) {
+            return Some(*self);
+        }
+        let mut out = Polygon { points: [DVec3::ZERO; MAX_POLYGON], len: 0 };
+        let n = pts.len();
+        for i in 0..n {
+            let cur = pts[i];
+            let prev = pts[(i + n - 1) % n];
+            let (cur_in, prev_in) = (inside(&cur), inside(&prev));
+            if cur_in != prev_in && cur[axis] != pos && prev[axis] != pos {
+                // the edge crosses the plane strictly (an end on the plane is itself kept)
+                let t = (pos - prev[axis]) / (cur[axis] - prev[axis]);
+                let mut x = prev + (cur - prev) * t;
+                x[axis] = pos;
+                out.push(x)?;
+            }
+            if cur_in {
+                out.push(cur)?;
+            }
+        }
+        Some(out)
+    }
+
+    /// The part inside the closed box `b` (six half-space clips).
+    pub fn clip_to_box(&self, b: &Aabb) -> Option<Polygon> {
+        let mut poly = *self;
+        for axis in 0..3 {
+            if poly.is_empty() {
+                break;
+            }
+            poly = poly.clip_half_space(axis, b.min[axis] as f64, false)?;
+            poly = poly.clip_half_space(axis, b.max[axis] as f64, true)?;
+        }
+        Some(poly)
+    }
+
+    #[inline]
+    fn push(&mut self, p: DVec3) -> Option<()> {
+        if self.len == MAX_POLYGON {
+            return None;
+        }
+        self.points[self.len] = p;
+        self.len += 1;
+        Some(())
+    }
+
+    /// The f64 bounds, rounded outward to f32 and intersected with `within`
+    /// (empty if the polygon is).
+    pub fn conservative_bounds(&self, within: &Aabb) -> Aabb {
+        if self.is_empty() {
+            return Aabb::EMPTY;
+        }
+        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        for p in self.points() {
+            lo = lo.min(*p);
+            hi = hi.max(*p);
+        }
+        let b = Aabb::new(
+            Vec3::new(round_down(lo.x), round_down(lo.y), round_down(lo.z)),
+            Vec3::new(round_up(hi.x), round_up(hi.y), round_up(hi.z)),
+        );
+        b.intersection(within)
+    }
+
+    /// Area by fan triangulation (f64).
+    pub fn area(&self) -> f64 {
+        let pts = self.points();
+        if pts.len() < 3 {
+            return 0.0;
+        }
+        let mut twice = DVec3::ZERO;
+        for i in 1..pts.len() - 1 {
+            twice += (pts[i] - pts[0]).cross(pts[i + 1] - pts[0]);
+        }
+        0.5 * twice.length()
+    }
+
+    /// True when some vertex lies strictly below (`below`) or above `pos` on `axis`.
+    #[inline]
+    fn reaches_beyond(&self, axis: usize, pos: f64, below: bool) -> bool {
+        self.points().iter().any(|p| if below { p[axis] < pos } else { p[axis] > pos })
+    }
+}
+
+/// The largest f32 ≤ `x`.
+#[inline]
+pub fn round_down(x: f64) -> f32 {
+    let f = x as f32;
+    if f as f64 > x {
+        next_toward_neg_inf(f)
+    } else {
+        f
+    }
+}
+
+/// The smallest f32 ≥ `x`.
+#[inline]
+pub fn round_up(x: f64) -> f32 {
+    -round_down(-x)
+}
+
+fn next_toward_neg_inf(f: f32) -> f32 {
+    if f.is_nan() || f == f32::NEG_INFINITY {
+        return f;
+    }
+    if f == 0.0 {
+        return -f32::from_bits(1);
+    }
+    let bits = f.to_bits();
+    f32::from_bits(if f > 0.0 { bits - 1 } else { bits + 1 })
+}
+
+/// The tight (conservative) box of `tri ∩ b`, or `Aabb::EMPTY` when they do not meet.
+pub fn clip_triangle_to_box(tri: &[Vec3; 3], b: &Aabb) -> Aabb {
+    match Polygon::triangle(tri).clip_to_box(b) {
+        Some(p) => p.conservative_bounds(b),
+        None => b.intersection(&Aabb::from_points(tri)),
+    }
+}
+
+/// The area of `tri ∩ b` (f64), e.g. to check that fragments partition a triangle.
+pub fn fragment_area(tri: &[Vec3; 3], b: &Aabb) -> f64 {
+    if b.is_empty() {
+        return 0.0;
+    }
+    Polygon::triangle(tri).clip_to_box(b).map_or(0.0, |p| p.area())
+}
+
+/// The two sides of a fragment split at a plane: the box of each side's part, `None` for a
+/// side the fragment does not reach strictly beyond the plane.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FragmentSplit {
+    /// Part with coordinate ≤ pos.
+    pub below: Option<Aabb>,
+    /// Part with coordinate ≥ pos.
+    pub above: Option<Aabb>,
+}
+
+/// Splits the fragment `tri ∩ fragment_box` at the plane `axis = pos`.
+///
+/// Each side's box is the conservative bounds of the clipped triangle, inside that side's half
+/// of `fragment_box`. A side is reported only when the fragment reaches strictly beyond the
+/// plane on it, so a fragment in the plane or touching it goes to one side. Both sides are
+/// `None` only when clipping finds no part of the triangle in the box (a numerically empty
+/// fragment); callers then keep the reference whole.
+pub fn split_fragment(tri: &[Vec3; 3], fragment_box: &Aabb, axis: usize, pos: f32) -> FragmentSplit {
+    let mut below_box = *fragment_box;
+    below_box.max[axis] = below_box.max[axis].min(pos);
+    let mut above_box = *fragment_box;
+    above_box.min[axis] = above_box.min[axis].max(pos);
+    let p = pos as f64;
+    let Some(poly) = Polygon::triangle(tri).clip_to_box(fragment_box) else {
+        // capacity overflow (not expected): box-only bounds, still conservative
+        return FragmentSplit {
+            below: (fragment_box.min[axis] < pos).then_some(below_box),
+            above: (fragment_box.max[axis] > pos).then_some(above_box),
+        };
+    };
+    let side = |below: bool, within: &Aabb| -> Option<Aabb> {
+        if !poly.reaches_beyond(axis, p, below) {
+            return None;
+        }
+        let b = match poly.clip_half_space(axis, p, below) {
+            Some(part) => part.conservative_bounds(within),
+            None => *within,
+        };
+        (!b.is_empty()).then_some(b)
+    };
+    FragmentSplit { below: side(true, &below_box), above: side(false, &above_box) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tri() -> [Vec3; 3] {
+        [Vec3::ZERO, Vec3::new(2.0, 0.0, 0.0), Vec3::new(0.0, 2.0, 1.0)]
+    }
+
+    #[test]
+    fn rounding_is_outward() {
+        for x in [0.1f64, -0.1, 1e-30, -1e-30, 3.0, 1.0 / 3.0, -7.7e20] {
+            assert!((round_down(x) as f64) <= x && (round_up(x) as f64) >= x, "{x}");
+            assert!(round_up(x) as f64 - round_down(x) as f64 <= 2.0 * x.abs() * f32::EPSILON as f64 + 1e-44);
+        }
+        assert_eq!(round_down(2.0), 2.0);
+        assert_eq!(round_up(2.0), 2.0);
+    }
+
+    #[test]
+    fn halves_partition_area_and_boxes_are_tight() {
+        let t = tri();
+        let tb = Aabb::from_points(&t);
+        let s = split_fragment(&t, &tb, 0, 1.0);
+        let (l, r) = (s.below.unwrap(), s.above.unwrap());
+        assert_eq!(l.max.x, 1.0);
+        assert_eq!(r.min.x, 1.0);
+        // the right part is the corner triangle (1,0,0), (2,0,0), (1,1,0.5): y ≤ 1
+        assert!((r.max.y - 1.0).abs() < 1e-6 && (r.max.z - 0.5).abs() < 1e-6, "{r:?}");
+        assert!(tb.contains_aabb(&l) && tb.contains_aabb(&r));
+        let a = fragment_area(&t, &l) + fragment_area(&t, &r);
+        let full = 0.5 * (t[1] - t[0]).as_dvec3().cross((t[2] - t[0]).as_dvec3()).length();
+        assert!((a - full).abs() < 1e-9 * full, "{a} vs {full}");
+        assert!(fragment_area(&t, &l.intersection(&r)) < 1e-12);
+    }
+
+    #[test]
+    fn plane_belongs_to_one_side() {
+        // a triangle in the plane x = 1: only one side holds it
+        let t = [Vec3::new(1.0, 0.0, 0.0), Vec3::new(1.0, 1.0, 0.0), Vec3::new(1.0, 0.0, 1.0)];
+        let tb = Aabb::from_points(&t);
+        let s = split_fragment(&t, &tb, 0, 1.0);
+        assert_eq!(s, FragmentSplit { below: None, above: None });
+        // touching the plane with one vertex: one side only
+        let t = tri();
+        let s = split_fragment(&t, &Aabb::from_points(&t), 0, 0.0);
+        assert!(s.below.is_none() && s.above.is_some());
+        let s = split_fragment(&t, &Aabb::from_points(&t), 0, 2.0);
+        assert!(s.below.is_some() && s.above.is_none());
+    }
+
+    #[test]
+    fn clipping_to_box_is_tight_and_empty_when_apart() {
+        let t = tri();
+        let b = Aabb::new(Vec3::new(0.0, 1.5, -1.0), Vec3::new(5.0, 5.0, 5.0));
+        let c = clip_triangle_to_box(&t, &b);
+        // the tip above y = 1.5 reaches x ≤ 0.5 only
+        assert!((c.max.x - 0.5).abs() < 1e-6 && c.min.y == 1.5, "{c:?}");
+        let far = Aabb::new(Vec3::splat(10.0), Vec3::splat(11.0));
+        assert!(clip_triangle_to_box(&t, &far).is_empty());
+        assert_eq!(fragment_area(&t, &far), 0.0);
+    }
+
+    #[test]
+    fn degenerate_triangles_clip_without_trouble() {
+        let seg = [Vec3::ZERO, Vec3::new(1.0, 1.0, 0.0), Vec3::new(2.0, 2.0, 0.0)];
+        let s = split_fragment(&seg, &Aabb::from_points(&seg), 0, 0.5);
+        let (l, r) = (s.below.unwrap(), s.above.unwrap());
+        assert!(l.max.y <= 0.5 + 1e-6 && r.min.y >= 0.5 - 1e-6, "{l:?} {r:?}");
+        let point = [Vec3::ONE; 3];
+        let s = split_fragment(&point, &Aabb::from_points(&point), 0, 1.0);
+        assert_eq!(s, FragmentSplit { below: None, above: None });
+    }
+}

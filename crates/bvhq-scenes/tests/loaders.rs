@@ -1,0 +1,808 @@
+//! The scene file loaders and writers: hand-written OBJ / PLY / glTF / GLB files with exact
+//! expected triangles, every corrupted-input case naming the file and the place, no panic on
+//! thousands of truncations and byte flips, the PLY writer round trip, views.json, and the
+//! shared scenes against the table in their README.
+
+use bvhq_core::rng::Rng;
+use bvhq_core::{InputError, Scene, Vec3};
+use bvhq_scenes::{gltf, load_scene, obj, ply, views, Mesh};
+use std::path::{Path, PathBuf};
+
+fn data(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name)
+}
+
+fn v(x: f32, y: f32, z: f32) -> Vec3 {
+    Vec3::new(x, y, z)
+}
+
+/// Asserts that `result` is an error naming `file` whose place starts with `place` and whose
+/// message contains `words`.
+#[track_caller]
+fn assert_error<T: std::fmt::Debug>(result: Result<T, InputError>, file: &str, place: &str, words: &str) {
+    let e = result.expect_err("expected an error");
+    assert_eq!(e.file, file, "{e}");
+    let p = e.place.clone().unwrap_or_default();
+    assert!(p.starts_with(place), "place '{p}' should start with '{place}': {e}");
+    assert!(e.message.contains(words), "message should contain '{words}': {e}");
+}
+
+// ------------------------------------------------------------------------------------------
+// OBJ
+
+#[test]
+fn obj_fixture_gives_exact_triangles() {
+    let mesh = obj::load(&data("shapes.obj")).unwrap();
+    let expected_positions = vec![
+        v(0., 0., 0.),
+        v(1., 0., 0.),
+        v(1., 1., 0.),
+        v(0., 1., 0.),
+        v(0., 0., 2.),
+        v(2., 0., 2.),
+        v(3., 1., 2.),
+        v(1., 2., 2.),
+        v(-1., 1., 2.),
+    ];
+    assert_eq!(mesh.positions, expected_positions);
+    // Square fan, pentagon by relative indices, degenerate quad kept.
+    let expected: Vec<[u32; 3]> = vec![[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7], [4, 7, 8], [0, 0, 1], [0, 1, 2]];
+    assert_eq!(mesh.indices, expected);
+    let scene = load_scene(&data("shapes.obj")).unwrap();
+    assert_eq!(scene.triangle_count(), 7);
+    assert_eq!(scene.degenerate_count(), 1);
+}
+
+#[test]
+fn obj_continuation_lines_and_forward_references() {
+    let text = "f 1 2 \\\n 3\nv 0 0 0\nv 1 0 0\nv 0 1 0\n";
+    let mesh = obj::parse(text.as_bytes(), "c.obj").unwrap();
+    assert_eq!(mesh.indices, vec![[0, 1, 2]]);
+}
+
+#[test]
+fn obj_errors_name_the_line() {
+    let good = "v 0 0 0\nv 1 0 0\nv 0 1 0\n";
+    let cases: &[(&str, &str, &str)] = &[
+        ("v 0 0 0\nv 1 zero 0\n", "line 2", "not a number"),
+        ("v 0 0\n", "line 1", "3 coordinates"),
+        ("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n", "line 2", "not finite"),
+        ("v 0 0 0\nv 1e39 0 0\nv 0 1 0\nf 1 2 3\n", "line 2", "not finite"),
+        ("f 1 2 0\n", "line 4", "index 0"),
+        ("f 1 2 4\n", "line 4", "out of range"),
+        ("f -1 -2 -4\n", "line 4", "before the first vertex"),
+        ("f 1 2\n", "line 4", "at least 3 corners"),
+        ("f 1 2 x\n", "line 4", "vertex index"),
+        ("f 1 2 99999999999\n", "line 4", "out of range"),
+        ("\u{0}\u{1}binary garbage\n", "line 4", "not an OBJ statement"),
+        ("vx 1 2 3\n", "line 4", "not an OBJ statement"),
+    ];
+    for (i, (tail, place, words)) in cases.iter().enumerate() {
+        let text = if tail.starts_with("v ") { tail.to_string() } else { format!("{good}{tail}") };
+        let file = format!("case{i}.obj");
+        assert_error(obj::parse(text.as_bytes(), &file), &file, place, words);
+    }
+    let e = obj::parse(b"# nothing\nv 1 2 3\n", "empty.obj").unwrap_err();
+    assert!(e.to_string().starts_with("empty.obj: ") && e.message.contains("no faces"), "{e}");
+}
+
+// ------------------------------------------------------------------------------------------
+// PLY
+
+#[test]
+fn ply_ascii_odd_layout_gives_exact_triangles() {
+    let mesh = ply::load(&data("odd_layout_ascii.ply")).unwrap();
+    assert_eq!(mesh.positions, vec![v(1., 2., 0.5), v(3., 2., 0.5), v(3., 4., 0.5), v(1., 4., 0.5)]);
+    assert_eq!(mesh.indices, vec![[0, 1, 2], [0, 2, 3], [3, 3, 0]]);
+}
+
+/// A binary PLY value of a given type, for building test files.
+#[derive(Clone, Copy, Debug)]
+enum Val {
+    I8(i8),
+    U8(u8),
+    I16(i16),
+    U16(u16),
+    I32(i32),
+    U32(u32),
+    F32(f32),
+    F64(f64),
+}
+
+fn encode(out: &mut Vec<u8>, value: Val, big_endian: bool) {
+    macro_rules! put {
+        ($x:expr) => {
+            if big_endian {
+                out.extend_from_slice(&$x.to_be_bytes())
+            } else {
+                out.extend_from_slice(&$x.to_le_bytes())
+            }
+        };
+    }
+    match value {
+        Val::I8(x) => put!(x),
+        Val::U8(x) => put!(x),
+        Val::I16(x) => put!(x),
+        Val::U16(x) => put!(x),
+        Val::I32(x) => put!(x),
+        Val::U32(x) => put!(x),
+        Val::F32(x) => put!(x),
+        Val::F64(x) => put!(x),
+    }
+}
+
+/// A binary PLY with an odd layout: a `camera` element before the vertices, vertices whose
+/// x, y, z are float/double among other properties (one a list), faces with a `short` before a
+/// `list ushort uint vertex_indices` and a float list after, an `edge` element at the end.
+/// Positions are (i, 2i, -i) for vertex i; faces: a quad 0 1 2 3 and a pentagon 4 3 2 1 0.
+fn odd_binary_ply(big_endian: bool) -> Vec<u8> {
+    let format = if big_endian { "binary_big_endian" } else { "binary_little_endian" };
+    let header = format!(
+        "ply\nformat {format} 1.0\ncomment odd layout\nelement camera 2\nproperty double focal\nproperty list uchar \
+         short knots\nelement vertex 5\nproperty uchar red\nproperty float y\nproperty list uchar uchar tags\n\
+         property double x\nproperty int id\nproperty float z\nelement face 2\nproperty short group\n\
+         property list ushort uint vertex_indices\nproperty list uchar float uv\nelement edge 1\nproperty int a\n\
+         property int b\nend_header\n"
+    );
+    let mut out = header.into_bytes();
+    let be = big_endian;
+    for k in 0..2 {
+        encode(&mut out, Val::F64(35.0), be);
+        encode(&mut out, Val::U8(k), be);
+        for j in 0..k {
+            encode(&mut out, Val::I16(j as i16), be);
+        }
+    }
+    for i in 0..5 {
+        let f = i as f32;
+        encode(&mut out, Val::U8(200), be);
+        encode(&mut out, Val::F32(2.0 * f), be);
+        encode(&mut out, Val::U8(i as u8 % 3), be);
+        for t in 0..i % 3 {
+            encode(&mut out, Val::U8(t as u8), be);
+        }
+        encode(&mut out, Val::F64(f as f64), be);
+        encode(&mut out, Val::I32(-7), be);
+        encode(&mut out, Val::F32(-f), be);
+    }
+    for (group, corners) in [(1i16, vec![0u32, 1, 2, 3]), (-2, vec![4, 3, 2, 1, 0])] {
+        encode(&mut out, Val::I16(group), be);
+        encode(&mut out, Val::U16(corners.len() as u16), be);
+        for c in corners {
+            encode(&mut out, Val::U32(c), be);
+        }
+        encode(&mut out, Val::U8(2), be);
+        encode(&mut out, Val::F32(0.5), be);
+        encode(&mut out, Val::F32(0.25), be);
+    }
+    encode(&mut out, Val::I32(0), be);
+    encode(&mut out, Val::I32(1), be);
+    out
+}
+
+fn odd_binary_expected() -> (Vec<Vec3>, Vec<[u32; 3]>) {
+    let positions = (0..5).map(|i| v(i as f32, 2.0 * i as f32, -(i as f32))).collect();
+    let indices = vec![[0, 1, 2], [0, 2, 3], [4, 3, 2], [4, 2, 1], [4, 1, 0]];
+    (positions, indices)
+}
+
+#[test]
+fn ply_binary_both_endiannesses_odd_layout() {
+    let (positions, indices) = odd_binary_expected();
+    for big_endian in [false, true] {
+        let mesh = ply::parse(&odd_binary_ply(big_endian), "odd.ply").unwrap();
+        assert_eq!(mesh.positions, positions, "big endian: {big_endian}");
+        assert_eq!(mesh.indices, indices, "big endian: {big_endian}");
+    }
+}
+
+/// A minimal binary PLY (the shared scenes' layout) with the given header counts and body.
+fn simple_binary_ply(vertex_count: &str, face_count: &str, body: &[u8]) -> Vec<u8> {
+    let mut out = format!(
+        "ply\nformat binary_little_endian 1.0\nelement vertex {vertex_count}\nproperty float x\nproperty float y\n\
+         property float z\nelement face {face_count}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    .into_bytes();
+    out.extend_from_slice(body);
+    out
+}
+
+fn triangle_body(corner: [i32; 3], x0: f32) -> Vec<u8> {
+    let mut body = Vec::new();
+    for p in [[x0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]] {
+        for c in p {
+            body.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    body.push(3);
+    for c in corner {
+        body.extend_from_slice(&c.to_le_bytes());
+    }
+    body
+}
+
+#[test]
+fn ply_binary_errors_name_the_byte_offset() {
+    let good = simple_binary_ply("3", "1", &triangle_body([0, 1, 2], 0.0));
+    let body_start = good.len() - 49;
+    let body_start_of = |file: &[u8]| file.len() - 49;
+    assert_eq!(ply::parse(&good, "good.ply").unwrap().indices, vec![[0, 1, 2]]);
+
+    // Absurd counts in a ~200-byte file: an error before anything is allocated.
+    let absurd = simple_binary_ply("999999999999", "1", &triangle_body([0, 1, 2], 0.0));
+    assert_error(ply::parse(&absurd, "absurd.ply"), "absurd.ply", "line 3", "more than bvhq supports");
+    let absurd = simple_binary_ply("5000000000", "1", &triangle_body([0, 1, 2], 0.0));
+    assert_error(ply::parse(&absurd, "absurd.ply"), "absurd.ply", "line 3", "more than bvhq supports");
+    let absurd = simple_binary_ply("300000000", "1", &triangle_body([0, 1, 2], 0.0));
+    let at = body_start_of(&absurd);
+    assert_error(ply::parse(&absurd, "absurd.ply"), "absurd.ply", &format!("byte {at}"), "only 49 bytes");
+    let absurd = simple_binary_ply("3", "18446744073709551615", &triangle_body([0, 1, 2], 0.0));
+    let at = body_start_of(&absurd) + 36;
+    assert_error(ply::parse(&absurd, "absurd.ply"), "absurd.ply", &format!("byte {at}"), "declares");
+
+    // Truncated inside the face.
+    let cut = &good[..good.len() - 2];
+    assert_error(ply::parse(cut, "cut.ply"), "cut.ply", &format!("byte {}", body_start + 36), "run past the end");
+    let cut = &good[..good.len() - 20];
+    assert_error(ply::parse(cut, "cut.ply"), "cut.ply", &format!("byte {body_start}"), "but only 29 bytes are left");
+    // Too many bytes for the counts.
+    let mut long = good.clone();
+    long.extend_from_slice(&[0, 0, 0, 0]);
+    assert_error(ply::parse(&long, "long.ply"), "long.ply", &format!("byte {}", good.len()), "after the last element");
+    // Indices out of range and negative: the byte of the index.
+    let bad = simple_binary_ply("3", "1", &triangle_body([0, 3, 2], 0.0));
+    assert_error(ply::parse(&bad, "bad.ply"), "bad.ply", &format!("byte {}", body_start + 41), "out of range");
+    let bad = simple_binary_ply("3", "1", &triangle_body([0, 1, -1], 0.0));
+    assert_error(ply::parse(&bad, "bad.ply"), "bad.ply", &format!("byte {}", body_start + 45), "-1 is out of range");
+    // Non-finite coordinates.
+    for x in [f32::NAN, f32::INFINITY] {
+        let bad = simple_binary_ply("3", "1", &triangle_body([0, 1, 2], x));
+        assert_error(ply::parse(&bad, "nan.ply"), "nan.ply", &format!("byte {body_start}"), "not finite");
+    }
+    // No faces with three corners: empty mesh.
+    let mut body = triangle_body([0, 1, 2], 0.0);
+    body.truncate(36);
+    body.extend_from_slice(&[2, 0, 0, 0, 0, 1, 0, 0, 0]);
+    let empty = simple_binary_ply("3", "1", &body);
+    let e = ply::parse(&empty, "empty.ply").unwrap_err();
+    assert!(e.message.contains("no triangles"), "{e}");
+}
+
+#[test]
+fn ply_header_and_ascii_errors_name_the_line() {
+    let ascii = |vertex: &str, faces: &str, body: &str| {
+        format!(
+            "ply\nformat ascii 1.0\nelement vertex {vertex}\nproperty float x\nproperty float y\nproperty float z\n\
+             element face {faces}\nproperty list uchar int vertex_indices\nend_header\n{body}"
+        )
+    };
+    let good_body = "0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n";
+    assert_eq!(ply::parse(ascii("3", "1", good_body).as_bytes(), "a.ply").unwrap().indices, vec![[0, 1, 2]]);
+    let cases: Vec<(String, &str, &str)> = vec![
+        (ascii("3", "1", "0 0 0\n1 zero 0\n0 1 0\n3 0 1 2\n"), "line 11", "not a number"),
+        (ascii("3", "1", "0 0 0\n1 0 0\n0 1 0\n3 0 1 3\n"), "line 13", "out of range"),
+        (ascii("3", "1", "0 0 0\n1 0 0\n0 1 0\n3 0 -1 2\n"), "line 13", "out of range"),
+        (ascii("3", "1", "0 0 0\n1 0 0\n0 1 0\n3 0 1.5 2\n"), "line 13", "not an integer"),
+        (ascii("3", "1", "0 0 0\n1 0 0\n0 nan 0\n3 0 1 2\n"), "line 12", "not finite"),
+        (ascii("3", "1", "0 0 0\n1 0 0\n0 1 0\n300 0 1 2\n"), "line 13", "does not fit"),
+        (ascii("3", "2", good_body), "line 14", "ends inside face 1"),
+        (ascii("3", "1", "0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n3 0 1 2\n"), "line 14", "after the last element"),
+        (ascii("99999999999", "1", good_body), "line 3", "more than bvhq supports"),
+        (ascii("2000000000", "1", good_body), "line 14", "ends inside vertex 4"),
+        (
+            ascii("3", "1", "0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n").replace("float y", "quad y"),
+            "line 5",
+            "unknown property type",
+        ),
+        (ascii("3", "1", good_body).replace("property float z\n", ""), "line 3", "no property 'z'"),
+        (ascii("3", "1", good_body).replace("element vertex 3", "element vertex three"), "line 3", "not a number"),
+        (ascii("3", "1", good_body).replace("format ascii 1.0", "format ascii 2.0"), "line 2", "version"),
+        (ascii("3", "1", good_body).replace("format ascii", "format utf8"), "line 2", "unknown PLY format"),
+        (ascii("3", "1", good_body).replace("end_header", "end_head"), "line 9", "cannot read the header line"),
+        (ascii("3", "1", "").replace("end_header\n", ""), "line 9", "without 'end_header'"),
+        (ascii("3", "1", good_body).replace("end_header\n", ""), "line 9", "cannot read the header line '0 0 0'"),
+        (ascii("3", "1", good_body).replace("ply\n", "plx\n"), "line 1", "not a PLY file"),
+        (ascii("3", "1", good_body).replace("vertex_indices", "corners"), "line 7", "no list 'vertex_indices'"),
+        (
+            ascii("3", "1", good_body).replace("uchar int vertex", "uchar float vertex"),
+            "line 7",
+            "not a list of integers",
+        ),
+        (ascii("3", "1", good_body).replace("element face 1", "element edge 1"), "line 9", "no 'face' element"),
+    ];
+    for (i, (text, place, words)) in cases.into_iter().enumerate() {
+        let file = format!("case{i}.ply");
+        assert_error(ply::parse(text.as_bytes(), &file), &file, place, words);
+    }
+}
+
+#[test]
+fn ply_writer_round_trips_and_writes_the_shared_format() {
+    let scene = bvhq_core::testing::random_soup(200, 10.0, 7);
+    let bytes = ply::to_binary(&scene);
+    let header_end = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+    let header = std::str::from_utf8(&bytes[..header_end]).unwrap();
+    let lines: Vec<&str> = header.lines().collect();
+    assert_eq!(lines.len(), 10);
+    assert_eq!(lines[..2], ["ply", "format binary_little_endian 1.0"]);
+    assert!(lines[2].starts_with("comment "));
+    assert_eq!(
+        lines[3..],
+        [
+            format!("element vertex {}", scene.positions.len()).as_str(),
+            "property float x",
+            "property float y",
+            "property float z",
+            format!("element face {}", scene.indices.len()).as_str(),
+            "property list uchar int vertex_indices",
+            "end_header"
+        ]
+    );
+    assert_eq!(bytes.len(), header_end + 12 * scene.positions.len() + 13 * scene.indices.len());
+    let mesh = ply::parse(&bytes, "mem.ply").unwrap();
+    assert_eq!(mesh.positions, scene.positions);
+    assert_eq!(mesh.indices, scene.indices);
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("soup.ply");
+    ply::write_binary(&path, &scene).unwrap();
+    let loaded = load_scene(&path).unwrap();
+    assert_eq!(loaded.hash(), scene.hash());
+}
+
+// ------------------------------------------------------------------------------------------
+// glTF / GLB
+
+/// Little-endian bytes of f32 / u16 / u32 slices.
+fn f32_bytes(values: &[f32]) -> Vec<u8> {
+    values.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// The binary buffer of the glTF test scene:
+/// - bytes 0..36: positions of a triangle (0,0,0) (1,0,0) (0,1,0), tightly packed,
+/// - bytes 36..48: u16 indices 0 1 2 3 4 5 (6 of them, for the strip / fan / indexed case),
+/// - bytes 48..120: 4 positions (0,0,5) (1,0,5) (0,1,5) (1,1,5) interleaved with a float pad
+///   (stride 16 plus a leading 4-byte pad: offset 52 in the view),
+/// - bytes 120..: 6 more positions for the strip and fan: (0,0,0) (1,0,0) (0,1,0) (1,1,0) (0,2,0) (1,2,0).
+fn gltf_buffer() -> Vec<u8> {
+    let mut b = f32_bytes(&[0., 0., 0., 1., 0., 0., 0., 1., 0.]);
+    for i in 0u16..6 {
+        b.extend_from_slice(&i.to_le_bytes());
+    }
+    b.extend_from_slice(&[0u8; 4]); // pad: the interleaved view starts at 52
+    for p in [[0., 0., 5.], [1., 0., 5.], [0., 1., 5.], [1., 1., 5.]] {
+        b.extend(f32_bytes(&p));
+        b.extend(f32_bytes(&[9.0])); // another attribute in the same stride
+    }
+    b.extend(f32_bytes(&[0., 0., 0., 1., 0., 0., 0., 1., 0., 1., 1., 0., 0., 2., 0., 1., 2., 0.]));
+    b
+}
+
+/// A glTF JSON document over `gltf_buffer()` given as `buffer_json`:
+/// scene 0 (the default): a parent rotated 90° about Z carrying mesh 0 (the triangle), with a
+/// child translated by (1,0,0) and scaled by 2 carrying mesh 0 again, and a root node with a
+/// matrix translating by (0,0,10) carrying mesh 1 (three primitives: the interleaved quad as
+/// non-indexed triangles 0 1 2, a triangle strip and a triangle fan over 6 indices, and a
+/// LINES primitive that is skipped); scene 1 (not drawn): mesh 0 untransformed.
+fn gltf_json(buffer_json: &str, default_scene: usize) -> String {
+    let s = std::f32::consts::FRAC_1_SQRT_2;
+    format!(
+        r#"{{
+  "asset": {{"version": "2.0"}},
+  "scene": {default_scene},
+  "scenes": [{{"nodes": [0, 2]}}, {{"nodes": [3]}}],
+  "nodes": [
+    {{"rotation": [0, 0, {s}, {s}], "mesh": 0, "children": [1]}},
+    {{"translation": [1, 0, 0], "scale": [2, 2, 2], "mesh": 0}},
+    {{"matrix": [1,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,10,1], "mesh": 1}},
+    {{"mesh": 0}}
+  ],
+  "meshes": [
+    {{"primitives": [{{"attributes": {{"POSITION": 0}}}}]}},
+    {{"primitives": [
+      {{"attributes": {{"POSITION": 1}}, "mode": 4}},
+      {{"attributes": {{"POSITION": 3}}, "indices": 2, "mode": 5}},
+      {{"attributes": {{"POSITION": 3}}, "indices": 2, "mode": 6}},
+      {{"attributes": {{"POSITION": 3}}, "indices": 2, "mode": 1}}
+    ]}}
+  ],
+  "buffers": [{buffer_json}],
+  "bufferViews": [
+    {{"buffer": 0, "byteOffset": 0, "byteLength": 36}},
+    {{"buffer": 0, "byteOffset": 36, "byteLength": 12}},
+    {{"buffer": 0, "byteOffset": 48, "byteLength": 68, "byteStride": 16}},
+    {{"buffer": 0, "byteOffset": 116, "byteLength": 72}}
+  ],
+  "accessors": [
+    {{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0,0,0], "max": [1,1,0]}},
+    {{"bufferView": 2, "byteOffset": 4, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0,0,5], "max": [1,1,5]}},
+    {{"bufferView": 1, "componentType": 5123, "count": 6, "type": "SCALAR"}},
+    {{"bufferView": 3, "componentType": 5126, "count": 6, "type": "VEC3", "min": [0,0,0], "max": [1,2,0]}}
+  ]
+}}"#
+    )
+}
+
+fn data_uri_buffer() -> String {
+    let b = gltf_buffer();
+    format!(r#"{{"byteLength": {}, "uri": "data:application/octet-stream;base64,{}"}}"#, b.len(), base64::encode(&b))
+}
+
+/// A GLB container: 12-byte header, JSON chunk (space-padded), BIN chunk (zero-padded).
+fn glb(json: &str, bin: &[u8]) -> Vec<u8> {
+    let mut json = json.as_bytes().to_vec();
+    while json.len() % 4 != 0 {
+        json.push(b' ');
+    }
+    let mut bin = bin.to_vec();
+    while bin.len() % 4 != 0 {
+        bin.push(0);
+    }
+    let total = 12 + 8 + json.len() + 8 + bin.len();
+    let mut out = Vec::new();
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&(total as u32).to_le_bytes());
+    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&json);
+    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"BIN\0");
+    out.extend_from_slice(&bin);
+    out
+}
+
+/// The world-space triangles of a mesh, corner by corner.
+fn soup(mesh: &Mesh) -> Vec<[Vec3; 3]> {
+    mesh.indices.iter().map(|t| t.map(|i| mesh.positions[i as usize])).collect()
+}
+
+fn expected_gltf_soup() -> Vec<[Vec3; 3]> {
+    // Parent: 90° about Z maps (x, y, z) to (-y, x, z).
+    let parent = [v(0., 0., 0.), v(0., 1., 0.), v(-1., 0., 0.)];
+    // Child: scale 2, then translate (1,0,0): (1,0,0) (3,0,0) (1,2,0); then the parent's rotation.
+    let child = [v(0., 1., 0.), v(0., 3., 0.), v(-2., 1., 0.)];
+    let z = 10.0;
+    let quad = [v(0., 0., 5. + z), v(1., 0., 5. + z), v(0., 1., 5. + z)];
+    let s = [v(0., 0., z), v(1., 0., z), v(0., 1., z), v(1., 1., z), v(0., 2., z), v(1., 2., z)];
+    let strip = [[s[0], s[1], s[2]], [s[1], s[3], s[2]], [s[2], s[3], s[4]], [s[3], s[5], s[4]]];
+    let fan = [[s[1], s[2], s[0]], [s[2], s[3], s[0]], [s[3], s[4], s[0]], [s[4], s[5], s[0]]];
+    let mut out = vec![parent, child, quad];
+    out.extend(strip);
+    out.extend(fan);
+    out
+}
+
+#[track_caller]
+fn assert_soup_eq(got: &[[Vec3; 3]], expected: &[[Vec3; 3]]) {
+    assert_eq!(got.len(), expected.len(), "{got:?}");
+    for (t, (g, e)) in got.iter().zip(expected).enumerate() {
+        for k in 0..3 {
+            assert!((g[k] - e[k]).abs().max_element() < 1e-6, "triangle {t} corner {k}: {:?} vs {:?}", g, e);
+        }
+    }
+}
+
+#[test]
+fn gltf_embedded_buffer_with_node_hierarchy() {
+    let json = gltf_json(&data_uri_buffer(), 0);
+    let mesh = gltf::parse(json.as_bytes(), "scene.gltf", None).unwrap();
+    assert_soup_eq(&soup(&mesh), &expected_gltf_soup());
+    // The other scene as the default: its one untransformed triangle.
+    let json = gltf_json(&data_uri_buffer(), 1);
+    let mesh = gltf::parse(json.as_bytes(), "scene.gltf", None).unwrap();
+    assert_soup_eq(&soup(&mesh), &[[v(0., 0., 0.), v(1., 0., 0.), v(0., 1., 0.)]]);
+}
+
+#[test]
+fn gltf_without_default_scene_draws_all_scenes() {
+    let json = gltf_json(&data_uri_buffer(), 0).replace("\"scene\": 0,", "");
+    let mesh = gltf::parse(json.as_bytes(), "scene.gltf", None).unwrap();
+    let mut expected = expected_gltf_soup();
+    expected.push([v(0., 0., 0.), v(1., 0., 0.), v(0., 1., 0.)]);
+    assert_soup_eq(&soup(&mesh), &expected);
+}
+
+#[test]
+fn glb_and_external_buffer_files() {
+    let json = gltf_json(&format!(r#"{{"byteLength": {}}}"#, gltf_buffer().len()), 0);
+    let bytes = glb(&json, &gltf_buffer());
+    let mesh = gltf::parse(&bytes, "scene.glb", None).unwrap();
+    assert_soup_eq(&soup(&mesh), &expected_gltf_soup());
+
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("scene data.bin"), gltf_buffer()).unwrap();
+    let json = gltf_json(&format!(r#"{{"byteLength": {}, "uri": "scene%20data.bin"}}"#, gltf_buffer().len()), 0);
+    std::fs::write(dir.path().join("scene.gltf"), &json).unwrap();
+    std::fs::write(dir.path().join("scene.glb"), &bytes).unwrap();
+    for name in ["scene.gltf", "scene.glb"] {
+        let path = dir.path().join(name);
+        assert_soup_eq(&soup(&gltf::load(&path).unwrap()), &expected_gltf_soup());
+        assert_eq!(load_scene(&path).unwrap().triangle_count(), 11);
+    }
+    // The external file missing.
+    std::fs::remove_file(dir.path().join("scene data.bin")).unwrap();
+    let path = dir.path().join("scene.gltf");
+    assert_error(gltf::load(&path), &path.display().to_string(), "buffer 0", "cannot read");
+}
+
+#[test]
+fn gltf_sparse_accessor_replaces_values() {
+    // Accessor 0 (the triangle) with vertex 1 replaced by (4, 0, 0) through a sparse block
+    // stored after the buffer: index u8 1 (padded to 4), value (4,0,0).
+    let mut buffer = gltf_buffer();
+    let sparse_at = buffer.len();
+    buffer.extend_from_slice(&[1, 0, 0, 0]);
+    buffer.extend(f32_bytes(&[4., 0., 0.]));
+    let json = gltf_json(&format!(r#"{{"byteLength": {}}}"#, buffer.len()), 1)
+        .replace(
+            r#"{"buffer": 0, "byteOffset": 116, "byteLength": 72}"#,
+            &format!(
+                r#"{{"buffer": 0, "byteOffset": 116, "byteLength": 72}}, {{"buffer": 0, "byteOffset": {sparse_at}, "byteLength": 1}}, {{"buffer": 0, "byteOffset": {}, "byteLength": 12}}"#,
+                sparse_at + 4
+            ),
+        )
+        .replacen(
+            r#""max": [1,1,0]}"#,
+            r#""max": [4,1,0], "sparse": {"count": 1, "indices": {"bufferView": 4, "componentType": 5121}, "values": {"bufferView": 5}}}"#,
+            1,
+        );
+    let mesh = gltf::parse(&glb(&json, &buffer), "sparse.glb", None).unwrap();
+    assert_soup_eq(&soup(&mesh), &[[v(0., 0., 0.), v(4., 0., 0.), v(0., 1., 0.)]]);
+}
+
+#[test]
+fn gltf_errors_name_the_place() {
+    let base = gltf_json(&data_uri_buffer(), 0);
+    let with_buffer = |buffer: &str| gltf_json(buffer, 0);
+    let blen = gltf_buffer().len();
+    let cases: Vec<(String, &str, &str)> = vec![
+        (base.replacen("\"asset\"", "\"asset\" 1", 1), "line 2 column", "expected"),
+        (
+            base.replace(r#""byteOffset": 116, "byteLength": 72"#, r#""byteOffset": 116, "byteLength": 720"#),
+            "accessor 3",
+            "past the end of buffer 0",
+        ),
+        (
+            base.replace(r#""componentType": 5126, "count": 6,"#, r#""componentType": 5126, "count": 60000000000,"#),
+            "accessor 3",
+            "do not fit",
+        ),
+        (
+            base.replace(
+                r#""bufferView": 1, "componentType": 5123, "count": 6,"#,
+                r#""bufferView": 1, "componentType": 5123, "count": 7,"#,
+            ),
+            "accessor 2",
+            "do not fit",
+        ),
+        (
+            base.replace(
+                r#""bufferView": 3, "componentType": 5126, "count": 6,"#,
+                r#""bufferView": 3, "componentType": 5126, "count": 5,"#,
+            ),
+            "mesh 1 primitive 1",
+            "out of range",
+        ),
+        (base.replace(r#""byteLength": 68, "byteStride": 16"#, r#""byteLength": 68, "byteStride": 8"#), "", ""),
+        (
+            with_buffer(&format!(r#"{{"byteLength": {}, "uri": "data:application/octet-stream;base64,AAAA"}}"#, blen)),
+            "buffer 0",
+            "byteLength",
+        ),
+        (
+            with_buffer(&format!(r#"{{"byteLength": {blen}, "uri": "data:application/octet-stream;base64,!!!"}}"#)),
+            "buffer 0",
+            "base64",
+        ),
+        (with_buffer(&format!(r#"{{"byteLength": {blen}, "uri": "other.bin"}}"#)), "buffer 0", "no folder"),
+        (with_buffer(&format!(r#"{{"byteLength": {blen}}}"#)), "buffer 0", "no GLB BIN chunk"),
+        (base.replace(r#""mesh": 0, "children": [1]"#, r#""mesh": 0, "children": [1, 0]"#), "node 0", "reached twice"),
+        (
+            base.replace(r#""scenes": [{"nodes": [0, 2]}"#, r#""scenes": [{"nodes": [0, 9]}"#),
+            "scenes[0].nodes[1]",
+            "invalid glTF",
+        ),
+        (base.replace(r#""POSITION": 0"#, r#""NORMAL": 0"#), "meshes[0].primitives[0]", "invalid glTF"),
+        (base.replace(r#""POSITION": 0"#, r#""POSITION": 31"#), "mesh 0 primitive 0", "does not exist"),
+        (base.replace(r#""rotation": [0, 0"#, r#""rotation": [0, 1e39"#), "mesh 0 primitive 0", "not finite"),
+    ];
+    for (i, (json, place, words)) in cases.into_iter().enumerate() {
+        let file = format!("case{i}.gltf");
+        let result = gltf::parse(json.as_bytes(), &file, None);
+        if place.is_empty() {
+            // A stride smaller than the element: the crate's validation or ours, either way an error.
+            let e = result.expect_err("stride 8 for 12-byte elements");
+            assert_eq!(e.file, file);
+            assert!(e.place.is_some(), "{e}");
+            continue;
+        }
+        assert_error(result, &file, place, words);
+    }
+    // GLB container errors: byte offsets.
+    let json = gltf_json(&format!(r#"{{"byteLength": {}}}"#, gltf_buffer().len()), 0);
+    let good = glb(&json, &gltf_buffer());
+    assert_error(gltf::parse(&good[..10], "cut.glb", None), "cut.glb", "byte 0", "cut short");
+    assert_error(gltf::parse(&good[..good.len() - 4], "cut.glb", None), "cut.glb", "byte 8", "the file has");
+    let mut bad = good.clone();
+    bad[4] = 1;
+    assert_error(gltf::parse(&bad, "v1.glb", None), "v1.glb", "byte 4", "version 1");
+    let mut bad = good.clone();
+    bad[12..16].copy_from_slice(&u32::MAX.to_le_bytes());
+    assert_error(gltf::parse(&bad, "chunk.glb", None), "chunk.glb", "byte 12", "runs past the end");
+    let mut bad = good.clone();
+    bad[16..20].copy_from_slice(b"BIN\0");
+    assert_error(gltf::parse(&bad, "order.glb", None), "order.glb", "byte 12", "not JSON");
+    // Only lines: no triangles.
+    let lines = base.replace(r#""mode": 4"#, r#""mode": 3"#).replace(r#""mode": 5"#, r#""mode": 2"#);
+    let lines = lines.replace(r#""mode": 6"#, r#""mode": 0"#).replace(r#""nodes": [0, 2]"#, r#""nodes": [2]"#);
+    assert!(gltf::parse(lines.as_bytes(), "lines.gltf", None).unwrap_err().message.contains("no triangles"));
+}
+
+// ------------------------------------------------------------------------------------------
+// views.json
+
+#[test]
+fn views_round_trip_and_errors() {
+    let text = r#"{"scene": "s", "up": [0.0, 0.0, 1.0], "views": [
+        {"name": "front", "eye": [0, -5, 1], "target": [0, 0, 0], "up": [0, 0, 1], "fov_y_deg": 45.0},
+        {"name": "top", "eye": [0, 0, 9], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y_deg": 60}]}"#;
+    let views = views::parse(text.as_bytes(), "s.views.json").unwrap();
+    assert_eq!(views.scene, "s");
+    assert_eq!(views.up, Vec3::Z);
+    assert_eq!(views.views.len(), 2);
+    assert_eq!(views.views[1].name, "top");
+    assert_eq!(views.views[1].eye, v(0., 0., 9.));
+    assert_eq!(views.views[1].fov_y_deg, 60.0);
+
+    // Write a scene's views and read them back; load_scene attaches them.
+    let dir = tempfile::tempdir().unwrap();
+    let scene = bvhq_core::testing::random_soup(20, 1.0, 3).with_viewpoints(Vec3::Z, views.views.clone());
+    let ply_path = dir.path().join("soup.ply");
+    ply::write_binary(&ply_path, &scene).unwrap();
+    views::write(&dir.path().join("soup.views.json"), &scene).unwrap();
+    let back = views::load(&dir.path().join("soup.views.json")).unwrap();
+    assert_eq!((back.up, &back.views), (Vec3::Z, &views.views));
+    let loaded = load_scene(&ply_path).unwrap();
+    assert_eq!(loaded.viewpoints, views.views);
+    assert_eq!(loaded.up, Vec3::Z);
+
+    let cases: Vec<(String, &str, &str)> = vec![
+        (text.replacen("\"up\": [0.0, 0.0, 1.0]", "\"up\": [0.0, 0.0]", 1), "line 1 column", ""),
+        (text.replace("\"fov_y_deg\": 60", "\"fov_y_deg\": 190"), "views[1] ('top')", "not in (0, 180)"),
+        (text.replace("\"eye\": [0, 0, 9]", "\"eye\": [0, 0, 0]"), "views[1]", "same point"),
+        (text.replace("\"name\": \"top\"", "\"name\": \"front\""), "views[1]", "second view"),
+        (text.replacen("[0.0, 0.0, 1.0]", "[0.0, 0.0, 0.0]", 1), "up", "zero"),
+        (text.replace("\"target\": [0, 0, 0], \"up\": [0, 1, 0]", "\"target\": [0, 0, 0]"), "line 3 column", "up"),
+        (text.replace("[0, -5, 1]", "[0, -5, \"one\"]"), "line 2 column", "invalid type"),
+    ];
+    for (i, (json, place, words)) in cases.into_iter().enumerate() {
+        let file = format!("case{i}.views.json");
+        assert_error(views::parse(json.as_bytes(), &file), &file, place, words);
+    }
+}
+
+#[test]
+fn unknown_format_and_missing_file() {
+    let e = load_scene(Path::new("scene.stl")).unwrap_err();
+    assert!(e.file == "scene.stl" && e.message.contains("unknown scene format"), "{e}");
+    for name in ["missing.obj", "missing.ply", "missing.glb"] {
+        let e = load_scene(Path::new(name)).unwrap_err();
+        assert!(e.file == name && e.message.contains("cannot read"), "{e}");
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// No panics on corrupted input
+
+/// Feeds every truncation and `flips` random byte changes of `good` to `parse`: each must
+/// return (Ok or Err), never panic. Returns how many gave errors.
+fn assert_no_panic(name: &str, good: &[u8], flips: usize, parse: &dyn Fn(&[u8]) -> Result<Mesh, InputError>) -> usize {
+    assert!(parse(good).is_ok(), "{name}: the valid file must load");
+    let mut errors = 0;
+    let mut check = |bytes: &[u8], what: &str| {
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| parse(bytes)));
+        match outcome {
+            Ok(Ok(_)) => {}
+            Ok(Err(e)) => {
+                assert!(!e.file.is_empty(), "{name}: {what}: {e}");
+                errors += 1;
+            }
+            Err(_) => panic!("{name}: {what}: the loader panicked"),
+        }
+    };
+    for len in 0..good.len() {
+        check(&good[..len], &format!("truncated to {len} bytes"));
+    }
+    let mut rng = Rng::new(0x5eed ^ good.len() as u64);
+    for k in 0..flips {
+        let mut bytes = good.to_vec();
+        let changes = 1 + rng.below(3) as usize;
+        for _ in 0..changes {
+            let at = rng.below(bytes.len() as u64) as usize;
+            bytes[at] = match rng.below(4) {
+                0 => bytes[at] ^ (1 << rng.below(8)),
+                1 => 0xff,
+                2 => b"0123456789 -.\n"[rng.below(14) as usize],
+                _ => rng.below(256) as u8,
+            };
+        }
+        check(&bytes, &format!("change {k}"));
+    }
+    errors
+}
+
+#[test]
+fn corrupted_files_never_panic() {
+    let obj_text = std::fs::read(data("shapes.obj")).unwrap();
+    assert_no_panic("obj", &obj_text, 3000, &|b| obj::parse(b, "f.obj"));
+
+    let ascii = std::fs::read(data("odd_layout_ascii.ply")).unwrap();
+    assert_no_panic("ascii ply", &ascii, 3000, &|b| ply::parse(b, "f.ply"));
+    for big_endian in [false, true] {
+        let binary = odd_binary_ply(big_endian);
+        let n = assert_no_panic("binary ply", &binary, 3000, &|b| ply::parse(b, "f.ply"));
+        assert!(n >= binary.len(), "every truncation is an error");
+    }
+
+    let json = gltf_json(&data_uri_buffer(), 0);
+    assert_no_panic("gltf", json.as_bytes(), 2000, &|b| gltf::parse(b, "f.gltf", None));
+    let json = gltf_json(&format!(r#"{{"byteLength": {}}}"#, gltf_buffer().len()), 0);
+    let bytes = glb(&json, &gltf_buffer());
+    let n = assert_no_panic("glb", &bytes, 3000, &|b| gltf::parse(b, "f.glb", None));
+    assert!(n >= bytes.len());
+
+    let views_text = br#"{"scene": "s", "up": [0, 1, 0], "views": [{"name": "a", "eye": [0, 0, 5], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y_deg": 45}]}"#;
+    let as_mesh = |b: &[u8]| views::parse(b, "v.json").map(|_| Mesh::default());
+    assert_no_panic("views", views_text, 2000, &as_mesh);
+}
+
+// ------------------------------------------------------------------------------------------
+// The shared scenes
+
+fn shared_scenes() -> Option<PathBuf> {
+    let dir = std::env::var_os("BVHQ_SHARED")
+        .map(|s| PathBuf::from(s).join("scenes"))
+        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/scenes")));
+    if dir.join("README.md").exists() {
+        Some(dir)
+    } else {
+        println!("skipped: no shared scenes at {}", dir.display());
+        None
+    }
+}
+
+/// (file, triangles, vertices) from the table in the shared scenes' README.
+fn readme_table(dir: &Path) -> Vec<(String, usize, usize)> {
+    let readme = std::fs::read_to_string(dir.join("README.md")).unwrap();
+    let number = |s: &str| s.trim().replace(',', "").parse::<usize>().ok();
+    readme
+        .lines()
+        .filter_map(|line| {
+            let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+            if cells.len() > 4 && cells[1].ends_with(".ply") {
+                Some((cells[1].to_string(), number(cells[2])?, number(cells[3])?))
+            } else {
+                None
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn shared_scenes_load_with_their_views() {
+    let Some(dir) = shared_scenes() else { return };
+    let table = readme_table(&dir);
+    assert_eq!(table.len(), 11, "the README lists 11 scenes");
+    for (file, triangles, vertices) in table {
+        let path = dir.join(&file);
+        let scene: Scene = load_scene(&path).unwrap();
+        assert_eq!(scene.triangle_count(), triangles, "{file}");
+        assert_eq!(scene.positions.len(), vertices, "{file}");
+        let views = views::load(&path.with_extension("views.json")).unwrap();
+        assert_eq!(views.scene, file.trim_end_matches(".ply"));
+        assert!(views.views.len() >= 3, "{file}");
+        assert_eq!(scene.viewpoints, views.views, "{file}: load_scene attaches the views");
+        assert_eq!(scene.up, views.up);
+    }
+}

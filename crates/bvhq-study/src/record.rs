@@ -1,0 +1,128 @@
+//! Result records: one row per (scene, builder, rotation, layout, kernel), with every
+//! parameter and the machine description, so that the whole analysis can be redone from them
+//! (by `bvhq report`, or by pandas from the CSV/JSON).
+
+use serde::{Deserialize, Serialize};
+
+/// The measurements and metrics of one tree traced with one kernel.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ResultRow {
+    /// bvhq version that produced the row.
+    pub program_version: String,
+    pub scene: String,
+    pub scene_source: String,
+    pub scene_hash: String,
+    pub triangles: u64,
+    /// 0 for the scene as given, 45 for the rotated study (§4.4).
+    pub rotation_deg: f64,
+    pub builder: String,
+    /// The builder's full parameter set (JSON text).
+    pub builder_params: String,
+    pub build_seconds: f64,
+    pub sah: f64,
+    pub epo: f64,
+    pub epo_inner: f64,
+    pub epo_leaf: f64,
+    /// Eq. 2 of the paper: EPO without removing the node's own geometry.
+    pub eq2: f64,
+    pub nodes: u64,
+    pub leaves: u64,
+    pub references: u64,
+    pub duplicate_fraction: f64,
+    /// `depth_first` (the builder's layout, renumbered depth-first) or `permuted` (§6).
+    pub layout: String,
+    /// `scalar` or `simd`.
+    pub kernel: String,
+    /// Lanes per packet (1 for scalar).
+    pub simd_width: u32,
+    /// `primary`, `diffuse`, ...
+    pub ray_kind: String,
+    /// The ray generation parameters (JSON text).
+    pub ray_params: String,
+    pub rays: u64,
+    /// Median over the timed repetitions.
+    pub ns_per_ray: f64,
+    /// Lower and upper quartile of the repetitions.
+    pub ns_per_ray_q1: f64,
+    pub ns_per_ray_q3: f64,
+    pub repetitions: u32,
+    pub mean_inner_visited: f64,
+    pub mean_leaves_visited: f64,
+    pub mean_triangles_tested: f64,
+    /// Standard deviation of leaves visited per ray (the paper's LCV).
+    pub lcv: f64,
+    /// SIMD: fraction of active lanes in inner-node and leaf steps (empty for scalar).
+    pub simd_util_inner: Option<f64>,
+    pub simd_util_leaf: Option<f64>,
+    /// SIMD: lockstep steps per packet (inner, leaf); empty for scalar.
+    pub simd_inner_steps: Option<f64>,
+    pub simd_leaf_steps: Option<f64>,
+    /// CPU model and features, threads, OS.
+    pub machine: String,
+}
+
+impl ResultRow {
+    /// The CSV header (the field names in order).
+    pub fn csv_header() -> String {
+        let v = serde_json::to_value(ResultRow::example()).expect("serialises");
+        v.as_object().unwrap().keys().cloned().collect::<Vec<_>>().join(",")
+    }
+
+    /// One CSV line (RFC 4180 quoting for text fields).
+    pub fn csv_line(&self) -> String {
+        let v = serde_json::to_value(self).expect("serialises");
+        v.as_object()
+            .unwrap()
+            .values()
+            .map(|x| match x {
+                serde_json::Value::String(s) => format!("\"{}\"", s.replace('"', "\"\"")),
+                serde_json::Value::Null => String::new(),
+                other => other.to_string(),
+            })
+            .collect::<Vec<_>>()
+            .join(",")
+    }
+
+    /// A filled-in row for tests and the CSV header.
+    pub fn example() -> ResultRow {
+        ResultRow {
+            program_version: env!("CARGO_PKG_VERSION").into(),
+            scene: "s".into(),
+            scene_source: "zoo:s".into(),
+            scene_hash: "0".into(),
+            triangles: 1,
+            rotation_deg: 0.0,
+            builder: "b".into(),
+            builder_params: "{}".into(),
+            build_seconds: 0.0,
+            sah: 1.0,
+            epo: 1.0,
+            epo_inner: 0.5,
+            epo_leaf: 0.5,
+            eq2: 1.0,
+            nodes: 1,
+            leaves: 1,
+            references: 1,
+            duplicate_fraction: 0.0,
+            layout: "depth_first".into(),
+            kernel: "scalar".into(),
+            simd_width: 1,
+            ray_kind: "diffuse".into(),
+            ray_params: "{}".into(),
+            rays: 1,
+            ns_per_ray: 1.0,
+            ns_per_ray_q1: 1.0,
+            ns_per_ray_q3: 1.0,
+            repetitions: 1,
+            mean_inner_visited: 1.0,
+            mean_leaves_visited: 1.0,
+            mean_triangles_tested: 1.0,
+            lcv: 0.0,
+            simd_util_inner: None,
+            simd_util_leaf: None,
+            simd_inner_steps: None,
+            simd_leaf_steps: None,
+            machine: "test".into(),
+        }
+    }
+}

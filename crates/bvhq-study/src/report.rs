@@ -1,0 +1,439 @@
+//! The report: `report.md`, a self-contained `report.html` (inline SVG figures, no network),
+//! `results.csv` and `results.json`, all made from stored rows alone (so `bvhq report` can
+//! redo it and merge folders).
+
+use crate::record::ResultRow;
+use crate::summary::{summarise, SceneFit, Summary};
+use std::fmt::Write as _;
+use std::path::Path;
+
+fn f(v: Option<f64>, digits: usize) -> String {
+    match v {
+        Some(x) if x.is_finite() => format!("{x:.digits$}"),
+        _ => "–".into(),
+    }
+}
+
+fn alpha_beta(fit: &SceneFit) -> (String, String) {
+    let se =
+        fit.sah_epo.as_ref().map(|b| format!("{:.3} (α={:.2})", b.correlation, b.weights[1])).unwrap_or("–".into());
+    let sel = fit
+        .sah_epo_lcv
+        .as_ref()
+        .map(|b| format!("{:.3} (α={:.2}, β={:.2})", b.correlation, b.weights[1], b.weights[2]))
+        .unwrap_or("–".into());
+    (se, sel)
+}
+
+/// Markdown tables of the whole summary.
+pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "# bvhq study report\n");
+    let _ = writeln!(out, "{extra_notes}\n");
+    let _ = writeln!(
+        out,
+        "Correlations are Pearson coefficients over the builders of one scene (n = samples per scene, \
+         usually 9–12): with so few samples a single noisy measurement moves them; the relative measurement \
+         spread (IQR/median) is given per scene.\n"
+    );
+    let _ = writeln!(out, "## Table 2: correlation with ns/ray across scenes\n");
+    let _ = writeln!(out, "| kernel | scenes | | SAH | SAH+EPO | SAH+EPO+LCV | mean α (SAH+EPO) |");
+    let _ = writeln!(out, "|---|---:|---|---:|---:|---:|---:|");
+    for a in &s.aggregates {
+        let _ = writeln!(
+            out,
+            "| {} | {} | average | {} | {} | {} | {} |",
+            a.kernel,
+            a.scenes,
+            f(a.mean_sah, 3),
+            f(a.mean_sah_epo, 3),
+            f(a.mean_sah_epo_lcv, 3),
+            f(a.mean_alpha, 2)
+        );
+        let _ = writeln!(
+            out,
+            "| | | minimum | {} | {} | {} | |",
+            f(a.min_sah, 3),
+            f(a.min_sah_epo, 3),
+            f(a.min_sah_epo_lcv, 3)
+        );
+    }
+    let _ = writeln!(out, "\nPaper (22 GPU scenes): scalar average 0.915 / 0.994 / 0.996, minimum 0.652 / 0.988 / 0.988; SIMD average 0.933 / 0.979 / 0.993, minimum 0.660 / 0.907 / 0.988.\n");
+    let _ = writeln!(out, "### Fixed weights shared by all scenes (§4.3)\n");
+    let _ = writeln!(out, "| kernel | best fixed weights | mean correlation | with the paper's weights |");
+    let _ = writeln!(out, "|---|---|---:|---:|");
+    for a in &s.aggregates {
+        let w = a
+            .fixed
+            .as_ref()
+            .map(|b| {
+                if b.weights.len() == 3 {
+                    format!("α={:.2}, β={:.2}", b.weights[1], b.weights[2])
+                } else {
+                    format!("α={:.2}", b.weights[1])
+                }
+            })
+            .unwrap_or("–".into());
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} |",
+            a.kernel,
+            w,
+            f(a.fixed.as_ref().map(|b| b.correlation), 3),
+            f(a.paper_fixed_mean, 3)
+        );
+    }
+    let _ = writeln!(out, "\nPaper: scalar α = 0.71 (mean 0.980); SIMD α = 0.14, β = 0.76 (mean 0.981).\n");
+
+    let _ = writeln!(out, "## Table 1: per scene\n");
+    for fit in s.fits.iter().filter(|f| f.rotation_deg == 0.0) {
+        let (se, sel) = alpha_beta(fit);
+        let spread = fit.rel_spread.iter().copied().fold(0.0f64, f64::max);
+        let _ = writeln!(
+            out,
+            "### {} ({} triangles), {} kernel — n = {}, max spread {:.1}%\n",
+            fit.scene,
+            fit.triangles,
+            fit.kernel,
+            fit.samples(),
+            100.0 * spread
+        );
+        let _ = writeln!(out, "| | {} |", fit.builders.join(" | "));
+        let _ = writeln!(out, "|---|{}", "---:|".repeat(fit.builders.len()));
+        let line = |name: &str, v: &[f64], d: usize| {
+            format!("| {name} | {} |", v.iter().map(|x| format!("{x:.d$}")).collect::<Vec<_>>().join(" | "))
+        };
+        let _ = writeln!(out, "{}", line("ns/ray", &fit.ns_per_ray, 1));
+        let _ = writeln!(out, "{}", line("SAH", &fit.sah, 2));
+        let _ = writeln!(out, "{}", line("EPO", &fit.epo, 2));
+        let _ = writeln!(out, "{}", line("LCV", &fit.lcv, 2));
+        let _ = writeln!(out, "\ncorrelation: SAH {}, SAH+EPO {}, SAH+EPO+LCV {}\n", f(fit.corr_sah, 3), se, sel);
+    }
+
+    if !s.rotation.is_empty() {
+        let _ = writeln!(out, "## Rotated scenes (§4.4): 45° about (1,1,1), SIMD kernel, rotated ÷ original\n");
+        let _ = writeln!(out, "| builder | scenes | ns/ray | SAH | EPO | predicted (1−ᾱ)SAH+ᾱEPO |");
+        let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|");
+        for r in &s.rotation {
+            let _ = writeln!(
+                out,
+                "| {} | {} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                r.builder, r.scenes, r.ns_ratio, r.sah_ratio, r.epo_ratio, r.predicted_ratio
+            );
+        }
+        let _ =
+            writeln!(out, "\nPaper: SIMD time +168% on average, SAH +10–50%, EPO +290%, composite prediction +165%.\n");
+    }
+    let _ = writeln!(out, "## Top-down builders (§5), means over scenes\n");
+    let _ = writeln!(
+        out,
+        "| builder | scenes | (ns/ray)/SAH vs sweep_sah | EPO vs lbvh | LCV vs lbvh | SAH vs best | scalar/SIMD |"
+    );
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|");
+    for t in &s.top_down {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            t.builder,
+            t.scenes,
+            f(t.ns_per_sah_vs_sweep, 3),
+            f(t.epo_vs_lbvh, 2),
+            f(t.lcv_vs_lbvh, 2),
+            f(t.sah_vs_best, 3),
+            f(t.simd_speedup, 2)
+        );
+    }
+    let _ = writeln!(out, "\nPaper: (ns/ray)/SAH 10% below BBVH for SBVH/STreelet, 5–10% above for non-top-down builders; EPO vs LBVH 0.45 Bittner, 0.46 BBVH, 0.81 annealing, 1.07 Agglo; BBVH SAH ≥16% above the best on average.\n");
+    if !s.layout.is_empty() {
+        let _ = writeln!(out, "## Node layout (§6): randomly permuted ÷ depth-first ns/ray\n");
+        let _ = writeln!(out, "| builder | kernel | scenes | mean | min | max |");
+        let _ = writeln!(out, "|---|---|---:|---:|---:|---:|");
+        for l in &s.layout {
+            let _ = writeln!(
+                out,
+                "| {} | {} | {} | {:.3} | {:.3} | {:.3} |",
+                l.builder, l.kernel, l.scenes, l.ratio, l.min_ratio, l.max_ratio
+            );
+        }
+        let _ = writeln!(
+            out,
+            "\nPaper (GPU): < 1% change. On a CPU the node layout is a cache question: see the ratio above.\n"
+        );
+    }
+    let _ = writeln!(out, "## Machine\n\n{}\n", rows.first().map(|r| r.machine.as_str()).unwrap_or("–"));
+    out
+}
+
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+/// Maps a predictor onto the scale of the measurements by least squares (a·p + b), which
+/// keeps its correlation: the paper's "normalised to ns/ray".
+pub fn to_ns_scale(pred: &[f64], ns: &[f64]) -> Vec<f64> {
+    let n = pred.len() as f64;
+    let mp = pred.iter().sum::<f64>() / n;
+    let mn = ns.iter().sum::<f64>() / n;
+    let spp: f64 = pred.iter().map(|p| (p - mp).powi(2)).sum();
+    let spn: f64 = pred.iter().zip(ns).map(|(p, x)| (p - mp) * (x - mn)).sum();
+    let a = if spp > 0.0 { spn / spp } else { 0.0 };
+    pred.iter().map(|p| mn + a * (p - mp)).collect()
+}
+
+/// Figure 1: measured ns/ray beside the SAH-only and SAH+EPO predictions, as grouped bars.
+fn figure_bars(fit: &SceneFit) -> String {
+    let sah_pred = to_ns_scale(&fit.sah, &fit.ns_per_ray);
+    let se_pred = match &fit.sah_epo {
+        Some(b) => to_ns_scale(&crate::analysis::combine(&[&fit.sah, &fit.epo], &b.weights), &fit.ns_per_ray),
+        None => sah_pred.clone(),
+    };
+    let n = fit.builders.len();
+    let (w, h, left, bottom) = (60.0 * n as f64 + 60.0, 220.0, 50.0, 40.0);
+    let max = fit.ns_per_ray.iter().chain(&sah_pred).chain(&se_pred).copied().fold(0.0f64, f64::max).max(1e-9);
+    let mut s = format!(
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" role="img" aria-label="Figure 1 bars">"#
+    );
+    let plot_h = h - bottom - 10.0;
+    let _ = write!(s, r##"<line x1="{left}" y1="10" x2="{left}" y2="{}" stroke="#444"/>"##, h - bottom);
+    for k in 0..=4 {
+        let v = max * k as f64 / 4.0;
+        let y = h - bottom - plot_h * k as f64 / 4.0;
+        let _ =
+            write!(s, r##"<text x="{}" y="{}" font-size="9" text-anchor="end">{:.0}</text>"##, left - 3.0, y + 3.0, v);
+    }
+    let colors = ["#333", "#e08030", "#3070c0"];
+    for (i, b) in fit.builders.iter().enumerate() {
+        let x0 = left + 10.0 + 60.0 * i as f64;
+        for (j, v) in [fit.ns_per_ray[i], sah_pred[i], se_pred[i]].iter().enumerate() {
+            let bh = plot_h * (v / max).max(0.0);
+            let _ = write!(
+                s,
+                r#"<rect x="{:.1}" y="{:.1}" width="14" height="{:.1}" fill="{}"><title>{}: {:.1}</title></rect>"#,
+                x0 + 15.0 * j as f64,
+                h - bottom - bh,
+                bh,
+                colors[j],
+                esc(b),
+                v
+            );
+        }
+        let _ = write!(
+            s,
+            r#"<text x="{:.1}" y="{}" font-size="9" text-anchor="middle">{}</text>"#,
+            x0 + 22.0,
+            h - bottom + 12.0,
+            esc(b)
+        );
+    }
+    let _ = write!(
+        s,
+        r##"<text x="{left}" y="{}" font-size="10"><tspan fill="#333">■ measured</tspan> <tspan fill="#e08030">■ SAH</tspan> <tspan fill="#3070c0">■ SAH+EPO</tspan> (ns/ray)</text></svg>"##,
+        h - 8.0
+    );
+    s
+}
+
+/// Figure 1 (bottom): predicted vs measured scatter for SAH and SAH+EPO.
+fn figure_scatter(fit: &SceneFit) -> String {
+    let sah_pred = to_ns_scale(&fit.sah, &fit.ns_per_ray);
+    let se_pred = match &fit.sah_epo {
+        Some(b) => to_ns_scale(&crate::analysis::combine(&[&fit.sah, &fit.epo], &b.weights), &fit.ns_per_ray),
+        None => sah_pred.clone(),
+    };
+    let all: Vec<f64> = fit.ns_per_ray.iter().chain(&sah_pred).chain(&se_pred).copied().collect();
+    let lo = all.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = all.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let span = (hi - lo).max(1e-9);
+    let (sz, m) = (220.0, 30.0);
+    let map = |v: f64| m + (sz - 2.0 * m) * (v - lo) / span;
+    let mut s = format!(
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{sz}" height="{sz}" role="img" aria-label="Figure 1 scatter">"#
+    );
+    let _ = write!(s, r##"<line x1="{m}" y1="{}" x2="{}" y2="{m}" stroke="#000"/>"##, sz - m, sz - m);
+    for (pred, color) in [(&sah_pred, "#e08030"), (&se_pred, "#3070c0")] {
+        for (i, (&x, &y)) in fit.ns_per_ray.iter().zip(pred.iter()).enumerate() {
+            let _ = write!(
+                s,
+                r#"<circle cx="{:.1}" cy="{:.1}" r="3.5" fill="{color}"><title>{}: measured {:.1}, predicted {:.1}</title></circle>"#,
+                map(x),
+                sz - map(y),
+                esc(&fit.builders[i]),
+                x,
+                y
+            );
+        }
+    }
+    let _ = write!(
+        s,
+        r#"<text x="{}" y="{}" font-size="10" text-anchor="middle">measured ns/ray →</text><text x="10" y="{}" font-size="10" transform="rotate(-90 10 {})" text-anchor="middle">predicted</text></svg>"#,
+        sz / 2.0,
+        sz - 6.0,
+        sz / 2.0,
+        sz / 2.0
+    );
+    s
+}
+
+const CSS: &str = "body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}\
+table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}\
+th:first-child,td:first-child{text-align:left}h2{border-bottom:1px solid #ddd;margin-top:2em}\
+.fig{display:flex;gap:1em;flex-wrap:wrap;align-items:flex-end}.img{display:inline-block;margin:3px;text-align:center;font-size:11px}\
+.img img{image-rendering:pixelated;border:1px solid #ccc}";
+
+/// A minimal Markdown-table-to-HTML conversion for the report's own Markdown (headings,
+/// paragraphs and pipe tables only).
+fn md_to_html(md: &str) -> String {
+    let mut out = String::new();
+    let mut in_table = false;
+    for line in md.lines() {
+        let t = line.trim();
+        if t.starts_with('|') {
+            let cells: Vec<&str> = t.trim_matches('|').split('|').map(|c| c.trim()).collect();
+            if cells.iter().all(|c| c.chars().all(|ch| ch == '-' || ch == ':') && !c.is_empty()) {
+                continue;
+            }
+            if !in_table {
+                out.push_str("<table>");
+                in_table = true;
+                let _ = write!(
+                    out,
+                    "<tr>{}</tr>",
+                    cells.iter().map(|c| format!("<th>{}</th>", esc(c))).collect::<String>()
+                );
+                continue;
+            }
+            let _ =
+                write!(out, "<tr>{}</tr>", cells.iter().map(|c| format!("<td>{}</td>", esc(c))).collect::<String>());
+            continue;
+        }
+        if in_table {
+            out.push_str("</table>\n");
+            in_table = false;
+        }
+        if let Some(h) = t.strip_prefix("### ") {
+            let _ = writeln!(out, "<h3>{}</h3>", esc(h));
+        } else if let Some(h) = t.strip_prefix("## ") {
+            let _ = writeln!(out, "<h2>{}</h2>", esc(h));
+        } else if let Some(h) = t.strip_prefix("# ") {
+            let _ = writeln!(out, "<h1>{}</h1>", esc(h));
+        } else if !t.is_empty() {
+            let _ = writeln!(out, "<p>{}</p>", esc(t));
+        }
+    }
+    if in_table {
+        out.push_str("</table>\n");
+    }
+    out
+}
+
+/// The self-contained HTML report: the Markdown tables, then Figure 1 per scene and kernel,
+/// then the Figure 2 leaf-count images (`images`: (scene, builder, data-URI PNG)).
+pub fn html(rows: &[ResultRow], s: &Summary, notes: &str, images: &[(String, String, String)]) -> String {
+    let mut out = String::new();
+    let _ = write!(
+        out,
+        "<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>bvhq study report</title><style>{CSS}</style></head><body>"
+    );
+    out.push_str(&md_to_html(&markdown(rows, s, notes)));
+    let _ = write!(out, "<h2>Figure 1: measured vs predicted ns/ray</h2>");
+    for fit in s.fits.iter().filter(|f| f.rotation_deg == 0.0) {
+        let _ = write!(
+            out,
+            "<h3>{} — {}</h3><div class=\"fig\" data-figure=\"1\">{}{}</div>",
+            esc(&fit.scene),
+            esc(&fit.kernel),
+            figure_bars(fit),
+            figure_scatter(fit)
+        );
+    }
+    if !images.is_empty() {
+        let _ = write!(out, "<h2>Figure 2: leaves visited per pixel, primary rays</h2><p>Brighter = more leaves; one scale per scene.</p>");
+        let mut scene = "";
+        for (sc, b, uri) in images {
+            if sc != scene {
+                let _ = write!(out, "<h3>{}</h3>", esc(sc));
+                scene = sc;
+            }
+            let _ = write!(
+                out,
+                "<div class=\"img\" data-figure=\"2\"><img src=\"{uri}\" alt=\"leaves per pixel, {} on {}\"><br>{}</div>",
+                esc(b),
+                esc(sc),
+                esc(b)
+            );
+        }
+    }
+    out.push_str(SELF_CHECK);
+    out.push_str("</body></html>\n");
+    out
+}
+
+/// A self-check run by the browser: every section has its table and every figure its SVG or
+/// image; the result lands in `body[data-selfcheck]` ("ok" or the first problem), so a headless
+/// browser test can read it from the DOM.
+const SELF_CHECK: &str = r#"<script>
+(function () {
+  var problems = [];
+  var tables = document.querySelectorAll("table");
+  if (tables.length < 4) problems.push("only " + tables.length + " tables");
+  document.querySelectorAll("table").forEach(function (t, i) {
+    if (t.rows.length < 2) problems.push("table " + i + " is empty");
+  });
+  var figs = document.querySelectorAll("[data-figure='1']");
+  if (figs.length < 1) problems.push("no Figure 1");
+  figs.forEach(function (f, i) {
+    if (f.querySelectorAll("svg").length !== 2) problems.push("Figure 1 #" + i + " lacks its plots");
+  });
+  document.querySelectorAll("[data-figure='2'] img").forEach(function (img, i) {
+    if (!img.complete || img.naturalWidth === 0) problems.push("Figure 2 image " + i + " did not load");
+  });
+  document.body.setAttribute("data-selfcheck", problems.length ? "fail: " + problems.join("; ") : "ok");
+})();
+</script>"#;
+
+/// Writes report.md, report.html, results.csv and results.json into `dir`, each atomically.
+pub fn write_report(
+    dir: &Path,
+    rows: &[ResultRow],
+    notes: &str,
+    images: &[(String, String, String)],
+) -> std::io::Result<Summary> {
+    let s = summarise(rows);
+    let w = |name: &str, bytes: &[u8]| bvhq_core::treefile::write_atomic(&dir.join(name), bytes);
+    w("report.md", markdown(rows, &s, notes).as_bytes())?;
+    w("report.html", html(rows, &s, notes, images).as_bytes())?;
+    let mut csv = ResultRow::csv_header();
+    csv.push('\n');
+    for r in rows {
+        csv.push_str(&r.csv_line());
+        csv.push('\n');
+    }
+    w("results.csv", csv.as_bytes())?;
+    let json = serde_json::json!({"rows": rows, "summary": s});
+    w("results.json", &serde_json::to_vec_pretty(&json).map_err(std::io::Error::other)?)?;
+    Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn normalisation_keeps_correlation_and_mean() {
+        let p = [1.0, 2.0, 4.0];
+        let x = [10.0, 19.0, 41.0];
+        let q = to_ns_scale(&p, &x);
+        assert!((q.iter().sum::<f64>() - x.iter().sum::<f64>()).abs() < 1e-9);
+        let r1 = crate::analysis::pearson(&p, &x).unwrap();
+        let r2 = crate::analysis::pearson(&q, &x).unwrap();
+        assert!((r1 - r2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn md_tables_become_html_tables() {
+        let h = md_to_html("# T\n\n| a | b |\n|---|---:|\n| 1 | 2 |\n\ntext");
+        assert!(h.contains("<h1>T</h1>"));
+        assert!(h.contains("<th>a</th>") && h.contains("<td>2</td>"));
+        assert!(h.contains("<p>text</p>"));
+    }
+}

@@ -1,0 +1,351 @@
+//! The study runner: for each scene (and its rotated copy), each builder, each kernel —
+//! build, validate, compute SAH and EPO, generate one shared ray set, trace it, measure
+//! ns/ray with interleaved timing — storing every finished cell at once (see [`crate::store`]).
+//!
+//! Order of work per scene: rays (one set shared by every tree), then every tree (built or
+//! loaded from the store), then the timing of every unfinished (builder, kernel, layout) cell,
+//! interleaved across trees so that drift of a shared machine hits all alike, then the
+//! Figure 2 images. A re-run measures only the cells that are missing: their times then come
+//! from a later moment than the stored ones, which the report's spread column makes visible.
+
+use crate::layout_test::permuted_layout;
+use crate::record::ResultRow;
+use crate::store::{key_of, Store};
+use bvhq_core::{treefile, Bvh, Scene};
+use bvhq_metrics::{tree_metrics, CostModel, TreeMetrics};
+use bvhq_trace::{
+    measure_interleaved, trace_scalar, trace_simd, CounterSummary, Kernel, RayParams, RaySet, SimdVariant,
+    TimingParams, TraceLayout,
+};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Everything that defines a study. Written into `config.json` and, through the cell keys
+/// and row fields, into every result.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StudyConfig {
+    /// Scene files or zoo specs (`zoo:KIND:BUDGET:SEED`).
+    pub scenes: Vec<String>,
+    pub builders: Vec<String>,
+    /// `scalar`, `simd` (or both).
+    pub kernels: Vec<String>,
+    /// Viewpoint names to use (empty = all).
+    pub viewpoints: Vec<String>,
+    pub rays: RayParams,
+    pub simd_width: usize,
+    pub timing: TimingParams,
+    /// Run the rotated study (§4.4).
+    pub rotated: bool,
+    /// Run the node-layout test (§6).
+    pub layout_test: bool,
+    /// Seed of the node permutation of the layout test.
+    pub layout_seed: u64,
+    /// Resolution of the Figure 2 leaf-count images (0 = none).
+    pub image_width: u32,
+    pub image_height: u32,
+    pub cost: CostModel,
+    /// Builder used only to find primary hits when generating rays (the rays do not depend on it).
+    pub ray_builder: String,
+    /// `K/N`: run only the scenes whose index i has i mod N == K − 1.
+    pub shard: Option<(usize, usize)>,
+    pub out: PathBuf,
+}
+
+/// What was stored for one built tree.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TreeCell {
+    pub builder: String,
+    pub params: serde_json::Value,
+    pub build_seconds: f64,
+    pub metrics: TreeMetrics,
+    pub epo: f64,
+    pub epo_inner: f64,
+    pub epo_leaf: f64,
+    pub eq2: f64,
+}
+
+/// The scenes this shard runs, in order.
+pub fn shard_scenes(cfg: &StudyConfig) -> Vec<String> {
+    match cfg.shard {
+        None => cfg.scenes.clone(),
+        Some((k, n)) => cfg.scenes.iter().enumerate().filter(|(i, _)| i % n == k - 1).map(|(_, s)| s.clone()).collect(),
+    }
+}
+
+fn bar(len: u64, msg: String) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template("{msg:32} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta}")
+            .unwrap()
+            .progress_chars("=> "),
+    );
+    pb.set_message(msg);
+    pb
+}
+
+fn machine() -> String {
+    let m = bvhq_trace::machine_info();
+    serde_json::to_string(&m).unwrap_or_default()
+}
+
+/// Runs the study; returns all rows in the store afterwards (including earlier runs').
+pub fn run_study(cfg: &StudyConfig) -> Result<Vec<ResultRow>, String> {
+    let store = Store::open(&cfg.out).map_err(|e| format!("{}: {e}", cfg.out.display()))?;
+    let cfg_json = serde_json::to_vec_pretty(cfg).map_err(|e| e.to_string())?;
+    bvhq_core::treefile::write_atomic(&cfg.out.join("config.json"), &cfg_json).map_err(|e| e.to_string())?;
+    let machine = machine();
+    for spec in shard_scenes(cfg) {
+        let t0 = Instant::now();
+        let base = bvhq_scenes::open_scene(&spec).map_err(|e| e.to_string())?;
+        let base = select_viewpoints(base, &cfg.viewpoints)?;
+        let mut variants = vec![(0.0f64, base.clone())];
+        if cfg.rotated {
+            variants.push((45.0, base.rotated(glam::Vec3::ONE, 45.0)));
+        }
+        let mut line = String::new();
+        for (rot, scene) in &variants {
+            let n = run_scene(cfg, &store, &spec, scene, *rot, &machine)?;
+            line.push_str(&format!("{} rot {rot}: {n} cells measured; ", scene.name));
+        }
+        eprintln!("{spec}: {line}{:.1} s", t0.elapsed().as_secs_f64());
+    }
+    store.rows().map_err(|e| e.to_string())
+}
+
+fn select_viewpoints(mut scene: Scene, names: &[String]) -> Result<Scene, String> {
+    if names.is_empty() {
+        return Ok(scene);
+    }
+    let keep: Vec<_> = scene.viewpoints.iter().filter(|v| names.contains(&v.name)).cloned().collect();
+    if keep.is_empty() {
+        let have: Vec<&str> = scene.viewpoints.iter().map(|v| v.name.as_str()).collect();
+        return Err(format!("{}: none of the viewpoints {names:?} exist (it has {have:?})", scene.name));
+    }
+    scene.viewpoints = keep;
+    Ok(scene)
+}
+
+/// Rays for a scene: loaded from the store or generated and stored.
+fn scene_rays(cfg: &StudyConfig, store: &Store, scene: &Scene) -> Result<RaySet, String> {
+    let key = key_of(&(scene.hash(), &cfg.rays, scene.viewpoints.iter().map(|v| &v.name).collect::<Vec<_>>()));
+    let path = store.rays_path(&key);
+    if let Ok(r) = RaySet::read(&path) {
+        if r.header.scene_hash == scene.hash() {
+            return Ok(r);
+        }
+    }
+    let builder = bvhq_build::make_builder(&cfg.ray_builder, &[]).map_err(|e| e.to_string())?;
+    let bvh = builder.build(scene).map_err(|e| e.to_string())?;
+    let rays = RaySet::generate(scene, &bvh, &cfg.rays).map_err(|e| e.to_string())?;
+    rays.write(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(rays)
+}
+
+/// Builds (or loads) one tree and its metrics.
+fn tree_cell(cfg: &StudyConfig, store: &Store, scene: &Scene, builder: &str) -> Result<(Bvh, TreeCell), String> {
+    let b = bvhq_build::make_builder(builder, &[]).map_err(|e| e.to_string())?;
+    let key = key_of(&(scene.hash(), builder, b.params(), env!("CARGO_PKG_VERSION"), &cfg.cost));
+    if let (Some(cell), Ok((bvh, _))) = (store.get::<TreeCell>("tree", &key), treefile::read(&store.tree_path(&key))) {
+        return Ok((bvh, cell));
+    }
+    let t0 = Instant::now();
+    let bvh = b.build(scene).map_err(|e| format!("{builder} on {}: {e}", scene.name))?;
+    let build_seconds = t0.elapsed().as_secs_f64();
+    bvh.validate(scene).map_err(|e| format!("{builder} produced an invalid tree on {}: {e}", scene.name))?;
+    let metrics = tree_metrics(&bvh, scene, cfg.cost);
+    let cell = TreeCell {
+        builder: builder.to_string(),
+        params: b.params(),
+        build_seconds,
+        epo: metrics.epo,
+        epo_inner: metrics.epo_inner,
+        epo_leaf: metrics.epo_leaf,
+        eq2: metrics.eq2,
+        metrics,
+    };
+    treefile::write(
+        &store.tree_path(&key),
+        &bvh,
+        serde_json::json!({"scene_source": scene.source, "metrics": cell.metrics}),
+    )
+    .map_err(|e| e.to_string())?;
+    store.put("tree", &key, &cell).map_err(|e| e.to_string())?;
+    Ok((bvh, cell))
+}
+
+struct Job {
+    builder: String,
+    kernel: String,
+    layout: String,
+    key: String,
+    tree: usize,
+}
+
+fn run_scene(
+    cfg: &StudyConfig,
+    store: &Store,
+    spec: &str,
+    scene: &Scene,
+    rot: f64,
+    machine: &str,
+) -> Result<usize, String> {
+    let rays = scene_rays(cfg, store, scene)?;
+    let pb = bar(cfg.builders.len() as u64, format!("{} build+metrics", scene.name));
+    let mut trees = Vec::new();
+    for b in &cfg.builders {
+        pb.set_message(format!("{} {b}", scene.name));
+        let (bvh, cell) = tree_cell(cfg, store, scene, b)?;
+        let layout = TraceLayout::from_bvh(&bvh, scene).map_err(|e| e.to_string())?;
+        trees.push((bvh, cell, layout));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let mut layouts: Vec<(String, Vec<TraceLayout>)> =
+        vec![("depth_first".into(), trees.iter().map(|t| t.2.clone()).collect())];
+    if cfg.layout_test && rot == 0.0 {
+        layouts.push(("permuted".into(), trees.iter().map(|t| permuted_layout(&t.2, cfg.layout_seed)).collect()));
+    }
+    // Every unfinished cell of this scene.
+    let mut jobs = Vec::new();
+    for (li, (lname, _)) in layouts.iter().enumerate() {
+        for kernel in &cfg.kernels {
+            for (ti, (_, cell, _)) in trees.iter().enumerate() {
+                let key = key_of(&(
+                    scene.hash(),
+                    &cell.builder,
+                    &cell.params,
+                    &cfg.rays,
+                    rays.len(),
+                    kernel,
+                    cfg.simd_width,
+                    lname,
+                    cfg.layout_seed,
+                    &cfg.timing,
+                    env!("CARGO_PKG_VERSION"),
+                ));
+                if store.get::<ResultRow>("row", &key).is_none() {
+                    jobs.push((
+                        li,
+                        Job {
+                            builder: cell.builder.clone(),
+                            kernel: kernel.clone(),
+                            layout: lname.clone(),
+                            key,
+                            tree: ti,
+                        },
+                    ));
+                }
+            }
+        }
+    }
+    let measured = jobs.len();
+    // Counters (deterministic) per tree, from the scalar kernel: mean visits and LCV.
+    let mut counters: Vec<Option<CounterSummary>> = vec![None; trees.len()];
+    let mut lcvs = vec![0.0; trees.len()];
+    let groups: Vec<(usize, String)> = {
+        let mut g: Vec<(usize, String)> = jobs.iter().map(|(li, j)| (*li, j.kernel.clone())).collect();
+        g.sort();
+        g.dedup();
+        g
+    };
+    for (li, kernel) in groups {
+        let group: Vec<&Job> = jobs.iter().filter(|(l, j)| *l == li && j.kernel == kernel).map(|(_, j)| j).collect();
+        let pb = bar(group.len() as u64, format!("{} {kernel} {}", scene.name, layouts[li].0));
+        let lay: Vec<&TraceLayout> = group.iter().map(|j| &layouts[li].1[j.tree]).collect();
+        let k = if kernel == "scalar" {
+            Kernel::Scalar
+        } else {
+            Kernel::Simd { width: cfg.simd_width, variant: SimdVariant::WhileWhile, isa: bvhq_trace::Isa::best() }
+        };
+        let timings = measure_interleaved(&lay, &rays, k, &cfg.timing);
+        for (j, t) in group.iter().zip(timings) {
+            let (_, cell, layout) = &trees[j.tree];
+            if counters[j.tree].is_none() {
+                let res = trace_scalar(layout, &rays, true);
+                let c = res.counters.as_ref().expect("counters requested");
+                lcvs[j.tree] =
+                    bvhq_metrics::lcv::leaf_count_variability(&c.iter().map(|c| c.leaves).collect::<Vec<_>>());
+                counters[j.tree] = Some(CounterSummary::of(c));
+            }
+            let c = counters[j.tree].as_ref().unwrap();
+            let simd = if kernel == "scalar" {
+                None
+            } else {
+                let (_, stats) = trace_simd(&layouts[li].1[j.tree], &rays, cfg.simd_width, SimdVariant::WhileWhile);
+                Some(stats)
+            };
+            let row = ResultRow {
+                program_version: env!("CARGO_PKG_VERSION").into(),
+                scene: scene_label(scene, rot),
+                scene_source: spec.to_string(),
+                scene_hash: scene.hash().to_string(),
+                triangles: scene.triangle_count() as u64,
+                rotation_deg: rot,
+                builder: j.builder.clone(),
+                builder_params: cell.params.to_string(),
+                build_seconds: cell.build_seconds,
+                sah: cell.metrics.sah,
+                epo: cell.epo,
+                epo_inner: cell.epo_inner,
+                epo_leaf: cell.epo_leaf,
+                eq2: cell.eq2,
+                nodes: cell.metrics.stats.nodes as u64,
+                leaves: cell.metrics.stats.leaves as u64,
+                references: cell.metrics.stats.references as u64,
+                duplicate_fraction: cell.metrics.stats.duplicate_fraction,
+                layout: j.layout.clone(),
+                kernel: kernel.clone(),
+                simd_width: if kernel == "scalar" { 1 } else { cfg.simd_width as u32 },
+                ray_kind: format!("{:?}", cfg.rays.kind).to_lowercase(),
+                ray_params: serde_json::to_string(&cfg.rays).unwrap_or_default(),
+                rays: rays.len() as u64,
+                ns_per_ray: t.median_ns_per_ray,
+                ns_per_ray_q1: t.q1_ns_per_ray,
+                ns_per_ray_q3: t.q3_ns_per_ray,
+                repetitions: t.samples_ns_per_ray.len() as u32,
+                mean_inner_visited: c.inner.mean,
+                mean_leaves_visited: c.leaves.mean,
+                mean_triangles_tested: c.tris.mean,
+                lcv: lcvs[j.tree],
+                simd_util_inner: simd.as_ref().map(|s| s.inner_utilisation()),
+                simd_util_leaf: simd.as_ref().map(|s| s.leaf_utilisation()),
+                simd_inner_steps: simd.as_ref().map(|s| s.inner_steps as f64 / s.packets.max(1) as f64),
+                simd_leaf_steps: simd.as_ref().map(|s| s.leaf_steps as f64 / s.packets.max(1) as f64),
+                machine: machine.to_string(),
+            };
+            store.put("row", &j.key, &row).map_err(|e| e.to_string())?;
+            abort_hook();
+            pb.inc(1);
+        }
+        pb.finish_and_clear();
+    }
+    if rot == 0.0 && cfg.image_width > 0 {
+        crate::images::leaf_images(cfg, store, scene, &trees.iter().map(|t| (&t.1.builder, &t.2)).collect::<Vec<_>>())?;
+    }
+    Ok(measured)
+}
+
+/// Test hook: with `BVHQ_STUDY_ABORT_AFTER_CELLS=N` the process aborts (no clean-up, as if
+/// killed) right after writing its N-th result cell, so tests can check that an interrupted
+/// study resumes without losing or redoing finished cells.
+fn abort_hook() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    static WRITTEN: AtomicUsize = AtomicUsize::new(0);
+    if let Some(n) = std::env::var("BVHQ_STUDY_ABORT_AFTER_CELLS").ok().and_then(|v| v.parse::<usize>().ok()) {
+        if WRITTEN.fetch_add(1, Ordering::SeqCst) + 1 >= n {
+            eprintln!("bvhq: BVHQ_STUDY_ABORT_AFTER_CELLS={n} reached: aborting");
+            std::process::abort();
+        }
+    }
+}
+
+/// The scene's label in results: its name, with the rotation when rotated.
+pub fn scene_label(scene: &Scene, rot: f64) -> String {
+    if rot == 0.0 {
+        scene.name.clone()
+    } else {
+        scene.name.split('@').next().unwrap_or(&scene.name).to_string()
+    }
+}

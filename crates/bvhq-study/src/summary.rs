@@ -1,0 +1,376 @@
+//! From result rows to the paper's tables: per-scene correlations and fits (Table 1), their
+//! aggregate over scenes with fixed weights (Table 2, §4.3), the rotated study (§4.4), the
+//! top-down analysis (§5) and the layout test (§6).
+
+use crate::analysis::{best_blend, best_fixed_weights, combine, pearson, Blend, SceneSamples};
+use crate::record::ResultRow;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The paper's fixed weights (§4.3): scalar α = 0.71; SIMD α = 0.14, β = 0.76.
+pub const PAPER_FIXED_SCALAR: [f64; 3] = [0.29, 0.71, 0.0];
+pub const PAPER_FIXED_SIMD: [f64; 3] = [0.10, 0.14, 0.76];
+
+/// One scene × rotation × kernel: the builders' samples and what predicts them.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SceneFit {
+    pub scene: String,
+    pub triangles: u64,
+    pub rotation_deg: f64,
+    pub kernel: String,
+    pub builders: Vec<String>,
+    pub ns_per_ray: Vec<f64>,
+    /// Relative measurement spread per builder: (q3 − q1) / median.
+    pub rel_spread: Vec<f64>,
+    pub sah: Vec<f64>,
+    pub epo: Vec<f64>,
+    pub lcv: Vec<f64>,
+    pub corr_sah: Option<f64>,
+    /// Best (1−α)·SAH + α·EPO: weights [1−α, α].
+    pub sah_epo: Option<Blend>,
+    /// Best (1−α−β)·SAH + α·EPO + β·LCV: weights [1−α−β, α, β].
+    pub sah_epo_lcv: Option<Blend>,
+}
+
+impl SceneFit {
+    pub fn samples(&self) -> usize {
+        self.builders.len()
+    }
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Aggregate {
+    pub kernel: String,
+    pub scenes: usize,
+    pub mean_sah: Option<f64>,
+    pub min_sah: Option<f64>,
+    pub mean_sah_epo: Option<f64>,
+    pub min_sah_epo: Option<f64>,
+    pub mean_sah_epo_lcv: Option<f64>,
+    pub min_sah_epo_lcv: Option<f64>,
+    pub mean_alpha: Option<f64>,
+    /// Best fixed weights shared by all scenes ([SAH, EPO] for scalar, [SAH, EPO, LCV] for
+    /// SIMD) and the mean correlation they give.
+    pub fixed: Option<Blend>,
+    /// Mean correlation with the paper's fixed weights.
+    pub paper_fixed_mean: Option<f64>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RotationRow {
+    pub builder: String,
+    pub scenes: usize,
+    /// Mean over scenes of rotated / original.
+    pub ns_ratio: f64,
+    pub sah_ratio: f64,
+    pub epo_ratio: f64,
+    /// The composite (1−ᾱ)·SAH + ᾱ·EPO ratio, ᾱ the mean per-scene α of the unrotated scenes.
+    pub predicted_ratio: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TopDownRow {
+    pub builder: String,
+    pub scenes: usize,
+    /// Mean over scenes of ((ns/ray)/SAH) relative to sweep_sah's, scalar kernel.
+    pub ns_per_sah_vs_sweep: Option<f64>,
+    pub epo_vs_lbvh: Option<f64>,
+    pub lcv_vs_lbvh: Option<f64>,
+    /// SAH relative to the lowest SAH of any non-splitting builder in the scene.
+    pub sah_vs_best: Option<f64>,
+    /// Scalar ns/ray ÷ SIMD ns/ray.
+    pub simd_speedup: Option<f64>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct LayoutRow {
+    pub builder: String,
+    pub kernel: String,
+    pub scenes: usize,
+    /// Mean over scenes of permuted / depth-first ns/ray.
+    pub ratio: f64,
+    pub min_ratio: f64,
+    pub max_ratio: f64,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Summary {
+    pub fits: Vec<SceneFit>,
+    pub aggregates: Vec<Aggregate>,
+    pub rotation: Vec<RotationRow>,
+    pub top_down: Vec<TopDownRow>,
+    pub layout: Vec<LayoutRow>,
+}
+
+fn mean(v: &[f64]) -> Option<f64> {
+    if v.is_empty() {
+        None
+    } else {
+        Some(v.iter().sum::<f64>() / v.len() as f64)
+    }
+}
+
+fn min(v: &[f64]) -> Option<f64> {
+    v.iter().copied().reduce(f64::min)
+}
+
+/// Rows of the main (depth-first layout) measurement.
+fn main_rows(rows: &[ResultRow]) -> impl Iterator<Item = &ResultRow> {
+    rows.iter().filter(|r| r.layout == "depth_first")
+}
+
+/// Fits per scene × rotation × kernel.
+pub fn scene_fits(rows: &[ResultRow]) -> Vec<SceneFit> {
+    let mut groups: BTreeMap<(String, u64, String), Vec<&ResultRow>> = BTreeMap::new();
+    for r in main_rows(rows) {
+        groups.entry((r.scene.clone(), r.rotation_deg.to_bits(), r.kernel.clone())).or_default().push(r);
+    }
+    groups
+        .into_iter()
+        .map(|((scene, rot, kernel), rs)| {
+            let ns: Vec<f64> = rs.iter().map(|r| r.ns_per_ray).collect();
+            let sah: Vec<f64> = rs.iter().map(|r| r.sah).collect();
+            let epo: Vec<f64> = rs.iter().map(|r| r.epo).collect();
+            let lcv: Vec<f64> = rs.iter().map(|r| r.lcv).collect();
+            SceneFit {
+                scene,
+                triangles: rs[0].triangles,
+                rotation_deg: f64::from_bits(rot),
+                kernel,
+                builders: rs.iter().map(|r| r.builder.clone()).collect(),
+                rel_spread: rs.iter().map(|r| (r.ns_per_ray_q3 - r.ns_per_ray_q1) / r.ns_per_ray.max(1e-300)).collect(),
+                corr_sah: pearson(&ns, &sah),
+                sah_epo: best_blend(&ns, &[&sah, &epo]),
+                sah_epo_lcv: best_blend(&ns, &[&sah, &epo, &lcv]),
+                ns_per_ray: ns,
+                sah,
+                epo,
+                lcv,
+            }
+        })
+        .collect()
+}
+
+fn aggregate(fits: &[SceneFit], kernel: &str) -> Aggregate {
+    let f: Vec<&SceneFit> = fits.iter().filter(|f| f.kernel == kernel && f.rotation_deg == 0.0).collect();
+    let c_sah: Vec<f64> = f.iter().filter_map(|f| f.corr_sah).collect();
+    let c_se: Vec<f64> = f.iter().filter_map(|f| f.sah_epo.as_ref().map(|b| b.correlation)).collect();
+    let c_sel: Vec<f64> = f.iter().filter_map(|f| f.sah_epo_lcv.as_ref().map(|b| b.correlation)).collect();
+    let alphas: Vec<f64> = f.iter().filter_map(|f| f.sah_epo.as_ref().map(|b| b.weights[1])).collect();
+    let simd = kernel != "scalar";
+    let samples: Vec<SceneSamples> = f
+        .iter()
+        .map(|f| SceneSamples {
+            x: &f.ns_per_ray,
+            columns: if simd { vec![&f.sah, &f.epo, &f.lcv] } else { vec![&f.sah, &f.epo] },
+        })
+        .collect();
+    let k = if simd { 3 } else { 2 };
+    let paper: Vec<f64> = if simd { PAPER_FIXED_SIMD.to_vec() } else { PAPER_FIXED_SCALAR[..2].to_vec() };
+    let paper_rs: Vec<f64> = samples.iter().filter_map(|s| pearson(s.x, &combine(&s.columns, &paper))).collect();
+    Aggregate {
+        kernel: kernel.to_string(),
+        scenes: f.len(),
+        mean_sah: mean(&c_sah),
+        min_sah: min(&c_sah),
+        mean_sah_epo: mean(&c_se),
+        min_sah_epo: min(&c_se),
+        mean_sah_epo_lcv: mean(&c_sel),
+        min_sah_epo_lcv: min(&c_sel),
+        mean_alpha: mean(&alphas),
+        fixed: best_fixed_weights(&samples, k, if simd { 50 } else { 100 }),
+        paper_fixed_mean: mean(&paper_rs),
+    }
+}
+
+/// Look-up of one row by (scene, rotation, builder, kernel) in the main layout.
+fn index(rows: &[ResultRow]) -> BTreeMap<(String, u64, String, String), &ResultRow> {
+    main_rows(rows)
+        .map(|r| ((r.scene.clone(), r.rotation_deg.to_bits(), r.builder.clone(), r.kernel.clone()), r))
+        .collect()
+}
+
+fn rotation(rows: &[ResultRow], fits: &[SceneFit]) -> Vec<RotationRow> {
+    let idx = index(rows);
+    let mut per_builder: BTreeMap<String, Vec<(f64, f64, f64, f64)>> = BTreeMap::new();
+    let alpha = mean(
+        &fits
+            .iter()
+            .filter(|f| f.kernel == "simd" && f.rotation_deg == 0.0)
+            .filter_map(|f| f.sah_epo.as_ref().map(|b| b.weights[1]))
+            .collect::<Vec<_>>(),
+    )
+    .unwrap_or(0.5);
+    for ((scene, rot, builder, kernel), r) in &idx {
+        if f64::from_bits(*rot) == 0.0 || kernel != "simd" {
+            continue;
+        }
+        if let Some(base) = idx.get(&(scene.clone(), 0f64.to_bits(), builder.clone(), kernel.clone())) {
+            let pred = |x: &ResultRow| (1.0 - alpha) * x.sah + alpha * x.epo;
+            per_builder.entry(builder.clone()).or_default().push((
+                r.ns_per_ray / base.ns_per_ray,
+                r.sah / base.sah,
+                r.epo / base.epo.max(1e-300),
+                pred(r) / pred(base),
+            ));
+        }
+    }
+    per_builder
+        .into_iter()
+        .map(|(builder, v)| RotationRow {
+            builder,
+            scenes: v.len(),
+            ns_ratio: mean(&v.iter().map(|x| x.0).collect::<Vec<_>>()).unwrap_or(f64::NAN),
+            sah_ratio: mean(&v.iter().map(|x| x.1).collect::<Vec<_>>()).unwrap_or(f64::NAN),
+            epo_ratio: mean(&v.iter().map(|x| x.2).collect::<Vec<_>>()).unwrap_or(f64::NAN),
+            predicted_ratio: mean(&v.iter().map(|x| x.3).collect::<Vec<_>>()).unwrap_or(f64::NAN),
+        })
+        .collect()
+}
+
+fn top_down(rows: &[ResultRow]) -> Vec<TopDownRow> {
+    let idx = index(rows);
+    let mut scenes: Vec<String> = main_rows(rows).filter(|r| r.rotation_deg == 0.0).map(|r| r.scene.clone()).collect();
+    scenes.sort();
+    scenes.dedup();
+    let mut builders: Vec<String> = main_rows(rows).map(|r| r.builder.clone()).collect();
+    crate::store::sort_builders(&mut builders);
+    let get =
+        |s: &str, b: &str, k: &str| idx.get(&(s.to_string(), 0f64.to_bits(), b.to_string(), k.to_string())).copied();
+    builders
+        .iter()
+        .map(|b| {
+            let (mut nps, mut epo, mut lcv, mut sah, mut spd) = (vec![], vec![], vec![], vec![], vec![]);
+            for s in &scenes {
+                let (Some(r), sweep, lbvh) =
+                    (get(s, b, "scalar"), get(s, "sweep_sah", "scalar"), get(s, "lbvh", "scalar"))
+                else {
+                    continue;
+                };
+                if let Some(sw) = sweep {
+                    nps.push((r.ns_per_ray / r.sah) / (sw.ns_per_ray / sw.sah));
+                }
+                if let Some(l) = lbvh {
+                    if l.epo > 0.0 {
+                        epo.push(r.epo / l.epo);
+                    }
+                }
+                if let (Some(rs), Some(ls)) = (get(s, b, "simd"), lbvh.and_then(|_| get(s, "lbvh", "simd"))) {
+                    if ls.lcv > 0.0 {
+                        lcv.push(rs.lcv / ls.lcv);
+                    }
+                }
+                let best = main_rows(rows)
+                    .filter(|x| {
+                        x.scene == *s && x.rotation_deg == 0.0 && x.kernel == "scalar" && x.duplicate_fraction == 0.0
+                    })
+                    .map(|x| x.sah)
+                    .reduce(f64::min);
+                if let Some(best) = best {
+                    sah.push(r.sah / best);
+                }
+                if let Some(rs) = get(s, b, "simd") {
+                    spd.push(r.ns_per_ray / rs.ns_per_ray);
+                }
+            }
+            TopDownRow {
+                builder: b.clone(),
+                scenes: sah.len(),
+                ns_per_sah_vs_sweep: mean(&nps),
+                epo_vs_lbvh: mean(&epo),
+                lcv_vs_lbvh: mean(&lcv),
+                sah_vs_best: mean(&sah),
+                simd_speedup: mean(&spd),
+            }
+        })
+        .collect()
+}
+
+fn layout(rows: &[ResultRow]) -> Vec<LayoutRow> {
+    let idx = index(rows);
+    let mut per: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
+    for r in rows.iter().filter(|r| r.layout == "permuted") {
+        if let Some(base) = idx.get(&(r.scene.clone(), r.rotation_deg.to_bits(), r.builder.clone(), r.kernel.clone())) {
+            per.entry((r.builder.clone(), r.kernel.clone())).or_default().push(r.ns_per_ray / base.ns_per_ray);
+        }
+    }
+    per.into_iter()
+        .map(|((builder, kernel), v)| LayoutRow {
+            builder,
+            kernel,
+            scenes: v.len(),
+            ratio: mean(&v).unwrap_or(f64::NAN),
+            min_ratio: min(&v).unwrap_or(f64::NAN),
+            max_ratio: v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        })
+        .collect()
+}
+
+/// Everything the report shows, computed from rows alone.
+pub fn summarise(rows: &[ResultRow]) -> Summary {
+    let fits = scene_fits(rows);
+    let mut kernels: Vec<String> = main_rows(rows).map(|r| r.kernel.clone()).collect();
+    kernels.sort();
+    kernels.dedup();
+    Summary {
+        aggregates: kernels.iter().map(|k| aggregate(&fits, k)).collect(),
+        rotation: rotation(rows, &fits),
+        top_down: top_down(rows),
+        layout: layout(rows),
+        fits,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rows for 2 scenes × 4 builders × 2 kernels where ns/ray = 2·SAH + 3·EPO (+ LCV for SIMD).
+    pub fn planted_rows() -> Vec<ResultRow> {
+        let mut rows = Vec::new();
+        let builders = ["lbvh", "sweep_sah", "agglo", "bittner"];
+        for (si, scene) in ["a", "b"].iter().enumerate() {
+            for (bi, b) in builders.iter().enumerate() {
+                for kernel in ["scalar", "simd"] {
+                    let mut r = ResultRow::example();
+                    r.scene = scene.to_string();
+                    r.builder = b.to_string();
+                    r.kernel = kernel.to_string();
+                    r.sah = 50.0 + 10.0 * ((bi * 7 + si * 3) % 5) as f64;
+                    r.epo = 5.0 + 4.0 * ((bi * 3 + si) % 4) as f64;
+                    r.lcv = 1.0 + ((bi * 5 + si * 2) % 3) as f64;
+                    r.ns_per_ray = 2.0 * r.sah + 3.0 * r.epo + if kernel == "simd" { 20.0 * r.lcv } else { 0.0 };
+                    r.ns_per_ray_q1 = r.ns_per_ray * 0.99;
+                    r.ns_per_ray_q3 = r.ns_per_ray * 1.01;
+                    rows.push(r);
+                }
+            }
+        }
+        rows
+    }
+
+    #[test]
+    fn planted_relationship_is_recovered() {
+        let s = summarise(&planted_rows());
+        assert_eq!(s.fits.len(), 4);
+        for f in &s.fits {
+            let se = f.sah_epo.as_ref().unwrap();
+            if f.kernel == "scalar" {
+                // ns = 2 SAH + 3 EPO: α = 3/5
+                assert!((se.correlation - 1.0).abs() < 1e-9);
+                assert!((se.weights[1] - 0.6).abs() < 1e-9);
+            } else {
+                let sel = f.sah_epo_lcv.as_ref().unwrap();
+                assert!((sel.correlation - 1.0).abs() < 1e-9);
+                assert!((sel.weights[2] - 20.0 / 25.0).abs() < 1e-9, "{:?}", sel.weights);
+            }
+        }
+        let scalar = s.aggregates.iter().find(|a| a.kernel == "scalar").unwrap();
+        assert!((scalar.mean_sah_epo.unwrap() - 1.0).abs() < 1e-9);
+        assert!((scalar.fixed.as_ref().unwrap().weights[1] - 0.6).abs() < 1e-3);
+        let sweep = s.top_down.iter().find(|t| t.builder == "sweep_sah").unwrap();
+        assert!((sweep.ns_per_sah_vs_sweep.unwrap() - 1.0).abs() < 1e-12);
+        let lbvh = s.top_down.iter().find(|t| t.builder == "lbvh").unwrap();
+        assert!((lbvh.epo_vs_lbvh.unwrap() - 1.0).abs() < 1e-12);
+    }
+}
