@@ -215,6 +215,8 @@ fn rotation(rows: &[ResultRow], fits: &[SceneFit]) -> Vec<RotationRow> {
             ));
         }
     }
+    let mut per_builder: Vec<(String, Vec<(f64, f64, f64, f64)>)> = per_builder.into_iter().collect();
+    per_builder.sort_by_key(|(b, _)| (crate::store::builder_order(b), b.clone()));
     per_builder
         .into_iter()
         .map(|(builder, v)| RotationRow {
@@ -294,6 +296,8 @@ fn layout(rows: &[ResultRow]) -> Vec<LayoutRow> {
             per.entry((r.builder.clone(), r.kernel.clone())).or_default().push(r.ns_per_ray / base.ns_per_ray);
         }
     }
+    let mut per: Vec<((String, String), Vec<f64>)> = per.into_iter().collect();
+    per.sort_by_key(|((b, k), _)| (crate::store::builder_order(b), b.clone(), k.clone()));
     per.into_iter()
         .map(|((builder, kernel), v)| LayoutRow {
             builder,
