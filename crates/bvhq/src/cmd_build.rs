@@ -24,6 +24,10 @@ pub struct BuildArgs {
     /// Parameter override `key=value` (repeatable); see `bvhq builders`.
     #[arg(long = "param", value_name = "K=V")]
     pub params: Vec<String>,
+    /// SAH leaf collapse as a post-pass (algorithms.md §3): `none` (default), `uncapped`, or a
+    /// maximum leaf size `N`. Recorded in the tree's parameters.
+    #[arg(long, default_value = "none")]
+    pub collapse: String,
     #[arg(long)]
     pub out: PathBuf,
 }
@@ -136,12 +140,34 @@ pub fn build_one(scene: &Scene, name: &str, kv: &[(String, String)]) -> Result<(
     Ok((bvh, secs))
 }
 
+/// Parses `--collapse`: `None` = no post-pass, `Some(None)` = uncapped, `Some(Some(n))` = cap n.
+fn parse_collapse(s: &str) -> Result<Option<Option<u32>>, CliError> {
+    match s {
+        "none" => Ok(None),
+        "uncapped" => Ok(Some(None)),
+        n => match n.parse::<u32>() {
+            Ok(v) if (1..=1024).contains(&v) => Ok(Some(Some(v))),
+            _ => Err(CliError::usage(format!("--collapse {n}: expected none, uncapped or a leaf size in 1..=1024"))),
+        },
+    }
+}
+
 pub fn build(a: BuildArgs) -> Result<(), CliError> {
     let kv = split_kv(&a.params)?;
+    let collapse = parse_collapse(&a.collapse)?;
     // make the builder first so that bad parameters fail before a scene is loaded
     bvhq_build::make_builder(&a.builder, &kv)?;
     let scene = bvhq_scenes::open_scene(&a.scene)?;
-    let (bvh, secs) = build_one(&scene, &a.builder, &kv)?;
+    let (mut bvh, mut secs) = build_one(&scene, &a.builder, &kv)?;
+    if let Some(cap) = collapse {
+        let t0 = Instant::now();
+        let (c_inn, c_tri) = (bvhq_core::C_INN, bvhq_core::C_TRI);
+        let mut collapsed = bvhq_build::optimize::leaf_collapse::collapse_leaves(&bvh, c_inn, c_tri, cap);
+        secs += t0.elapsed().as_secs_f64();
+        collapsed.info.params["post_collapse"] = serde_json::json!({"c_inn": c_inn, "c_tri": c_tri, "max_leaf_size": cap});
+        collapsed.validate(&scene).map_err(|e| CliError::other(format!("leaf collapse produced an invalid tree: {e}")))?;
+        bvh = collapsed;
+    }
     let m = tree_metrics(&bvh, &scene, CostModel::default());
     let extra = serde_json::json!({"scene_source": a.scene, "metrics": m, "build_seconds": secs});
     treefile::write(&a.out, &bvh, extra)?;

@@ -282,25 +282,22 @@ fn build_node(
     slots[0] = Node::inner(bounds, slot_base + 1, slot_base + 2 * split as u32);
     let (left_items, right_items) = items.split_at_mut(split);
     let (left_slots, right_slots) = slots[1..].split_at_mut(2 * split - 1);
-    let mut left =
-        move || build_node(ctx, left_items, left_slots, slot_base + 1, ref_base, boxes[0], centroids[0], depth + 1);
-    let mut right = move || {
-        build_node(
-            ctx,
-            right_items,
-            right_slots,
-            slot_base + 2 * split as u32,
-            ref_base + split as u32,
-            boxes[1],
-            centroids[1],
-            depth + 1,
-        )
+    let (left_base, right_base) = (slot_base + 1, slot_base + 2 * split as u32);
+    let right_ref_base = ref_base + split as u32;
+    let [left_box, right_box] = boxes;
+    let [left_centroids, right_centroids] = centroids;
+    let mut left = |scratch: &mut Scratch| {
+        build_node(ctx, scratch, left_items, left_slots, left_base, ref_base, left_box, left_centroids, depth + 1)
+    };
+    let mut right = |scratch: &mut Scratch| {
+        let (items, slots) = (right_items, right_slots);
+        build_node(ctx, scratch, items, slots, right_base, right_ref_base, right_box, right_centroids, depth + 1)
     };
     if n >= PARALLEL_SUBTREE {
-        rayon::join(left, right);
+        rayon::join(|| left(scratch), || right(&mut Scratch::new(k)));
     } else {
-        left();
-        right();
+        left(scratch);
+        right(scratch);
     }
 }
 
@@ -333,7 +330,8 @@ pub fn binned_sah_from_refs(
         .reduce(|| (Aabb::EMPTY, Aabb::EMPTY), |a, b| (a.0.union(&b.0), a.1.union(&b.1)));
     let mut slots = vec![UNUSED_SLOT; 2 * n - 1];
     let ctx = Context { params };
-    build_node(&ctx, &mut items, &mut slots, 0, 0, bounds, centroid2_bounds, 0);
+    let mut scratch = Scratch::new(params.bins as usize);
+    build_node(&ctx, &mut scratch, &mut items, &mut slots, 0, 0, bounds, centroid2_bounds, 0);
     let nodes = compact_slots(slots);
     let out_refs = items.par_iter().map(|it| refs[it.id as usize]).collect();
     Bvh { nodes, refs: out_refs, info }
