@@ -11,7 +11,8 @@
 //! skip it. Then criterion groups `build/<scene>/<threads>t` (10 samples each), unless
 //! `BVHQ_BENCH_TABLE_ONLY` is set.
 //!
-//! `cargo bench -p bvhq-build --bench build`
+//! `cargo bench -p bvhq-build --bench build`; `BVHQ_BENCH_BUILDERS=lbvh,sweep_sah` keeps only
+//! the builders named.
 
 use bvhq_build::builders::binned_sah::{BinnedSah, BinnedSahParams};
 use bvhq_build::builders::lbvh::{Lbvh, LbvhParams};
@@ -106,13 +107,19 @@ fn contenders(scene: &'static Scene) -> Vec<Contender> {
         name,
         build: Box::new(move || Tree::Peer(build_bvh2_from_tris(tris, params, &mut Duration::ZERO))),
     };
-    vec![
+    let all = vec![
         ours("lbvh", Box::new(Lbvh::new(LbvhParams::default()))),
         ours("binned_sah", Box::new(BinnedSah::new(BinnedSahParams::default()))),
         ours("sweep_sah", Box::new(SweepSah::new(SweepSahParams::default()))),
         peer("obvhs_ploc_fastest", BvhBuildParams::fastest_build()),
         peer("obvhs_ploc_very_fast", BvhBuildParams::very_fast_build()),
-    ]
+    ];
+    // BVHQ_BENCH_BUILDERS=lbvh,obvhs_ploc_fastest keeps only those (the table's ratio needs
+    // obvhs_ploc_fastest).
+    match std::env::var("BVHQ_BENCH_BUILDERS") {
+        Ok(list) => all.into_iter().filter(|c| list.split(',').any(|n| n.trim() == c.name)).collect(),
+        Err(_) => all,
+    }
 }
 
 fn scenes() -> Vec<&'static Scene> {
@@ -171,7 +178,7 @@ fn print_table(scenes: &[&'static Scene]) {
                 }
                 rows.push((c.name, median(times), sah));
             }
-            let peer = rows.iter().find(|r| r.0 == "obvhs_ploc_fastest").map(|r| r.1).unwrap();
+            let peer = rows.iter().find(|r| r.0 == "obvhs_ploc_fastest").map_or(f64::NAN, |r| r.1);
             for (name, t, sah) in rows {
                 let n = scene.triangle_count() as f64;
                 println!(

@@ -27,7 +27,8 @@ fn test_sah(bvh: &Bvh) -> f64 {
         match n.kind {
             NodeKind::Inner { .. } => total += 1.2 * area(&n.bounds),
             NodeKind::Leaf { first, count } => {
-                let mut ids: Vec<u32> = bvh.refs[first as usize..(first + count) as usize].iter().map(|r| r.tri).collect();
+                let mut ids: Vec<u32> =
+                    bvh.refs[first as usize..(first + count) as usize].iter().map(|r| r.tri).collect();
                 ids.sort_unstable();
                 ids.dedup();
                 total += ids.len() as f64 * area(&n.bounds);
@@ -69,7 +70,11 @@ fn optimisers_give_valid_trees_never_worse_than_the_collapsed_lbvh() {
                 assert_eq!(bvh.info.max_leaf_size, cap);
                 assert!(bvh.info.params.get("lbvh").is_some(), "{name}: lbvh start params recorded");
                 let sah = test_sah(&bvh);
-                assert!(sah <= baseline * (1.0 + 1e-12), "{name} on {}: SAH {sah} > collapsed lbvh {baseline}", scene.name);
+                assert!(
+                    sah <= baseline * (1.0 + 1e-12),
+                    "{name} on {}: SAH {sah} > collapsed lbvh {baseline}",
+                    scene.name
+                );
             }
         }
     }

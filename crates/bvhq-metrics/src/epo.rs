@@ -36,6 +36,7 @@ use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A progress callback: `(done, total)` work units; may be called from any worker thread.
+pub static STATS: [AtomicU64; 6] = [const { AtomicU64::new(0) }; 6];
 pub type Progress<'a> = &'a (dyn Fn(u64, u64) + Sync);
 
 /// The EPO of a tree, with its parts and the Eq. 2 total, all normalised by A(S).
@@ -134,12 +135,15 @@ pub fn fragments_partition(bvh: &Bvh, scene: &Scene) -> PartitionReport {
 /// Area of reference `r`'s fragment inside the closed box `b`, given its whole fragment area.
 #[inline]
 fn fragment_box_area(scene: &Scene, r: &Reference, whole: f64, b: &Aabb) -> f64 {
+    STATS[3].fetch_add(1, Ordering::Relaxed);
     if whole == 0.0 || !r.bounds.overlaps(b) {
         return 0.0;
     }
+    STATS[4].fetch_add(1, Ordering::Relaxed);
     if b.contains_aabb(&r.bounds) {
         return whole;
     }
+    STATS[5].fetch_add(1, Ordering::Relaxed);
     // triangle ∩ reference box ∩ b = triangle ∩ (reference box ∩ b): one clip against one box
     ConvexPolygon::triangle(&scene.triangle(r.tri as usize)).clip_to_box(&r.bounds.intersection(b)).area()
 }
@@ -172,10 +176,13 @@ fn subtree_area_in_box(
     stack.push(root);
     while let Some(m) = stack.pop() {
         let node = &bvh.nodes[m as usize];
+        STATS[0].fetch_add(1, Ordering::Relaxed);
         if !node.bounds.overlaps(b) {
             continue;
         }
+        STATS[1].fetch_add(1, Ordering::Relaxed);
         if b.contains_aabb(&node.bounds) {
+            STATS[2].fetch_add(1, Ordering::Relaxed);
             sum += own[m as usize];
             continue;
         }

@@ -679,3 +679,14 @@ fn progress_reaches_the_total() {
     assert_eq!(total.load(std::sync::atomic::Ordering::Relaxed), bvh.nodes.len() as u64);
     assert_eq!(seen.load(std::sync::atomic::Ordering::Relaxed), bvh.nodes.len() as u64);
 }
+
+#[test]
+#[ignore]
+fn zz_stats() {
+    let s = bvhq_scenes::zoo::generate("scanned", 100000, 1).unwrap();
+    let b = bvhq_build::make_builder("sweep_sah", &[]).unwrap().build(&s).unwrap();
+    let t = std::time::Instant::now();
+    let e = end_point_overlap(&b, &s, COST, None);
+    eprintln!("{:?} {:?} nodes {} depth {}", e, t.elapsed(), b.nodes.len(), b.max_depth());
+    eprintln!("{:?}", bvhq_metrics::epo::STATS);
+}

@@ -5,7 +5,8 @@
 //! and face (far from "the 1M-triangle kitchen in well under a second"), allocates whatever
 //! count a header claims, and its errors name neither a line nor a byte offset. This reader
 //! checks every header count against the bytes left before reserving memory, reads fixed-size
-//! vertex records at computed offsets, fan-triangulates polygons (degenerate ones kept), and
+//! vertex records at computed offsets, has a tight loop for the shared scenes' face layout
+//! (`list uchar int vertex_indices` alone), fan-triangulates polygons (degenerate ones kept), and
 //! reports every error as `FILE: line N` (header, ASCII body) or `FILE: byte N` (binary body).
 //!
 //! What it needs: an element `vertex` with scalar properties `x`, `y`, `z` (any type, any
@@ -542,6 +543,11 @@ fn read_binary_faces<const BE: bool>(
     vertex_count: u64,
     indices: &mut Vec<[u32; 3]>,
 ) -> Result<(), InputError> {
+    if let [Property { ty: PropertyType::List { count: Scalar::U8, item: item @ (Scalar::I32 | Scalar::U32) }, .. }] =
+        element.properties[..]
+    {
+        return read_binary_faces_u8_i32(r, element.count as usize, item == Scalar::I32, vertex_count, indices);
+    }
     let mut corners: Vec<u32> = Vec::with_capacity(16);
     for i in 0..element.count as usize {
         let what = || format!("face {i}");
@@ -580,6 +586,52 @@ fn read_binary_faces<const BE: bool>(
             }
         }
     }
+    Ok(())
+}
+
+/// The faces of the shared scenes' layout, `list uchar int vertex_indices` alone, in a tight
+/// loop (same checks and errors as [`read_binary_faces`]; a negative `int` read as `u32` is out
+/// of range since `vertex_count <= u32::MAX`).
+fn read_binary_faces_u8_i32<const BE: bool>(
+    r: &mut BinaryReader<BE>,
+    count: usize,
+    signed: bool,
+    vertex_count: u64,
+    indices: &mut Vec<[u32; 3]>,
+) -> Result<(), InputError> {
+    let data = r.data;
+    let mut pos = r.pos;
+    let index_at = |at: usize| {
+        let b = [data[at], data[at + 1], data[at + 2], data[at + 3]];
+        if BE {
+            u32::from_be_bytes(b)
+        } else {
+            u32::from_le_bytes(b)
+        }
+    };
+    let mut corners: Vec<u32> = Vec::with_capacity(16);
+    for i in 0..count {
+        let Some(&n) = data.get(pos) else {
+            return Err(r.error(pos, format!("the file ends inside face {i}")));
+        };
+        let first = pos + 1;
+        let end = first + 4 * n as usize;
+        if end > data.len() {
+            return Err(r.error(pos, format!("face {i}: {n} corners run past the end of the file")));
+        }
+        corners.clear();
+        corners.extend((0..n as usize).map(|k| index_at(first + 4 * k)));
+        if let Some(k) = corners.iter().position(|&v| v as u64 >= vertex_count) {
+            let v = if signed { corners[k] as i32 as i64 } else { corners[k] as i64 };
+            return Err(r.error(
+                first + 4 * k,
+                format!("face {i}: vertex index {v} is out of range (the file has {vertex_count} vertices)"),
+            ));
+        }
+        fan(&corners, indices);
+        pos = end;
+    }
+    r.pos = pos;
     Ok(())
 }
 

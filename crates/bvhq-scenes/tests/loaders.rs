@@ -139,7 +139,7 @@ fn odd_binary_ply(big_endian: bool) -> Vec<u8> {
     let format = if big_endian { "binary_big_endian" } else { "binary_little_endian" };
     let header = format!(
         "ply\nformat {format} 1.0\ncomment odd layout\nelement camera 2\nproperty double focal\nproperty list uchar \
-         short knots\nelement vertex 5\nproperty uchar red\nproperty float y\nproperty list uchar uchar tags\n\
+         char knots\nelement vertex 5\nproperty uchar red\nproperty float y\nproperty list uchar uchar tags\n\
          property double x\nproperty int id\nproperty float z\nelement face 2\nproperty short group\n\
          property list ushort uint vertex_indices\nproperty list uchar float uv\nelement edge 1\nproperty int a\n\
          property int b\nend_header\n"
@@ -150,7 +150,7 @@ fn odd_binary_ply(big_endian: bool) -> Vec<u8> {
         encode(&mut out, Val::F64(35.0), be);
         encode(&mut out, Val::U8(k), be);
         for j in 0..k {
-            encode(&mut out, Val::I16(j as i16), be);
+            encode(&mut out, Val::I8(-(j as i8)), be);
         }
     }
     for i in 0..5 {
@@ -350,6 +350,48 @@ fn ply_writer_round_trips_and_writes_the_shared_format() {
     assert_eq!(loaded.hash(), scene.hash());
 }
 
+/// The writer's output for `scene` re-encoded big-endian (header format line changed, every
+/// 4-byte value swapped; the uchar corner counts stay).
+fn to_big_endian(scene: &Scene) -> Vec<u8> {
+    let le = ply::to_binary(scene);
+    let body_len = 12 * scene.positions.len() + 13 * scene.indices.len();
+    let header = std::str::from_utf8(&le[..le.len() - body_len]).unwrap().replace("little", "big");
+    let mut out = header.into_bytes();
+    let body = &le[le.len() - body_len..];
+    let (vertices, faces) = body.split_at(12 * scene.positions.len());
+    for value in vertices.chunks_exact(4) {
+        out.extend(value.iter().rev());
+    }
+    for face in faces.chunks_exact(13) {
+        out.push(face[0]);
+        for value in face[1..].chunks_exact(4) {
+            out.extend(value.iter().rev());
+        }
+    }
+    out
+}
+
+#[test]
+fn ply_shared_layout_big_endian_and_corrupted() {
+    let scene = bvhq_core::testing::random_soup(6, 1.0, 11);
+    let be = to_big_endian(&scene);
+    let mesh = ply::parse(&be, "be.ply").unwrap();
+    assert_eq!((mesh.positions, mesh.indices), (scene.positions.clone(), scene.indices.clone()));
+    let mut bad = be.clone();
+    let last_index = bad.len() - 4;
+    bad[last_index..].copy_from_slice(&(-2i32).to_be_bytes());
+    assert_error(
+        ply::parse(&bad, "be.ply"),
+        "be.ply",
+        &format!("byte {last_index}"),
+        "vertex index -2 is out of range",
+    );
+    for bytes in [ply::to_binary(&scene), be] {
+        let n = assert_no_panic("shared layout", &bytes, 3000, &|b| ply::parse(b, "s.ply"));
+        assert!(n >= bytes.len(), "every truncation is an error");
+    }
+}
+
 // ------------------------------------------------------------------------------------------
 // glTF / GLB
 
@@ -431,11 +473,11 @@ fn data_uri_buffer() -> String {
 /// A GLB container: 12-byte header, JSON chunk (space-padded), BIN chunk (zero-padded).
 fn glb(json: &str, bin: &[u8]) -> Vec<u8> {
     let mut json = json.as_bytes().to_vec();
-    while json.len() % 4 != 0 {
+    while json.len() & 3 != 0 {
         json.push(b' ');
     }
     let mut bin = bin.to_vec();
-    while bin.len() % 4 != 0 {
+    while bin.len() & 3 != 0 {
         bin.push(0);
     }
     let total = 12 + 8 + json.len() + 8 + bin.len();
@@ -804,5 +846,74 @@ fn shared_scenes_load_with_their_views() {
         assert!(views.views.len() >= 3, "{file}");
         assert_eq!(scene.viewpoints, views.views, "{file}: load_scene attaches the views");
         assert_eq!(scene.up, views.up);
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// Properties over generated meshes
+
+mod generated {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Any finite f32, extremes included.
+    fn coordinate() -> impl Strategy<Value = f32> {
+        prop_oneof![
+            -1e6f32..1e6,
+            Just(0.0f32),
+            Just(-0.0f32),
+            Just(f32::MAX),
+            Just(f32::MIN_POSITIVE),
+            any::<f32>().prop_filter("finite", |x| x.is_finite())
+        ]
+    }
+
+    fn mesh() -> impl Strategy<Value = (Vec<Vec3>, Vec<Vec<u32>>)> {
+        prop::collection::vec((coordinate(), coordinate(), coordinate()), 1..40).prop_flat_map(|p| {
+            let n = p.len() as u32;
+            let polygon = prop::collection::vec(0..n, 3..7);
+            let positions: Vec<Vec3> = p.into_iter().map(|(x, y, z)| Vec3::new(x, y, z)).collect();
+            (Just(positions), prop::collection::vec(polygon, 1..30))
+        })
+    }
+
+    fn fan(polygons: &[Vec<u32>]) -> Vec<[u32; 3]> {
+        polygons.iter().flat_map(|c| (1..c.len() - 1).map(move |k| [c[0], c[k], c[k + 1]])).collect()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        /// Writing a scene as PLY and reading it back gives the same positions and indices.
+        #[test]
+        fn ply_round_trip((positions, polygons) in mesh()) {
+            let scene = Scene::new("p", "<test>", positions, fan(&polygons)).unwrap();
+            let mesh = ply::parse(&ply::to_binary(&scene), "p.ply").unwrap();
+            prop_assert_eq!(&mesh.positions, &scene.positions);
+            prop_assert_eq!(&mesh.indices, &scene.indices);
+        }
+
+        /// An OBJ written with shortest round-trip floats, polygons of 3..6 corners, each corner
+        /// absolute or relative at random, reads back as the fan triangulation.
+        #[test]
+        fn obj_polygons_fan_triangulated((positions, polygons) in mesh(), relative in any::<u64>()) {
+            let mut text = String::from("o generated\n");
+            for p in &positions {
+                text += &format!("v {:?} {:?} {:?}\n", p.x, p.y, p.z);
+            }
+            let n = positions.len() as i64;
+            for (f, polygon) in polygons.iter().enumerate() {
+                text += "f";
+                for (k, &c) in polygon.iter().enumerate() {
+                    let use_relative = (relative >> ((f * 7 + k) % 64)) & 1 == 1;
+                    let index = if use_relative { c as i64 - n } else { c as i64 + 1 };
+                    text += &format!(" {index}/1/{}", k + 1);
+                }
+                text += "\n";
+            }
+            let mesh = obj::parse(text.as_bytes(), "g.obj").unwrap();
+            prop_assert_eq!(&mesh.positions, &positions);
+            prop_assert_eq!(mesh.indices, fan(&polygons));
+        }
     }
 }

@@ -23,6 +23,7 @@
 
 pub mod brute;
 pub mod counters;
+pub mod hitfile;
 pub mod layout;
 pub mod rays;
 pub mod scalar;

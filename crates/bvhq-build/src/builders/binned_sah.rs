@@ -126,10 +126,29 @@ impl Binning {
     }
 }
 
+/// Per-thread working memory of the bin sweep, reused from node to node.
+struct Scratch {
+    bins: Vec<Bin>,
+    right_area: Vec<f32>,
+    right_count: Vec<u32>,
+}
+
+impl Scratch {
+    fn new(k: usize) -> Scratch {
+        Scratch { bins: vec![EMPTY_BIN; 3 * k], right_area: vec![0.0; k], right_count: vec![0; k] }
+    }
+}
+
 /// Bins of one chunk of items: `bins` per axis, axis-major.
 fn bin_items(items: &[Item], binning: &Binning) -> Vec<Bin> {
+    let mut bins = vec![EMPTY_BIN; 3 * binning.bins];
+    bin_items_into(items, binning, &mut bins);
+    bins
+}
+
+/// Adds items to `bins` (`binning.bins` per axis, axis-major).
+fn bin_items_into(items: &[Item], binning: &Binning, bins: &mut [Bin]) {
     let k = binning.bins;
-    let mut bins = vec![EMPTY_BIN; 3 * k];
     for it in items {
         let b = binning.bin(it.centroid2());
         for axis in 0..3 {
@@ -138,7 +157,6 @@ fn bin_items(items: &[Item], binning: &Binning) -> Vec<Bin> {
             bin.count += 1;
         }
     }
-    bins
 }
 
 /// Items at or above this count bin in parallel chunks.
@@ -226,6 +244,7 @@ fn item_bounds(items: &[Item]) -> (Aabb, Aabb) {
 #[allow(clippy::too_many_arguments)]
 fn build_node(
     ctx: &Context,
+    scratch: &mut Scratch,
     items: &mut [Item],
     slots: &mut [Node],
     slot_base: u32,
@@ -244,14 +263,14 @@ fn build_node(
     let binning = Binning::new(&centroid2_bounds, k);
     let mut best = (f32::INFINITY, 0usize, 0usize);
     if depth < p.max_depth && bounds.half_area() > 0.0 && binning.scale != Vec3::ZERO {
-        let bins = if n >= PARALLEL_BINNING {
-            items.par_chunks(BINNING_CHUNK).map(|c| bin_items(c, &binning)).reduce_with(merge_bins).unwrap()
+        let Scratch { bins, right_area, right_count } = scratch;
+        if n >= PARALLEL_BINNING {
+            *bins = items.par_chunks(BINNING_CHUNK).map(|c| bin_items(c, &binning)).reduce_with(merge_bins).unwrap();
         } else {
-            bin_items(items, &binning)
-        };
-        let mut right_area = [0.0f32; 1024];
-        let mut right_count = [0u32; 1024];
-        best = best_bin_split(&bins, &binning, &mut right_area[..k], &mut right_count[..k]);
+            bins.fill(EMPTY_BIN);
+            bin_items_into(items, &binning, bins);
+        }
+        best = best_bin_split(bins, &binning, right_area, right_count);
     }
     let decision = decide(n, depth, bounds.half_area(), best.0, p.max_leaf_size, p.max_depth, p.c_inn, p.c_tri);
     let (split, boxes, centroids) = match decision {
@@ -289,7 +308,7 @@ fn build_node(
     let mut left = |scratch: &mut Scratch| {
         build_node(ctx, scratch, left_items, left_slots, left_base, ref_base, left_box, left_centroids, depth + 1)
     };
-    let mut right = |scratch: &mut Scratch| {
+    let right = |scratch: &mut Scratch| {
         let (items, slots) = (right_items, right_slots);
         build_node(ctx, scratch, items, slots, right_base, right_ref_base, right_box, right_centroids, depth + 1)
     };

@@ -17,11 +17,12 @@
 //! C_inn = 1.2, C_tri = 1.0 and no leaf-size cap (`max_leaf_size = 0`; 1 keeps one triangle
 //! per leaf).
 
-use crate::builders::agglo::{bvh_from_merges, check_collapse_params, cluster_distance, collapse_one_per_leaf};
+use crate::builders::agglo::{bvh_from_merges, check_collapse_params, collapse_one_per_leaf};
 use crate::common::{build_info, triangle_references};
 use crate::params::{invalid, BuildError, Params};
 use crate::Builder;
 use bvhq_core::{Aabb, Bvh, Reference, Scene};
+use glam::Vec3A;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -113,29 +114,70 @@ fn pair_before(i: usize, j: usize, k: usize) -> bool {
     key(j) < key(k)
 }
 
-/// The position of the nearest neighbour of cluster `i` within `radius` positions.
-#[inline]
-fn nearest_in_window(boxes: &[Aabb], i: usize, radius: usize) -> u32 {
-    let lo = i.saturating_sub(radius);
-    let hi = (i + radius).min(boxes.len() - 1);
-    let own = &boxes[i];
-    let mut best = usize::MAX;
-    let mut best_d = f32::INFINITY;
-    for j in lo..=hi {
-        if j == i {
-            continue;
-        }
-        let d = cluster_distance(own, &boxes[j]);
-        if d < best_d || (d == best_d && pair_before(i, j, best)) {
-            best = j;
-            best_d = d;
-        }
-    }
-    best as u32
+/// A box in 16-byte SIMD lanes for the distance loop.
+#[derive(Clone, Copy)]
+struct LaneBox {
+    min: Vec3A,
+    max: Vec3A,
 }
 
-/// Below this many clusters a pass runs on one thread (rayon's overhead dominates).
-const PARALLEL_PASS_MIN: usize = 4096;
+impl LaneBox {
+    #[inline]
+    fn of(b: &Aabb) -> LaneBox {
+        LaneBox { min: b.min.into(), max: b.max.into() }
+    }
+    #[inline]
+    fn union(&self, o: &LaneBox) -> LaneBox {
+        LaneBox { min: self.min.min(o.min), max: self.max.max(o.max) }
+    }
+    /// Half area of the union with `o`: the same value as `cluster_distance` on the `Aabb`s
+    /// (same operations on the same f32 values).
+    #[inline]
+    fn distance(&self, o: &LaneBox) -> f32 {
+        let d = self.max.max(o.max) - self.min.min(o.min);
+        d.x * d.y + d.y * d.z + d.z * d.x
+    }
+}
+
+/// Nearest neighbours (positions) of the clusters `chunk_start..chunk_start + out.len()`
+/// within `radius` positions. Each pair's distance is computed once inside the chunk: a ring
+/// of the last `radius + 1` rows of forward distances serves the backward look-ups.
+fn nearest_in_chunk(boxes: &[LaneBox], radius: usize, chunk_start: usize, out: &mut [u32], ring: &mut Vec<f32>) {
+    let count = boxes.len();
+    let rows = radius + 1;
+    ring.clear();
+    ring.resize(rows * radius, f32::INFINITY);
+    for (k, slot) in out.iter_mut().enumerate() {
+        let i = chunk_start + k;
+        let own = &boxes[i];
+        let mut best = usize::MAX;
+        let mut best_d = f32::INFINITY;
+        let mut consider = |j: usize, d: f32| {
+            if d < best_d || (d == best_d && pair_before(i, j, best)) {
+                best = j;
+                best_d = d;
+            }
+        };
+        for j in i.saturating_sub(radius)..i {
+            let d = if j >= chunk_start {
+                ring[(j % rows) * radius + (i - j - 1)]
+            } else {
+                own.distance(&boxes[j])
+            };
+            consider(j, d);
+        }
+        let row = (i % rows) * radius;
+        for j in i + 1..(i + radius + 1).min(count) {
+            let d = own.distance(&boxes[j]);
+            ring[row + (j - i - 1)] = d;
+            consider(j, d);
+        }
+        *slot = best as u32;
+    }
+}
+
+/// Positions per parallel work item in a pass.
+const CHUNK: usize = 8192;
 
 /// PLOC over boxes in their given (Morton) order: the merge sequence, where cluster `i < n` is
 /// box `i` and merge k makes cluster `n + k` (within a pass, merges are numbered left to right).
@@ -144,34 +186,58 @@ pub fn ploc_merges(boxes: &[Aabb], radius: usize) -> Vec<(u32, u32)> {
     let n = boxes.len();
     let mut merges: Vec<(u32, u32)> = Vec::with_capacity(n.saturating_sub(1));
     let mut ids: Vec<u32> = (0..n as u32).collect();
-    let mut current: Vec<Aabb> = boxes.to_vec();
-    let mut next_ids: Vec<u32> = Vec::with_capacity(n);
-    let mut next_boxes: Vec<Aabb> = Vec::with_capacity(n);
-    let mut neighbour: Vec<u32> = Vec::with_capacity(n);
+    let mut current: Vec<LaneBox> = boxes.par_iter().map(LaneBox::of).collect();
+    let mut neighbour: Vec<u32> = vec![0; n];
     while current.len() > 1 {
         let count = current.len();
-        neighbour.clear();
-        if count >= PARALLEL_PASS_MIN {
-            (0..count).into_par_iter().map(|i| nearest_in_window(&current, i, radius)).collect_into_vec(&mut neighbour);
-        } else {
-            neighbour.extend((0..count).map(|i| nearest_in_window(&current, i, radius)));
+        let nn = &mut neighbour[..count];
+        nn.par_chunks_mut(CHUNK).enumerate().for_each_init(Vec::new, |ring, (c, out)| {
+            nearest_in_chunk(&current, radius, c * CHUNK, out, ring)
+        });
+        let nn = &neighbour[..count];
+        // merges per chunk, then each chunk's survivors with globally numbered merges
+        let merges_in_chunk: Vec<usize> = (0..count.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|c| {
+                (c * CHUNK..((c + 1) * CHUNK).min(count)).filter(|&i| (nn[i] as usize) > i && nn[nn[i] as usize] as usize == i).count()
+            })
+            .collect();
+        let mut first_merge = Vec::with_capacity(merges_in_chunk.len());
+        let mut total = merges.len();
+        for m in &merges_in_chunk {
+            first_merge.push(total);
+            total += m;
         }
-        next_ids.clear();
-        next_boxes.clear();
-        for i in 0..count {
-            let j = neighbour[i] as usize;
-            let mutual = neighbour[j] as usize == i;
-            if !mutual {
-                next_ids.push(ids[i]);
-                next_boxes.push(current[i]);
-            } else if i < j {
-                next_ids.push((n + merges.len()) as u32);
-                next_boxes.push(current[i].union(&current[j]));
-                merges.push((ids[i], ids[j]));
-            }
+        let parts: Vec<(Vec<u32>, Vec<LaneBox>, Vec<(u32, u32)>)> = first_merge
+            .par_iter()
+            .enumerate()
+            .map(|(c, &first)| {
+                let range = c * CHUNK..((c + 1) * CHUNK).min(count);
+                let mut part_ids = Vec::with_capacity(range.len());
+                let mut part_boxes = Vec::with_capacity(range.len());
+                let mut part_merges = Vec::new();
+                for i in range {
+                    let j = nn[i] as usize;
+                    let mutual = nn[j] as usize == i;
+                    if !mutual {
+                        part_ids.push(ids[i]);
+                        part_boxes.push(current[i]);
+                    } else if i < j {
+                        part_ids.push((n + first + part_merges.len()) as u32);
+                        part_boxes.push(current[i].union(&current[j]));
+                        part_merges.push((ids[i], ids[j]));
+                    }
+                }
+                (part_ids, part_boxes, part_merges)
+            })
+            .collect();
+        ids.clear();
+        current.clear();
+        for (part_ids, part_boxes, part_merges) in parts {
+            ids.extend_from_slice(&part_ids);
+            current.extend_from_slice(&part_boxes);
+            merges.extend_from_slice(&part_merges);
         }
-        std::mem::swap(&mut ids, &mut next_ids);
-        std::mem::swap(&mut current, &mut next_boxes);
     }
     merges
 }

@@ -29,7 +29,7 @@
 use crate::builders::sweep_sah::{check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
 use crate::params::{invalid, BuildError, Params};
-use crate::split::clip::{split_fragment, Polygon};
+use crate::split::clip::{chop_into_slabs, split_fragment, Polygon};
 use crate::Builder;
 use bvhq_core::{Aabb, Bvh, Node, Reference, Scene};
 use rayon::prelude::*;
@@ -236,6 +236,7 @@ fn bin_axis(ctx: &Context, refs: &[Reference], bounds: &Aabb, axis: usize) -> Op
     let mut bins = vec![Aabb::EMPTY; k_bins];
     let mut entries = vec![0u32; k_bins];
     let mut exits = vec![0u32; k_bins];
+    let mut scratch = Vec::new();
     for r in refs {
         let (first, last) = bin_range(&planes, scale, lo, r.bounds.min[axis], r.bounds.max[axis]);
         entries[first] += 1;
@@ -245,29 +246,17 @@ fn bin_axis(ctx: &Context, refs: &[Reference], bounds: &Aabb, axis: usize) -> Op
             continue;
         }
         // Chopped binning: clip the fragment into the slabs it crosses.
-        let slab = |j: usize| {
-            let mut s = r.bounds;
-            s.min[axis] = s.min[axis].max(planes[j]);
-            s.max[axis] = s.max[axis].min(planes[j + 1]);
-            s
-        };
         let tri = ctx.scene.triangle(r.tri as usize);
-        let mut rest = Polygon::triangle(&tri).clip_to_box(&r.bounds);
-        for (j, bin) in bins.iter_mut().enumerate().take(last + 1).skip(first) {
-            let within = slab(j);
-            let piece = match rest {
-                Some(poly) if j < last => {
-                    let q = planes[j + 1] as f64;
-                    let piece = poly.clip_half_space(axis, q, true);
-                    rest = poly.clip_half_space(axis, q, false);
-                    piece
+        match Polygon::triangle(&tri).clip_to_box(&r.bounds) {
+            Some(poly) => chop_into_slabs(&poly, axis, &planes, (first, last), &r.bounds, &mut bins, &mut scratch),
+            None => {
+                // polygon capacity overflow (not expected): box-only bounds, still conservative
+                for (j, bin) in bins.iter_mut().enumerate().take(last + 1).skip(first) {
+                    let mut s = r.bounds;
+                    s.min[axis] = s.min[axis].max(planes[j]);
+                    s.max[axis] = s.max[axis].min(planes[j + 1]);
+                    bin.grow_aabb(&s);
                 }
-                Some(poly) => Some(poly),
-                None => None,
-            };
-            match piece {
-                Some(p) => bin.grow_aabb(&p.conservative_bounds(&within)),
-                None => bin.grow_aabb(&within), // polygon capacity overflow: box-only bounds
             }
         }
     }

@@ -481,8 +481,13 @@ mod tests {
 
     #[test]
     fn anneal_is_deterministic_and_improves_a_random_tree() {
-        let schedule =
-            AnnealSchedule { initial_temperature: 1.0, cooling: 0.9, steps_per_node: 30.0, seed: 5, grandchild_swaps: true };
+        let schedule = AnnealSchedule {
+            initial_temperature: 1.0,
+            cooling: 0.9,
+            steps_per_node: 30.0,
+            seed: 5,
+            grandchild_swaps: true,
+        };
         let start = random_tree(300, 3);
         let mut a = start.clone();
         let mut b = start.clone();

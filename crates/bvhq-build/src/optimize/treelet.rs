@@ -429,9 +429,8 @@ mod tests {
                 .collect();
             let counts: Vec<u32> = (0..m).map(|_| 1 + rng.below(4) as u32).collect();
             // subtree costs: between a single-leaf cost and something larger
-            let costs: Vec<f64> = (0..m)
-                .map(|k| boxes[k].surface_area_f64() * counts[k] as f64 * (0.5 + rng.f64()))
-                .collect();
+            let costs: Vec<f64> =
+                (0..m).map(|k| boxes[k].surface_area_f64() * counts[k] as f64 * (0.5 + rng.f64())).collect();
             let (c_inn, c_tri) = if trial % 2 == 0 { (1.2, 1.0) } else { (0.3, 2.0) };
             let mut scratch = Scratch::new(5);
             let dp = treelet_dp(&boxes, &costs, &counts, c_inn, c_tri, &mut scratch);

@@ -20,7 +20,7 @@ use glam::DVec3;
 /// vertices; every caller clips by at most 8, so this is never reached in practice. When it
 /// would be, clipping reports `None` and callers fall back to box-only bounds (still
 /// conservative).
-pub const MAX_POLYGON: usize = 24;
+pub const MAX_POLYGON: usize = 16;
 
 /// A convex polygon in f64 (the part of a triangle inside some box).
 #[derive(Clone, Copy, Debug)]
@@ -134,6 +134,75 @@ impl Polygon {
     #[inline]
     fn reaches_beyond(&self, axis: usize, pos: f64, below: bool) -> bool {
         self.points().iter().any(|p| if below { p[axis] < pos } else { p[axis] > pos })
+    }
+}
+
+/// Chopped binning of one polygon (SBVH): for every slab j in `first..=last` between
+/// `planes[j]` and `planes[j + 1]` on `axis`, grows `bins[j]` by the conservative bounds of the
+/// polygon's part in that closed slab, intersected with `within`. The polygon must lie within
+/// `planes[first]..=planes[last + 1]`. Each part's bounds are those of the polygon's vertices in
+/// the slab and of its edges' crossings with the two slab planes, so one pass over the edges
+/// serves every slab. `scratch` is reused between calls.
+pub fn chop_into_slabs(
+    poly: &Polygon,
+    axis: usize,
+    planes: &[f32],
+    (first, last): (usize, usize),
+    within: &Aabb,
+    bins: &mut [Aabb],
+    scratch: &mut Vec<(DVec3, DVec3)>,
+) {
+    let m = last - first + 1;
+    scratch.clear();
+    scratch.resize(m, (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)));
+    let inner = &planes[first + 1..=last];
+    let mut grow = |s: usize, p: DVec3| {
+        let e = &mut scratch[s];
+        e.0 = e.0.min(p);
+        e.1 = e.1.max(p);
+    };
+    let pts = poly.points();
+    for &v in pts {
+        let s = inner.partition_point(|&q| q as f64 <= v[axis]);
+        grow(s, v);
+        if s > 0 && v[axis] == inner[s - 1] as f64 {
+            grow(s - 1, v); // on the plane: in both slabs
+        }
+    }
+    for i in 0..pts.len() {
+        let (mut a, mut b) = (pts[i], pts[(i + 1) % pts.len()]);
+        if a[axis] > b[axis] {
+            std::mem::swap(&mut a, &mut b);
+        }
+        if !(a[axis] < b[axis]) {
+            continue;
+        }
+        let mut j = inner.partition_point(|&q| q as f64 <= a[axis]);
+        while j < inner.len() && (inner[j] as f64) < b[axis] {
+            let q = inner[j] as f64;
+            let mut x = a + (b - a) * ((q - a[axis]) / (b[axis] - a[axis]));
+            x[axis] = q;
+            grow(j, x);
+            grow(j + 1, x);
+            j += 1;
+        }
+    }
+    for (s, &(lo, hi)) in scratch.iter().enumerate() {
+        if lo.x > hi.x {
+            continue;
+        }
+        let j = first + s;
+        let mut slab = *within;
+        slab.min[axis] = slab.min[axis].max(planes[j]);
+        slab.max[axis] = slab.max[axis].min(planes[j + 1]);
+        let b = Aabb::new(
+            Vec3::new(round_down(lo.x), round_down(lo.y), round_down(lo.z)),
+            Vec3::new(round_up(hi.x), round_up(hi.y), round_up(hi.z)),
+        )
+        .intersection(&slab);
+        if !b.is_empty() {
+            bins[j].grow_aabb(&b);
+        }
     }
 }
 
@@ -284,6 +353,25 @@ mod tests {
         let far = Aabb::new(Vec3::splat(10.0), Vec3::splat(11.0));
         assert!(clip_triangle_to_box(&t, &far).is_empty());
         assert_eq!(fragment_area(&t, &far), 0.0);
+    }
+
+    #[test]
+    fn chopping_matches_clipping_slab_by_slab() {
+        let t = [Vec3::new(0.1, 0.0, 0.0), Vec3::new(3.7, 1.0, 2.0), Vec3::new(1.0, 2.5, -1.0)];
+        let planes = [0.0f32, 1.0, 2.0, 3.0, 4.0];
+        let tb = Aabb::from_points(&t);
+        let poly = Polygon::triangle(&t);
+        let mut bins = [Aabb::EMPTY; 4];
+        chop_into_slabs(&poly, 0, &planes, (0, 3), &tb, &mut bins, &mut Vec::new());
+        for j in 0..4 {
+            let mut slab = tb;
+            slab.min.x = slab.min.x.max(planes[j]);
+            slab.max.x = slab.max.x.min(planes[j + 1]);
+            let clipped = clip_triangle_to_box(&t, &slab);
+            assert!(!clipped.is_empty());
+            let d = (bins[j].min - clipped.min).abs().max_element().max((bins[j].max - clipped.max).abs().max_element());
+            assert!(d <= 1e-6, "slab {j}: {:?} vs {clipped:?}", bins[j]);
+        }
     }
 
     #[test]

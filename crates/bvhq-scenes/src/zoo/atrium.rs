@@ -5,7 +5,7 @@
 //! planters). Detail shares of the budget: columns 22%, arches 14%, curtains 14%,
 //! furniture 22%, and the floor tiles take the rest. Open to the sky like SPONZA. Views: five at eye height.
 
-use super::furniture::{chair, chair_triangles, planter, staircase, table, table_triangles};
+use super::furniture::{chair, chair_triangles, planter, sides_within, staircase, table, table_triangles};
 use super::mesh::{grid_cells, look_at, MeshBuilder};
 use super::noise::fbm;
 use super::Built;
@@ -15,6 +15,12 @@ use glam::{Quat, Vec3};
 const HALF_L: f32 = 16.0;
 const HALF_W: f32 = 7.0;
 const ARCADE_Z: f32 = 5.0;
+
+/// Triangles of one [`column`] with `sides`.
+pub(crate) fn column_triangles(sides: usize) -> usize {
+    let rows = (sides / 2).max(4);
+    2 * sides * (rows + 4) + 2 * (sides - 2)
+}
 
 /// A turned column from `foot` of `height`: plinth, base torus-like bulge, tapering shaft,
 /// capital; `sides` around, about `sides / 2` profile rows.
@@ -78,7 +84,7 @@ pub(crate) fn build(detail: f64, seed: u64) -> Built {
 
     // Columns and arches, both storeys, both sides.
     let columns = (detail.sqrt() / 10.0).clamp(5.0, 10.0) as usize;
-    let column_sides = (detail * 0.22 / (4.0 * columns as f64)).sqrt().clamp(6.0, 512.0) as usize;
+    let column_sides = sides_within(detail * 0.22 / (4 * columns) as f64, 6, 512, column_triangles);
     let arches = 4 * (columns - 1);
     let voussoirs = (detail * 0.14 / (12.0 * arches as f64)).round().clamp(3.0, 4000.0) as usize;
     let spacing = 2.0 * HALF_L / columns as f32;
@@ -126,7 +132,7 @@ pub(crate) fn build(detail: f64, seed: u64) -> Built {
 
     // Furniture in the court: groups of a table with chairs, and planters; kept clear of the
     // viewpoints' eyes.
-    let eyes = eye_points(floor2);
+    let eyes = eye_points(floor2, spacing);
     let group_sides = (detail * 0.22 / 40.0 / 20.0).sqrt().clamp(4.0, 64.0) as usize;
     let group_tris = table_triangles(group_sides) + 4 * chair_triangles(group_sides);
     let groups = ((detail * 0.15) / group_tris as f64).round().clamp(2.0, 40.0) as usize;
@@ -171,7 +177,7 @@ pub(crate) fn build(detail: f64, seed: u64) -> Built {
     let up = Vec3::Y;
     let views = vec![
         look_at("court_long", eyes[0], Vec3::new(8.0, 3.0, 1.5), up, 60.0),
-        look_at("ground_gallery", eyes[1], Vec3::new(8.0, 1.5, ARCADE_Z), up, 60.0),
+        look_at("ground_gallery", eyes[1], Vec3::new(HALF_L - 2.0, 1.2, ARCADE_Z - 0.3), up, 60.0),
         look_at("upper_gallery", eyes[2], Vec3::new(0.0, 0.5, 0.0), up, 60.0),
         look_at("stairs", eyes[3], Vec3::new(HALF_L - 5.0, 2.0, -ARCADE_Z + 2.2), up, 60.0),
         look_at("furniture", eyes[4], Vec3::new(-4.0, 0.4, 0.0), up, 60.0),
@@ -179,10 +185,12 @@ pub(crate) fn build(detail: f64, seed: u64) -> Built {
     Built { mesh: m, views }
 }
 
-fn eye_points(floor2: f32) -> [Vec3; 5] {
+/// Eye points: in the court, in the ground gallery between two columns, on the upper gallery,
+/// and two in the court facing the stairs and the furniture.
+fn eye_points(floor2: f32, spacing: f32) -> [Vec3; 5] {
     [
         Vec3::new(-HALF_L + 2.0, 1.7, 0.0),
-        Vec3::new(-HALF_L + 3.5, 1.7, ARCADE_Z + 1.0),
+        Vec3::new(-HALF_L + 2.0 * spacing, 1.7, ARCADE_Z + 1.2),
         Vec3::new(HALF_L - 4.5, floor2 + 1.7, -ARCADE_Z - 1.0),
         Vec3::new(-2.0, 1.7, -2.5),
         Vec3::new(2.0, 1.7, 3.0),

@@ -2,8 +2,8 @@
 //! of 64 m blocks between 14 m streets, three by three lots a block, one building a lot:
 //! setback towers whose height falls off from the centre (6–170 m), a ledge at every floor,
 //! vertical fins on the facades (more with the budget), water tanks and plant boxes on the roofs,
-//! kerbed sidewalks on a ground slab. The budget sets the number of lots (the extent) and the
-//! fins per facade. Views: four from street level at intersections, two aerial.
+//! kerbed sidewalks on a ground slab. The budget sets the fins per facade and the extent: lots
+//! are built from the centre outwards until it is spent. Views: four from street level at intersections, two aerial.
 
 use super::mesh::{look_at, MeshBuilder};
 use super::Built;
@@ -65,16 +65,18 @@ pub(crate) fn build(detail: f64, seed: u64) -> Built {
     let sides = (6.0 + detail.sqrt() / 40.0).min(48.0) as usize;
     let per_building =
         12.0 * 1.6 + 12.0 * 9.0 + 48.0 * fins as f64 * 1.6 + 0.6 * (6.0 * sides as f64 + 32.0) + 24.0 + 12.0;
-    let lots = (detail / per_building).round().max(4.0) as usize;
-    let lots_per_row = ((lots as f64).sqrt().ceil() as usize).max(LOTS);
-    let rows = lots.div_ceil(lots_per_row);
+    // A square grid of lots with room to spare; buildings go up from the centre outwards until
+    // the budget is spent, so the city is round and the outer corners stay empty (plazas).
+    let lots_estimate = (detail / per_building).max(4.0);
+    let side_lots = (((lots_estimate * 2.0).sqrt().ceil() as usize).div_ceil(LOTS) * LOTS).max(LOTS);
+    let blocks = side_lots / LOTS;
     let pitch = BLOCK + STREET;
     let lot = BLOCK / LOTS as f32;
-    let blocks_x = lots_per_row.div_ceil(LOTS);
-    let blocks_z = rows.div_ceil(LOTS);
-    let (ext_x, ext_z) = (blocks_x as f32 * pitch + STREET, blocks_z as f32 * pitch + STREET);
-    let center = Vec3::new(0.5 * ext_x, 0.0, 0.5 * ext_z);
-    let radius = 0.5 * ext_x.max(ext_z);
+    let (blocks_x, blocks_z) = (blocks, blocks);
+    let ext = blocks as f32 * pitch + STREET;
+    let (ext_x, ext_z) = (ext, ext);
+    let center = Vec3::new(0.5 * ext, 0.0, 0.5 * ext);
+    let radius = 0.5 * ext;
 
     let mut m = MeshBuilder::with_capacity(detail as usize);
     m.cuboid(Vec3::new(0.0, -1.0, 0.0), Vec3::new(ext_x, 0.0, ext_z));
@@ -84,10 +86,21 @@ pub(crate) fn build(detail: f64, seed: u64) -> Built {
             m.cuboid(Vec3::new(x, 0.0, z), Vec3::new(x + BLOCK, 0.15, z + BLOCK));
         }
     }
-    let mut centers = Vec::with_capacity(lots);
-    for k in 0..lots {
-        let (i, j) = (k % lots_per_row, k / lots_per_row);
-        let mut rng = Rng::fork(seed, k as u64);
+    // Lots by (exact, integer) distance of their index from the grid centre, ties by index.
+    let mut order: Vec<(i64, usize, usize)> = Vec::with_capacity(side_lots * side_lots);
+    for j in 0..side_lots {
+        for i in 0..side_lots {
+            let (di, dj) = (2 * i as i64 + 1 - side_lots as i64, 2 * j as i64 + 1 - side_lots as i64);
+            order.push((di * di + dj * dj, j, i));
+        }
+    }
+    order.sort_unstable();
+    let mut centers = Vec::new();
+    for &(_, j, i) in &order {
+        if m.triangle_count() as f64 >= detail {
+            break;
+        }
+        let mut rng = Rng::fork(seed, (j * side_lots + i) as u64);
         let x = STREET + (i / LOTS) as f32 * pitch + (i % LOTS) as f32 * lot;
         let z = STREET + (j / LOTS) as f32 * pitch + (j % LOTS) as f32 * lot;
         let margin = |r: &mut Rng| r.range_f32(1.0, 4.0);
@@ -95,7 +108,14 @@ pub(crate) fn build(detail: f64, seed: u64) -> Built {
         let d = (Vec3::new(x + 0.5 * lot, 0.0, z + 0.5 * lot) - center).length() / radius;
         let u = rng.f32();
         let height = 6.0 + u * u * (20.0 + 150.0 * (1.0 - d.min(1.0)).powi(2));
+        let (before, checkpoint) = (m.triangle_count() as f64, m.checkpoint());
         let c = building(&mut m, &mut rng, foot, height, fins, sides);
+        // Near the end of the budget, a building that would overshoot it by more than it was
+        // short is left out (its lot stays a plaza) and smaller ones further out are tried.
+        if m.triangle_count() as f64 - detail > detail - before {
+            m.rollback(checkpoint);
+            continue;
+        }
         centers.push(c);
     }
 
@@ -116,7 +136,7 @@ pub(crate) fn build(detail: f64, seed: u64) -> Built {
                 let score = |c: &Vec3| (*c - eye).length() - 2.0 * c.y;
                 score(a).total_cmp(&score(b))
             })
-            .copied()
+            .map(|c| Vec3::new(c.x, c.y.min(12.0), c.z))
             .unwrap_or(center);
         views.push(look_at(&format!("street_{}", q + 1), eye, target, up, 60.0));
     }

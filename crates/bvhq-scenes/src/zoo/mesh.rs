@@ -36,6 +36,17 @@ impl MeshBuilder {
         self.positions.len()
     }
 
+    /// The current sizes, to undo what is added after it with [`MeshBuilder::rollback`].
+    pub fn checkpoint(&self) -> (usize, usize) {
+        (self.positions.len(), self.indices.len())
+    }
+
+    /// Drops every vertex and triangle added since `checkpoint`.
+    pub fn rollback(&mut self, checkpoint: (usize, usize)) {
+        self.positions.truncate(checkpoint.0);
+        self.indices.truncate(checkpoint.1);
+    }
+
     #[inline]
     pub fn vertex(&mut self, p: Vec3) -> u32 {
         self.positions.push(p);

@@ -18,23 +18,32 @@ fn hash3(x: i32, y: i32, z: i32, seed: u32) -> u32 {
     h ^ (h >> 16)
 }
 
-/// The dot product of the offset with one of the 12 cube-edge gradients picked by the hash.
+/// The 12 cube-edge gradients of Perlin's improved noise, four repeated to make 16 so that
+/// the hash picks one with a mask (no modulo, no branch).
+const GRADIENTS: [[f32; 3]; 16] = [
+    [1.0, 1.0, 0.0],
+    [-1.0, 1.0, 0.0],
+    [1.0, -1.0, 0.0],
+    [-1.0, -1.0, 0.0],
+    [1.0, 0.0, 1.0],
+    [-1.0, 0.0, 1.0],
+    [1.0, 0.0, -1.0],
+    [-1.0, 0.0, -1.0],
+    [0.0, 1.0, 1.0],
+    [0.0, -1.0, 1.0],
+    [0.0, 1.0, -1.0],
+    [0.0, -1.0, -1.0],
+    [1.0, 1.0, 0.0],
+    [0.0, -1.0, 1.0],
+    [-1.0, 1.0, 0.0],
+    [0.0, -1.0, -1.0],
+];
+
+/// The dot product of the offset with the gradient picked by the hash.
 #[inline]
 fn grad_dot(h: u32, x: f32, y: f32, z: f32) -> f32 {
-    match h % 12 {
-        0 => x + y,
-        1 => -x + y,
-        2 => x - y,
-        3 => -x - y,
-        4 => x + z,
-        5 => -x + z,
-        6 => x - z,
-        7 => -x - z,
-        8 => y + z,
-        9 => -y + z,
-        10 => y - z,
-        _ => -y - z,
-    }
+    let g = GRADIENTS[(h & 15) as usize];
+    g[0] * x + g[1] * y + g[2] * z
 }
 
 #[inline]

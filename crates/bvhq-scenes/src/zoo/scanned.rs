@@ -3,7 +3,7 @@
 //! A closed cube-sphere (`4·(xy + yz + zx)` triangles for x, y, z cells along the axes, in
 //! the body's proportions, picked to land on the budget) displaced along the sphere's
 //! normal by two layers of gradient-noise fbm: broad lobes (3 octaves, ±30%) and fine grain
-//! (its octave count grows with the tessellation, ±8%), stretched to a 3 : 2 : 1.6 body. Being
+//! (3–8 octaves, growing with the tessellation, ±8%), stretched to a 3 : 2 : 1.6 body. Being
 //! star-shaped about its centre it never self-intersects. Views: three around the object.
 
 use super::mesh::MeshBuilder;
@@ -31,8 +31,9 @@ pub(crate) fn build(detail: f64, seed: u64) -> Built {
     }
     let cells = best.0;
     let n = cells[1];
-    // More fine octaves as the surface gets finer: one per doubling of the resolution.
-    let fine_octaves = (3 + (n as f32 / 16.0).log2().max(0.0) as u32).min(9);
+    // More fine octaves as the surface gets finer, one per doubling of the resolution, the
+    // finest about six cells across (3..=8 octaves).
+    let fine_octaves = (1.0 + (n as f32 / 42.0).log2()).clamp(3.0, 8.0) as u32;
     let s = seed as u32 ^ (seed >> 32) as u32;
     let mut mesh = MeshBuilder::with_capacity(detail as usize);
     mesh.cube_sphere_cells(cells, |p| {

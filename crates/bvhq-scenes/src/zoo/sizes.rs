@@ -102,7 +102,7 @@ pub(crate) fn build(detail: f64, seed: u64) -> Built {
     let mut k = 0;
     let mut tries = 0;
     let s32 = seed as u32;
-    // Objects until the budget is spent (at most one object over).
+    // Objects until the budget is spent.
     while (m.triangle_count() as f64) < detail && tries < 50 * objects {
         tries += 1;
         let p = Vec3::new(rng.range_f32(-GARDEN, GARDEN), 0.0, rng.range_f32(-GARDEN, GARDEN));
@@ -110,6 +110,7 @@ pub(crate) fn build(detail: f64, seed: u64) -> Built {
             continue;
         }
         let mut r = Rng::fork(seed, k as u64 + 1);
+        let (before, checkpoint) = (m.triangle_count() as f64, m.checkpoint());
         match k % 4 {
             0 => figure(&mut m, &mut r, p, n, s32.wrapping_add(k as u32)),
             1 | 3 => flower(&mut m, &mut r, p, n),
@@ -123,6 +124,11 @@ pub(crate) fn build(detail: f64, seed: u64) -> Built {
                     });
                 }
             }
+        }
+        // The last object stays only if it brings the count closer to the budget.
+        if m.triangle_count() as f64 - detail > detail - before {
+            m.rollback(checkpoint);
+            break;
         }
         k += 1;
     }

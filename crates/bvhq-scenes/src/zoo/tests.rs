@@ -141,6 +141,28 @@ macro_rules! kind_tests {
 kind_tests!(scanned, atrium, city, hair, vegetation, sizes, plant, car, mixed, conference, bar, soda);
 
 #[test]
+fn counts_land_near_the_budget_across_budgets() {
+    for k in kinds() {
+        for budget in [12_000, 19_000, 28_000, 61_000] {
+            let n = generate(k.name, budget, 3).unwrap().triangle_count() as f64;
+            let off = n / budget as f64 - 1.0;
+            assert!(off.abs() <= 0.03, "{}: {n} triangles for budget {budget}", k.name);
+        }
+    }
+}
+
+#[test]
+fn the_thread_count_does_not_change_the_scene() {
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let three = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+    for kind in ["scanned", "car", "sizes"] {
+        let a = one.install(|| generate(kind, 20_000, 4).unwrap());
+        let b = three.install(|| generate(kind, 20_000, 4).unwrap());
+        assert_eq!(a.hash(), b.hash(), "{kind}");
+    }
+}
+
+#[test]
 fn every_kind_has_a_test_builder_and_a_moderate_default() {
     assert!(kinds().len() >= 10);
     let mut names: Vec<&str> = kinds().iter().map(|k| k.name).collect();

@@ -1,0 +1,92 @@
+//! SAH, duplicate fraction and build time of sbvh and streelet against sweep_sah.
+//!
+//! `cargo run --release -p bvhq-build --example split_report -- [N] [KIND] [REPEATS]`:
+//! KIND `slivers` (N long thin diagonal triangles), `soup` (bvhq_core::testing::random_soup,
+//! edge 0.02) or a path to a mesh (loaded as a scene by the bvhq-scenes loader is not a
+//! dependency here, so only the generated kinds).
+use bvhq_build::{make_builder, Builder};
+use bvhq_core::{rng::Rng, Bvh, NodeKind, Scene, Vec3};
+use std::time::Instant;
+
+fn slivers(n: usize, seed: u64) -> Scene {
+    let mut r = Rng::new(seed);
+    let mut p = Vec::new();
+    for _ in 0..n {
+        let a = Vec3::new(r.f32(), r.f32(), r.f32());
+        let b = a + (Vec3::new(r.f32(), r.f32(), r.f32()) - 0.5) * 0.3;
+        let off = Vec3::new(r.f32(), r.f32(), r.f32()) * 0.003;
+        p.extend([a, b, a + off]);
+    }
+    let idx = (0..n as u32).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect();
+    Scene::new(format!("slivers{n}"), "example:slivers", p, idx).unwrap()
+}
+
+/// SAH with C_inn 1.2, C_tri 1.0, distinct triangles per leaf.
+fn sah(bvh: &Bvh) -> f64 {
+    let mut total = 0.0;
+    for n in &bvh.nodes {
+        let a = n.bounds.surface_area_f64();
+        match n.kind {
+            NodeKind::Inner { .. } => total += 1.2 * a,
+            NodeKind::Leaf { .. } => {
+                let mut ids: Vec<u32> = bvh.leaf_refs(n).iter().map(|r| r.tri).collect();
+                ids.sort_unstable();
+                ids.dedup();
+                total += a * ids.len() as f64;
+            }
+        }
+    }
+    total / bvh.root().bounds.surface_area_f64()
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let n: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(100_000);
+    let kind = args.get(2).map(String::as_str).unwrap_or("slivers");
+    let repeats: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(3);
+    let scene = match kind {
+        "soup" => bvhq_core::testing::random_soup(n, 0.02, 1),
+        "diag" => {
+            // n parallel slivers along the main diagonal, offset on a line
+            let mut p = Vec::new();
+            for k in 0..n {
+                let o = Vec3::new(k as f32 / n as f32, 0.0, 0.0);
+                p.extend([o, o + Vec3::ONE, o + Vec3::new(1.0, 1.0, 0.99)]);
+            }
+            let idx = (0..n as u32).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect();
+            Scene::new("diag", "example:diag", p, idx).unwrap()
+        }
+        _ => slivers(n, 1),
+    };
+    println!("scene {} ({} triangles), {} threads", scene.name, n, rayon::current_num_threads());
+    let runs: Vec<(&str, Vec<(String, String)>)> = vec![
+        ("sweep_sah", vec![]),
+        ("sbvh", vec![]),
+        ("sbvh", vec![("alpha".into(), "0".into())]),
+        ("sbvh", vec![("max_duplicates_fraction".into(), "0.1".into())]),
+        ("lbvh", vec![]),
+        ("streelet", vec![("split_quota".into(), "0".into())]),
+        ("streelet", vec![]),
+    ];
+    println!("{:<44} {:>9} {:>9} {:>10}", "builder", "SAH", "dup frac", "build ms");
+    for (name, kv) in runs {
+        let Ok(builder) = make_builder(name, &kv) else {
+            println!("{name}: not registered");
+            continue;
+        };
+        let mut times = Vec::new();
+        let mut bvh = None;
+        for _ in 0..repeats {
+            let t = Instant::now();
+            let b = builder.build(&scene).unwrap();
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+            bvh = Some(b);
+        }
+        times.sort_by(f64::total_cmp);
+        let bvh = bvh.unwrap();
+        bvh.validate(&scene).unwrap();
+        let label = format!("{name} {}", kv.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(" "));
+        let dup = bvh.refs.len() as f64 / n as f64 - 1.0;
+        println!("{:<44} {:>9.3} {:>9.4} {:>10.1}", label, sah(&bvh), dup, times[times.len() / 2]);
+    }
+}
