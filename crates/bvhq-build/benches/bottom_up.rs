@@ -10,7 +10,7 @@
 use bvhq_build::optimize::leaf_collapse::{collapse_leaves, sah};
 use bvhq_build::{make_builder, Builder};
 use bvhq_core::{Aabb, BuildInfo, Bvh, Node, Reference, Scene};
-use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion};
 use obvhs::bvh2::{reinsertion::ReinsertionOptimizer, Bvh2};
 use obvhs::ploc::{PlocBuilder, PlocSearchDistance, SortPrecision};
 use std::time::Duration;
@@ -81,6 +81,24 @@ fn collapsed_sah(scene: &Scene, tree: &Bvh2) -> f64 {
     sah(&collapse_leaves(&bvh, 1.2, 1.0, None), 1.2, 1.0)
 }
 
+/// Median of `runs` wall-clock timings of `f`, in seconds (for builds too slow for criterion's
+/// ten samples).
+fn median_seconds<T>(runs: usize, mut f: impl FnMut() -> T) -> f64 {
+    let mut t: Vec<f64> = (0..runs)
+        .map(|_| {
+            let start = std::time::Instant::now();
+            std::hint::black_box(f());
+            start.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[runs / 2]
+}
+
+/// Above this many triangles, the slow builds (agglo, reinsertion, obvhs' full reinsertion)
+/// are timed as the median of three runs instead of with criterion.
+const HEAVY_ABOVE: usize = 200_000;
+
 fn bench(c: &mut Criterion) {
     let sizes: Vec<usize> = std::env::var("BVHQ_BENCH_SIZES")
         .ok()
@@ -89,18 +107,24 @@ fn bench(c: &mut Criterion) {
     for n in sizes {
         let scene = scene_of(n);
         let tris = scene.triangle_count();
+        let heavy = tris > HEAVY_ABOVE;
         let mut group = c.benchmark_group(format!("bottom_up/{}_{}", scene.name, tris));
         group.sample_size(10).warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3));
-        let ours: Vec<(&str, Box<dyn Builder>)> = vec![
-            ("ploc", make_builder("ploc", &[]).unwrap()),
-            ("reinsertion", make_builder("reinsertion", &[]).unwrap()),
-            ("agglo", make_builder("agglo", &[]).unwrap()),
+        let ours: Vec<(&str, Box<dyn Builder>, bool)> = vec![
+            ("ploc", make_builder("ploc", &[]).unwrap(), false),
+            ("reinsertion", make_builder("reinsertion", &[]).unwrap(), true),
+            ("agglo", make_builder("agglo", &[]).unwrap(), true),
         ];
-        for (name, builder) in &ours {
+        for (name, builder, slow) in &ours {
             let bvh = builder.build(&scene).unwrap();
             bvh.validate(&scene).unwrap();
             eprintln!("SAH {} {tris} bvhq {name}: {:.4}", scene.name, sah(&bvh, 1.2, 1.0));
-            group.bench_function(format!("bvhq_{name}"), |b| b.iter(|| builder.build(&scene).unwrap()));
+            if heavy && *slow {
+                let t = median_seconds(3, || builder.build(&scene).unwrap());
+                eprintln!("TIME {} {tris} bvhq {name}: median of 3 = {t:.3} s", scene.name);
+            } else {
+                group.bench_function(format!("bvhq_{name}"), |b| b.iter(|| builder.build(&scene).unwrap()));
+            }
         }
         let boxes = obvhs_boxes(&scene);
         eprintln!("SAH {} {tris} obvhs ploc: {:.4}", scene.name, collapsed_sah(&scene, &obvhs_ploc(&boxes)));
@@ -109,17 +133,17 @@ fn bench(c: &mut Criterion) {
             let mut tree = obvhs_ploc(&boxes);
             ReinsertionOptimizer::default().run(&mut tree, ratio, None);
             eprintln!("SAH {} {tris} obvhs ploc+reinsertion {ratio}: {:.4}", scene.name, collapsed_sah(&scene, &tree));
-            group.bench_function(format!("obvhs_ploc_reinsertion_{ratio}"), |b| {
-                b.iter_batched(
-                    || (),
-                    |_| {
-                        let mut tree = obvhs_ploc(&boxes);
-                        ReinsertionOptimizer::default().run(&mut tree, ratio, None);
-                        tree
-                    },
-                    BatchSize::PerIteration,
-                )
-            });
+            let run = || {
+                let mut tree = obvhs_ploc(&boxes);
+                ReinsertionOptimizer::default().run(&mut tree, ratio, None);
+                tree
+            };
+            if heavy && ratio == 1.0 {
+                let t = median_seconds(3, run);
+                eprintln!("TIME {} {tris} obvhs ploc+reinsertion {ratio}: median of 3 = {t:.3} s", scene.name);
+            } else {
+                group.bench_function(format!("obvhs_ploc_reinsertion_{ratio}"), |b| b.iter(run));
+            }
         }
         group.finish();
     }

@@ -337,8 +337,19 @@ fn wider_ploc_radius_approaches_agglo() {
 
 #[test]
 fn results_are_deterministic_across_runs_and_thread_counts() {
-    let scene = random_soup(20_000, 0.01, 5);
-    for b in all_builders() {
+    // more clusters than one parallel PLOC chunk (8192)
+    let scene = random_soup(9000, 0.01, 5);
+    let builders: Vec<Box<dyn Builder>> = vec![
+        Box::new(Agglo::new(AggloParams::default())),
+        Box::new(Ploc::new(PlocParams::default())),
+        Box::new(Reinsertion::new(ReinsertionParams::default())),
+        Box::new(Reinsertion::new(ReinsertionParams {
+            start: StartTree::Lbvh,
+            max_iterations: 4,
+            ..Default::default()
+        })),
+    ];
+    for b in builders {
         let reference = bvhq_core::treefile::to_bytes(&b.build(&scene).unwrap(), serde_json::json!({}));
         for threads in [1, 2, 3] {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();

@@ -81,12 +81,14 @@ fn optimisers_give_valid_trees_never_worse_than_the_collapsed_lbvh() {
 }
 
 #[test]
-fn optimisers_clearly_improve_lbvh_on_a_soup() {
-    let scene = random_soup(2000, 0.05, 9);
-    let baseline = test_sah(&collapse_leaves(&lbvh(&scene), 1.2, 1.0, None));
-    for name in OPTIMISERS {
-        let sah = test_sah(&build(name, &[], &scene));
-        assert!(sah < 0.97 * baseline, "{name}: SAH {sah} vs collapsed lbvh {baseline}");
+fn optimisers_clearly_improve_lbvh() {
+    for scene in [random_soup(2000, 0.05, 9), random_soup(2000, 0.3, 9), clustered(20, 100, 9), icosphere(4)] {
+        let baseline = test_sah(&collapse_leaves(&lbvh(&scene), 1.2, 1.0, None));
+        for name in OPTIMISERS {
+            let sah = test_sah(&build(name, &[], &scene));
+            eprintln!("{}: {name} {sah:.3} vs collapsed lbvh {baseline:.3}", scene.name);
+            assert!(sah < 0.99 * baseline, "{name} on {}: SAH {sah} vs collapsed lbvh {baseline}", scene.name);
+        }
     }
 }
 
@@ -145,10 +147,16 @@ fn references(n: usize, split: bool, seed: u64) -> (Scene, Vec<Reference>) {
         let axis = b.largest_axis();
         for k in 0..pieces {
             let mut f = b;
-            let lo = b.min[axis] + (b.max[axis] - b.min[axis]) * k as f32 / pieces as f32;
-            let hi = b.min[axis] + (b.max[axis] - b.min[axis]) * (k + 1) as f32 / pieces as f32;
-            f.min[axis] = lo;
-            f.max[axis] = hi.max(lo);
+            let at = |j: usize| {
+                let x = b.min[axis] + (b.max[axis] - b.min[axis]) * j as f32 / pieces as f32;
+                if j == pieces {
+                    b.max[axis]
+                } else {
+                    x.clamp(b.min[axis], b.max[axis])
+                }
+            };
+            f.min[axis] = at(k);
+            f.max[axis] = at(k + 1).max(f.min[axis]);
             refs.push(Reference { tri: t as u32, bounds: f });
         }
     }

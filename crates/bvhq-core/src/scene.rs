@@ -3,7 +3,7 @@
 //! indices in range), so every later stage may assume a well-formed mesh. Degenerate
 //! (zero-area) triangles are counted and kept.
 
-use crate::{hash::content_hash, Aabb, InputError};
+use crate::{Aabb, InputError};
 use glam::{DVec3, Quat, Vec3};
 use serde::{Deserialize, Serialize};
 
@@ -77,6 +77,26 @@ pub struct SceneInfo {
     pub viewpoints: Vec<String>,
 }
 
+/// The content hash of a mesh: the same bytes as `hash::content_hash(&[positions as f32 LE,
+/// indices as u32 LE])`, streamed without building those byte arrays.
+fn mesh_hash(positions: &[Vec3], indices: &[[u32; 3]]) -> String {
+    let mut h = blake3::Hasher::new();
+    let mut buf = Vec::with_capacity(12 * 4096);
+    h.update(&(positions.len() as u64 * 12).to_le_bytes());
+    for chunk in positions.chunks(4096) {
+        buf.clear();
+        buf.extend(chunk.iter().flat_map(|p| p.to_array()).flat_map(f32::to_le_bytes));
+        h.update(&buf);
+    }
+    h.update(&(indices.len() as u64 * 12).to_le_bytes());
+    for chunk in indices.chunks(4096) {
+        buf.clear();
+        buf.extend(chunk.iter().flatten().flat_map(|i| i.to_le_bytes()));
+        h.update(&buf);
+    }
+    h.finalize().as_bytes()[..16].iter().map(|b| format!("{b:02x}")).collect()
+}
+
 #[derive(Clone, Debug)]
 pub struct Scene {
     /// A short name (`stanford-dragon`, `city`).
@@ -126,11 +146,7 @@ impl Scene {
                 }
             }
         }
-        let hash = {
-            let pos_bytes: Vec<u8> = positions.iter().flat_map(|p| p.to_array()).flat_map(f32::to_le_bytes).collect();
-            let idx_bytes: Vec<u8> = indices.iter().flatten().flat_map(|i| i.to_le_bytes()).collect();
-            content_hash(&[&pos_bytes, &idx_bytes])
-        };
+        let hash = mesh_hash(&positions, &indices);
         let mut scene =
             Scene { name: name.into(), source, positions, indices, viewpoints: Vec::new(), up: Vec3::Y, hash };
         scene.viewpoints = Viewpoint::around_bounds(&scene.bounds(), scene.up);
@@ -252,6 +268,14 @@ mod tests {
         assert_eq!(s.hash(), quad().hash());
         assert_eq!(s.viewpoints.len(), 3);
         assert_eq!(s.degenerate_count(), 0);
+    }
+
+    #[test]
+    fn streamed_hash_equals_content_hash() {
+        let s = quad();
+        let pos: Vec<u8> = s.positions.iter().flat_map(|p| p.to_array()).flat_map(f32::to_le_bytes).collect();
+        let idx: Vec<u8> = s.indices.iter().flatten().flat_map(|i| i.to_le_bytes()).collect();
+        assert_eq!(s.hash(), crate::hash::content_hash(&[&pos, &idx]));
     }
 
     #[test]

@@ -8,7 +8,8 @@
 //! - `BVHQ_EPO_BENCH_SIZES` (default `100000,1000000`): triangle budgets,
 //! - `BVHQ_EPO_BENCH_THREADS` (default: all cores): the "many threads" pool size,
 //! - `BVHQ_EPO_BENCH_CRITERION_MAX` (default 200000): criterion runs only for budgets up to
-//!   this; larger ones are timed by hand (median of 3) for the table printed at the end.
+//!   this; every size is also timed by hand for the table printed at the end: median of
+//!   `BVHQ_EPO_BENCH_RUNS` (3) runs up to 200K triangles, `BVHQ_EPO_BENCH_RUNS_LARGE` (1) above.
 
 use bvhq_build::make_builder;
 use bvhq_core::{Bvh, Scene};
@@ -65,6 +66,8 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    let runs_small: usize = std::env::var("BVHQ_EPO_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(3);
+    let runs_large: usize = std::env::var("BVHQ_EPO_BENCH_RUNS_LARGE").ok().and_then(|s| s.parse().ok()).unwrap_or(1);
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
     let many = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     let cost = CostModel::default();
@@ -99,7 +102,7 @@ fn main() {
                     });
                     g.finish();
                 }
-                let runs = 3;
+                let runs = if scene.triangle_count() <= criterion_max.max(200_000) { runs_small } else { runs_large };
                 let mut t1 = Vec::new();
                 let mut tn = Vec::new();
                 let mut epo = 0.0;
@@ -136,7 +139,7 @@ fn main() {
         }
     }
     criterion.final_summary();
-    println!("\nEPO timings (medians of 3; {threads} threads = all cores unless BVHQ_EPO_BENCH_THREADS)");
+    println!("\nEPO timings (medians of {runs_small} runs up to 200K triangles, {runs_large} above; {threads} threads = all cores unless BVHQ_EPO_BENCH_THREADS)");
     println!(
         "{:<10} {:>9} {:<10} {:>9} {:>8} {:>9} {:>9} {:>10} {:>9} {:>18} {:>9}",
         "scene",

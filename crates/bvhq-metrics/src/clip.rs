@@ -18,10 +18,12 @@ use glam::DVec3;
 /// The most vertices a triangle can have after clipping by the six planes of a box.
 pub const MAX_CLIPPED_VERTICES: usize = 9;
 
+type Vertices = [DVec3; MAX_CLIPPED_VERTICES];
+
 /// A convex planar polygon of at most [`MAX_CLIPPED_VERTICES`] vertices, in f64.
 #[derive(Clone, Copy, Debug)]
 pub struct ConvexPolygon {
-    vertices: [DVec3; MAX_CLIPPED_VERTICES],
+    vertices: Vertices,
     len: usize,
 }
 
@@ -49,86 +51,26 @@ impl ConvexPolygon {
         self.len == 0
     }
 
-    #[inline]
-    fn push(&mut self, v: DVec3) {
-        // A convex polygon cut by one plane gains at most one vertex, so 3 + 6 = 9 bounds it;
-        // the guard only protects against a (theoretically impossible) overflow from rounding.
-        if self.len < MAX_CLIPPED_VERTICES {
-            self.vertices[self.len] = v;
-            self.len += 1;
-        }
-    }
-
     /// Area by fan triangulation from the first vertex: half the length of the summed cross
     /// products (the vector area, exact for a planar polygon).
     #[inline]
     pub fn area(&self) -> f64 {
-        if self.len < 3 {
-            return 0.0;
-        }
-        let v = &self.vertices;
-        let mut sum = DVec3::ZERO;
-        for i in 1..self.len - 1 {
-            sum += (v[i] - v[0]).cross(v[i + 1] - v[0]);
-        }
-        0.5 * sum.length()
-    }
-
-    /// Keeps the part with `sign · (x_axis − plane) ≥ 0` (closed half-space).
-    /// Returns `self` unchanged when every vertex is already inside.
-    #[inline]
-    fn clip_half_space(&self, axis: usize, plane: f64, sign: f64) -> ConvexPolygon {
-        let n = self.len;
-        let mut d = [0.0f64; MAX_CLIPPED_VERTICES];
-        let mut all_in = true;
-        let mut any_in = false;
-        for i in 0..n {
-            d[i] = sign * (self.vertices[i][axis] - plane);
-            all_in &= d[i] >= 0.0;
-            any_in |= d[i] >= 0.0;
-        }
-        if all_in {
-            return *self;
-        }
-        if !any_in {
-            return ConvexPolygon::EMPTY;
-        }
-        let mut out = ConvexPolygon::EMPTY;
-        for i in 0..n {
-            let j = if i + 1 == n { 0 } else { i + 1 };
-            let (a, b) = (self.vertices[i], self.vertices[j]);
-            if d[i] >= 0.0 {
-                out.push(a);
-            }
-            // a strict sign change: the edge crosses the plane between its ends
-            if (d[i] > 0.0 && d[j] < 0.0) || (d[i] < 0.0 && d[j] > 0.0) {
-                let t = d[i] / (d[i] - d[j]);
-                let mut p = a + (b - a) * t;
-                p[axis] = plane; // exactly on the plane
-                out.push(p);
-            }
-        }
-        out
+        fan_area(self.vertices())
     }
 
     /// The part of the polygon inside the closed box `b` (empty if `b` is empty).
     pub fn clip_to_box(&self, b: &Aabb) -> ConvexPolygon {
-        if b.is_empty() {
+        if b.is_empty() || self.len == 0 {
             return ConvexPolygon::EMPTY;
         }
-        let (lo, hi) = (b.min.as_dvec3(), b.max.as_dvec3());
-        let mut p = *self;
-        for axis in 0..3 {
-            p = p.clip_half_space(axis, lo[axis], 1.0);
-            if p.is_empty() {
-                return p;
-            }
-            p = p.clip_half_space(axis, hi[axis], -1.0);
-            if p.is_empty() {
-                return p;
-            }
+        let (mut lo, mut hi) = (self.vertices[0], self.vertices[0]);
+        for v in self.vertices() {
+            lo = lo.min(*v);
+            hi = hi.max(*v);
         }
-        p
+        let mut out = ConvexPolygon::EMPTY;
+        out.len = clip_vertices_to_box(&self.vertices, self.len, lo, hi, b, &mut out.vertices);
+        out
     }
 
     /// A point of the polygon from three uniform numbers in [0, 1): uniform by area
@@ -157,6 +99,78 @@ impl ConvexPolygon {
     }
 }
 
+/// Sutherland–Hodgman step: keeps the part of `src` with `sign · (x_axis − plane) ≥ 0` (closed
+/// half-space) in `dst`; returns its vertex count. Crossing points are put exactly on the plane.
+#[inline]
+fn clip_half_space(src: &[DVec3], dst: &mut Vertices, axis: usize, plane: f64, sign: f64) -> usize {
+    let n = src.len();
+    let mut d = [0.0f64; MAX_CLIPPED_VERTICES];
+    for i in 0..n {
+        d[i] = sign * (src[i][axis] - plane);
+    }
+    let mut len = 0;
+    for i in 0..n {
+        let j = if i + 1 == n { 0 } else { i + 1 };
+        // A convex polygon cut by one plane gains at most one vertex, so 3 + 6 = 9 bounds the
+        // count; the `len` guards only protect against a (theoretically impossible) overflow.
+        if d[i] >= 0.0 && len < MAX_CLIPPED_VERTICES {
+            dst[len] = src[i];
+            len += 1;
+        }
+        // a strict sign change: the edge crosses the plane between its ends
+        if ((d[i] > 0.0 && d[j] < 0.0) || (d[i] < 0.0 && d[j] > 0.0)) && len < MAX_CLIPPED_VERTICES {
+            let t = d[i] / (d[i] - d[j]);
+            let mut p = src[i] + (src[j] - src[i]) * t;
+            p[axis] = plane;
+            dst[len] = p;
+            len += 1;
+        }
+    }
+    len
+}
+
+/// Clips the convex polygon `src[..n]`, whose bounds are `lo..hi`, to the closed box `b`,
+/// writing the result to `out`; returns its vertex count. Only the planes that cut the bounds
+/// are applied (a polygon inside a half-space stays inside it when clipped further).
+fn clip_vertices_to_box(src: &Vertices, n: usize, lo: DVec3, hi: DVec3, b: &Aabb, out: &mut Vertices) -> usize {
+    let (blo, bhi) = (b.min.as_dvec3(), b.max.as_dvec3());
+    if b.is_empty() || hi.cmplt(blo).any() || lo.cmpgt(bhi).any() {
+        return 0;
+    }
+    let mut buf_a = *src;
+    let mut buf_b = [DVec3::ZERO; MAX_CLIPPED_VERTICES];
+    let (mut cur, mut next) = (&mut buf_a, &mut buf_b);
+    let mut len = n;
+    for axis in 0..3 {
+        if lo[axis] < blo[axis] {
+            len = clip_half_space(&cur[..len], next, axis, blo[axis], 1.0);
+            std::mem::swap(&mut cur, &mut next);
+        }
+        if len > 0 && hi[axis] > bhi[axis] {
+            len = clip_half_space(&cur[..len], next, axis, bhi[axis], -1.0);
+            std::mem::swap(&mut cur, &mut next);
+        }
+        if len == 0 {
+            return 0;
+        }
+    }
+    out[..len].copy_from_slice(&cur[..len]);
+    len
+}
+
+/// Area of the convex polygon `v` (vector area of the fan from `v[0]`).
+#[inline]
+fn fan_area(v: &[DVec3]) -> f64 {
+    if v.len() < 3 {
+        return 0.0;
+    }
+    let mut sum = DVec3::ZERO;
+    for i in 1..v.len() - 1 {
+        sum += (v[i] - v[0]).cross(v[i + 1] - v[0]);
+    }
+    0.5 * sum.length()
+}
+
 /// A uniform point of triangle (a, b, c) from two uniform numbers (square-root warping).
 #[inline]
 pub fn sample_triangle(a: DVec3, b: DVec3, c: DVec3, u1: f64, u2: f64) -> DVec3 {
@@ -178,8 +192,9 @@ pub fn clip_triangle_to_box(tri: &[Vec3; 3], b: &Aabb) -> ConvexPolygon {
 
 /// Area of triangle `tri` inside the closed box `b`.
 ///
-/// Fast paths: a triangle whose box lies inside `b` has its whole area (no clipping), one whose
-/// box misses `b` has 0; otherwise only the planes that cut the triangle's box are clipped.
+/// Fast paths: a triangle whose box lies inside `b` has its whole area (no clipping); one whose
+/// box misses `b`, or only touches it in a face plane the triangle is not flat in, has 0;
+/// otherwise only the planes that cut the triangle's box are clipped.
 #[inline]
 pub fn triangle_box_area(tri: &[Vec3; 3], b: &Aabb) -> f64 {
     let tb = Aabb::from_points(tri);
@@ -189,7 +204,16 @@ pub fn triangle_box_area(tri: &[Vec3; 3], b: &Aabb) -> f64 {
     if b.contains_aabb(&tb) {
         return triangle_area(tri);
     }
-    clip_triangle_to_box(tri, b).area()
+    for axis in 0..3 {
+        let touching = tb.max[axis] == b.min[axis] || tb.min[axis] == b.max[axis];
+        if touching && tb.min[axis] < tb.max[axis] {
+            return 0.0; // the common part lies in a plane the triangle crosses: a segment at most
+        }
+    }
+    let src = ConvexPolygon::triangle(tri);
+    let mut out = [DVec3::ZERO; MAX_CLIPPED_VERTICES];
+    let n = clip_vertices_to_box(&src.vertices, 3, tb.min.as_dvec3(), tb.max.as_dvec3(), b, &mut out);
+    fan_area(&out[..n])
 }
 
 #[cfg(test)]

@@ -26,7 +26,7 @@
 //! fragments; per point, Σ C_n over nodes whose closed box contains it but whose subtree does
 //! not hold its fragment; the mean and its standard error. Samples and seed are explicit.
 
-use crate::clip::{triangle_area, ConvexPolygon};
+use crate::clip::{sample_triangle, triangle_area, triangle_box_area, ConvexPolygon};
 use crate::sah::distinct_triangles;
 use crate::CostModel;
 use bvhq_core::{rng::Rng, Aabb, Bvh, NodeKind, Reference, Scene};
@@ -36,7 +36,6 @@ use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A progress callback: `(done, total)` work units; may be called from any worker thread.
-pub static STATS: [AtomicU64; 6] = [const { AtomicU64::new(0) }; 6];
 pub type Progress<'a> = &'a (dyn Fn(u64, u64) + Sync);
 
 /// The EPO of a tree, with its parts and the Eq. 2 total, all normalised by A(S).
@@ -135,17 +134,14 @@ pub fn fragments_partition(bvh: &Bvh, scene: &Scene) -> PartitionReport {
 /// Area of reference `r`'s fragment inside the closed box `b`, given its whole fragment area.
 #[inline]
 fn fragment_box_area(scene: &Scene, r: &Reference, whole: f64, b: &Aabb) -> f64 {
-    STATS[3].fetch_add(1, Ordering::Relaxed);
     if whole == 0.0 || !r.bounds.overlaps(b) {
         return 0.0;
     }
-    STATS[4].fetch_add(1, Ordering::Relaxed);
     if b.contains_aabb(&r.bounds) {
         return whole;
     }
-    STATS[5].fetch_add(1, Ordering::Relaxed);
     // triangle ∩ reference box ∩ b = triangle ∩ (reference box ∩ b): one clip against one box
-    ConvexPolygon::triangle(&scene.triangle(r.tri as usize)).clip_to_box(&r.bounds.intersection(b)).area()
+    triangle_box_area(&scene.triangle(r.tri as usize), &r.bounds.intersection(b))
 }
 
 /// Fragment area of every node's subtree, bottom-up.
@@ -176,13 +172,10 @@ fn subtree_area_in_box(
     stack.push(root);
     while let Some(m) = stack.pop() {
         let node = &bvh.nodes[m as usize];
-        STATS[0].fetch_add(1, Ordering::Relaxed);
         if !node.bounds.overlaps(b) {
             continue;
         }
-        STATS[1].fetch_add(1, Ordering::Relaxed);
         if b.contains_aabb(&node.bounds) {
-            STATS[2].fetch_add(1, Ordering::Relaxed);
             sum += own[m as usize];
             continue;
         }
@@ -402,8 +395,15 @@ pub fn end_point_overlap_monte_carlo(
                 for _ in 0..n {
                     let target = rng.f64() * fragment_total;
                     let r = cdf.partition_point(|&c| c <= target).min(cdf.len() - 1);
-                    let poly = fragment_polygon(scene, &bvh.refs[r]);
-                    let p = poly.sample(rng.f64(), rng.f64(), rng.f64());
+                    let reference = &bvh.refs[r];
+                    let tri = scene.triangle(reference.tri as usize);
+                    let (u0, u1, u2) = (rng.f64(), rng.f64(), rng.f64());
+                    let p = if reference.bounds.contains_aabb(&Aabb::from_points(&tri)) {
+                        let [a, b, c] = tri.map(|v| v.as_dvec3());
+                        sample_triangle(a, b, c, u1, u2) // a whole triangle: no clipping
+                    } else {
+                        fragment_polygon(scene, reference).sample(u0, u1, u2)
+                    };
                     let (mut inner, mut leaf) = (0.0, 0.0);
                     let mut cur = leaf_of_ref[r];
                     while cur != u32::MAX && parent[cur as usize] != u32::MAX {

@@ -688,5 +688,5 @@ fn zz_stats() {
     let t = std::time::Instant::now();
     let e = end_point_overlap(&b, &s, COST, None);
     eprintln!("{:?} {:?} nodes {} depth {}", e, t.elapsed(), b.nodes.len(), b.max_depth());
-    eprintln!("{:?}", bvhq_metrics::epo::STATS);
+    eprintln!("{:?} zero {:?}", bvhq_metrics::epo::STATS, bvhq_metrics::epo::ZERO);
 }

@@ -1,6 +1,6 @@
 //! Load times of the shared scenes (`cargo run --release -p bvhq-scenes --example load_times
-//! [NAME.ply ...]`): the median of 5 loads of each through `load_scene` (read, parse, checks of
-//! `Scene::new`, views.json) and through `ply::load` alone.
+//! [NAME.ply ...]`): the median of 5 loads of each: reading the file alone, `ply::load` (read and
+//! parse), and `load_scene` (also the checks and hash of `Scene::new`, views.json).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -31,13 +31,17 @@ fn main() {
             println!("skipped: {} is absent", path.display());
             continue;
         }
+        let read = median_seconds(|| {
+            std::fs::read(&path).unwrap();
+        });
         let mut triangles = 0;
         let parse = median_seconds(|| triangles = bvhq_scenes::ply::load(&path).unwrap().indices.len());
         let scene = median_seconds(|| {
             bvhq_scenes::load_scene(&path).unwrap();
         });
         println!(
-            "{name}: {triangles} triangles, ply::load {:.1} ms, load_scene {:.1} ms (median of 5)",
+            "{name}: {triangles} triangles, fs::read {:.1} ms, ply::load {:.1} ms, load_scene {:.1} ms (medians of 5)",
+            read * 1e3,
             parse * 1e3,
             scene * 1e3
         );

@@ -619,6 +619,14 @@ fn read_binary_faces_u8_i32<const BE: bool>(
         if end > data.len() {
             return Err(r.error(pos, format!("face {i}: {n} corners run past the end of the file")));
         }
+        if n == 3 {
+            let tri = [index_at(first), index_at(first + 4), index_at(first + 8)];
+            if tri.iter().all(|&v| (v as u64) < vertex_count) {
+                indices.push(tri);
+                pos = end;
+                continue;
+            }
+        }
         corners.clear();
         corners.extend((0..n as usize).map(|k| index_at(first + 4 * k)));
         if let Some(k) = corners.iter().position(|&v| v as u64 >= vertex_count) {

@@ -11,7 +11,7 @@
 use crate::counters::RayCounters;
 use crate::layout::{ChildRef, TraceLayout, TraceNode};
 use crate::rays::{Query, Ray, RaySet};
-use crate::triangle::{closer, intersect, RayPre, FAR_SCALE};
+use crate::triangle::{closer, intersect, RayPre, FAR_SCALE, HIT_SLACK};
 use rayon::prelude::*;
 
 /// The result for one ray: `tri == Hit::NONE` for a miss (then `t` is the ray's t_max).
@@ -79,10 +79,8 @@ pub fn test_children(pre: &RayPre, node: &TraceNode, t_best: f32) -> ([f32; 2], 
             near = fmax(near, tn);
             far = fmin(far, tf);
         }
-        // The near distance has the same relative rounding error as the far one, so the hit
-        // distance is compared with slack too: a triangle at exactly t_best (a tie, decided by
-        // the id) is never culled because its box's entry distance rounded up.
-        let far = fmin(far, t_best) * FAR_SCALE;
+        // See HIT_SLACK: a box entered within rounding of the best hit is still visited.
+        let far = fmin(far * FAR_SCALE, t_best * HIT_SLACK);
         t_enter[c] = near;
         hit[c] = near <= far;
     }
@@ -156,7 +154,7 @@ pub fn trace_ray<const COUNT: bool, const ANY: bool>(
             }
             sp -= 1;
             let e = stack[sp];
-            if e.t <= best_t * FAR_SCALE {
+            if e.t <= best_t * HIT_SLACK {
                 cur = ChildRef { index: e.index, count: e.count };
                 break;
             }

@@ -21,7 +21,7 @@ use crate::counters::RayCounters;
 use crate::layout::{ChildRef, TraceLayout};
 use crate::rays::{Query, Ray, RaySet};
 use crate::scalar::{fmax, fmin, Hit, StackEntry, TraceResult};
-use crate::triangle::{closer, intersect, RayPre, FAR_SCALE};
+use crate::triangle::{closer, intersect, RayPre, FAR_SCALE, HIT_SLACK};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -180,7 +180,7 @@ impl<'a, const W: usize> Packet<'a, W> {
         while ln.sp[l] > 0 {
             ln.sp[l] -= 1;
             let e = self.stack[l * self.ss + ln.sp[l]];
-            if e.t <= ln.best_t[l] * FAR_SCALE {
+            if e.t <= ln.best_t[l] * HIT_SLACK {
                 self.set_cur(l, ChildRef { index: e.index, count: e.count });
                 return;
             }
@@ -261,7 +261,7 @@ impl<'a, const W: usize> Packet<'a, W> {
                 }
             }
             for l in 0..W {
-                let f = fmin(tf[l], self.lanes.best_t[l]) * FAR_SCALE;
+                let f = fmin(tf[l] * FAR_SCALE, self.lanes.best_t[l] * HIT_SLACK);
                 hit[c][l] = tn[l] <= f;
                 t_enter[c][l] = tn[l];
             }

@@ -30,6 +30,14 @@ pub const MIN_DIR_COMPONENT: f32 = 1e-30;
 pub const GAMMA3: f32 = 3.0 * (f32::EPSILON * 0.5) / (1.0 - 3.0 * (f32::EPSILON * 0.5));
 pub const FAR_SCALE: f32 = 1.0 + 2.0 * GAMMA3;
 
+/// Slack when comparing a box's entry distance with the current hit distance: 1 + 64 ulps.
+/// The hit distance of the watertight test carries its own rounding error (a few ulps), so a
+/// triangle lying on its leaf box's face could otherwise be culled when its hit ties with (or
+/// is an ulp closer than) the best so far. With the slack, closest hits are exact — the
+/// smallest (t, id) over all triangles, whatever the tree — at the price of rarely entering a
+/// box whose entry lies within 8·10⁻⁶ (relative) beyond the hit.
+pub const HIT_SLACK: f32 = 1.0 + 64.0 * f32::EPSILON;
+
 /// Everything a kernel precomputes once per ray.
 #[derive(Clone, Copy, Debug)]
 pub struct RayPre {
@@ -184,7 +192,7 @@ mod tests {
         let t2 = TraceTri { v: [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]], id: 1 };
         for i in 1..100 {
             let s = i as f32 / 100.0;
-            let pre = RayPre::new(&ray([s, s, 1.0], [0.013, -0.007, -1.0]));
+            let pre = RayPre::new(&ray([s - 0.013, s + 0.007, 1.0], [0.013, -0.007, -1.0]));
             let p = RayPre::new(&ray([s + 0.013, s - 0.007, 1.0], [-0.013, 0.007, -1.0]));
             assert!(intersect(&pre, &t1).is_some() || intersect(&pre, &t2).is_some(), "leak at {s}");
             assert!(intersect(&p, &t1).is_some() || intersect(&p, &t2).is_some(), "leak at {s}");

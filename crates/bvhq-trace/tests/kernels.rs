@@ -21,7 +21,7 @@ fn scenes() -> Vec<Scene> {
 fn closest_and_any_hits_equal_brute_force_for_every_tree() {
     for scene in scenes() {
         let tris = scene_tris(&scene);
-        let rays = random_rays(&scene, 300, 11);
+        let rays: Vec<Ray> = (0..3).flat_map(|seed| random_rays(&scene, 250, 11 + seed)).collect();
         let reference: Vec<_> = rays.iter().map(|r| brute_force(&tris, r, Query::Closest)).collect();
         assert!(reference.iter().filter(|h| h.is_hit()).count() > rays.len() / 3, "{}: too few hits to test", scene.name);
         for bvh in trees(&scene) {

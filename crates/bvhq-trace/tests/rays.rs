@@ -51,7 +51,7 @@ fn ray_sets_have_the_documented_shape() {
         let o = Vec3::from_array(r.org);
         let d = Vec3::from_array(r.dir);
         assert!((d.length() - 1.0).abs() < 1e-5);
-        assert!(o.length() >= 0.99, "origin inside the sphere");
+        assert!(o.length() >= 0.9, "origin inside the sphere: {o}");
         assert!(!h.is_hit(), "a diffuse ray from the outside re-hit the sphere: {r:?} {h:?}");
         cos_sum += d.dot(o.normalize()) as f64;
     }

@@ -159,11 +159,7 @@ fn nearest_in_chunk(boxes: &[LaneBox], radius: usize, chunk_start: usize, out: &
             }
         };
         for j in i.saturating_sub(radius)..i {
-            let d = if j >= chunk_start {
-                ring[(j % rows) * radius + (i - j - 1)]
-            } else {
-                own.distance(&boxes[j])
-            };
+            let d = if j >= chunk_start { ring[(j % rows) * radius + (i - j - 1)] } else { own.distance(&boxes[j]) };
             consider(j, d);
         }
         let row = (i % rows) * radius;
@@ -191,15 +187,17 @@ pub fn ploc_merges(boxes: &[Aabb], radius: usize) -> Vec<(u32, u32)> {
     while current.len() > 1 {
         let count = current.len();
         let nn = &mut neighbour[..count];
-        nn.par_chunks_mut(CHUNK).enumerate().for_each_init(Vec::new, |ring, (c, out)| {
-            nearest_in_chunk(&current, radius, c * CHUNK, out, ring)
-        });
+        nn.par_chunks_mut(CHUNK)
+            .enumerate()
+            .for_each_init(Vec::new, |ring, (c, out)| nearest_in_chunk(&current, radius, c * CHUNK, out, ring));
         let nn = &neighbour[..count];
         // merges per chunk, then each chunk's survivors with globally numbered merges
         let merges_in_chunk: Vec<usize> = (0..count.div_ceil(CHUNK))
             .into_par_iter()
             .map(|c| {
-                (c * CHUNK..((c + 1) * CHUNK).min(count)).filter(|&i| (nn[i] as usize) > i && nn[nn[i] as usize] as usize == i).count()
+                (c * CHUNK..((c + 1) * CHUNK).min(count))
+                    .filter(|&i| (nn[i] as usize) > i && nn[nn[i] as usize] as usize == i)
+                    .count()
             })
             .collect();
         let mut first_merge = Vec::with_capacity(merges_in_chunk.len());

@@ -1,7 +1,8 @@
 //! Insertion-based optimisation: Bittner, Hapala & Havran, *Fast Insertion-Based Optimization
 //! of Bounding Volume Hierarchies* (CGF 2013). Started from LBVH, ended with the SAH leaf
-//! collapse. Defaults: batch 1% of the inner nodes per iteration, stop after 3 iterations
-//! without a new best SAH (or 200 iterations), C_inn = 1.2, C_tri = 1.0.
+//! collapse. Defaults: batch 1% of the inner nodes per iteration, every 2nd batch round-robin,
+//! stop after 10 iterations without a new best SAH (or 1000 iterations), C_inn = 1.2,
+//! C_tri = 1.0.
 //!
 //! Each iteration ranks the inner nodes (root excluded) by the combined inefficiency
 //! M = A³ / (ΣA_children · min A_child) (= M_area · M_sum · M_min of the paper; the smaller
@@ -12,7 +13,10 @@
 //! bound: a priority queue on the induced cost C_I(X) (the area increase of X's ancestors);
 //! inserting L beside X costs C_I(X) + A(X ∪ L); children are reached with
 //! C_I' = C_I(X) + A(X ∪ L) − A(X), and a node is pruned when C_I + A(L) ≥ the best cost.
-//! The best tree seen (by SAH before the collapse) is kept.
+//! Selecting only by M stalls once the worst nodes' best positions are where they already are,
+//! so every `round_robin_every`-th iteration (default 2) takes a round-robin window of the
+//! inner nodes instead (0 = M only, the plain reading of the paper). The best tree seen (by
+//! SAH before the collapse) is kept.
 
 use crate::builders::lbvh::{Lbvh, LbvhParams};
 use crate::common::build_info;
@@ -33,6 +37,10 @@ const NONE: u32 = u32::MAX;
 pub struct BittnerParams {
     /// Fraction of the inner nodes removed and reinserted per iteration, in (0, 1].
     pub batch_fraction: f64,
+    /// Every this many iterations the batch is a round-robin window of the inner nodes instead
+    /// of the most inefficient ones (0 = never), so that the search does not keep picking the
+    /// same nodes once their reinsertion no longer changes anything.
+    pub round_robin_every: u32,
     /// Stop after this many iterations without a new best SAH (≥ 1).
     pub patience: u32,
     /// Iterations at most (≥ 1).
@@ -49,8 +57,9 @@ impl Default for BittnerParams {
     fn default() -> Self {
         BittnerParams {
             batch_fraction: 0.01,
-            patience: 3,
-            max_iterations: 200,
+            round_robin_every: 2,
+            patience: 10,
+            max_iterations: 1000,
             max_leaf_size: 0,
             c_inn: C_INN,
             c_tri: C_TRI,
@@ -249,7 +258,13 @@ impl PartialOrd for Candidate {
 
 /// Bittner's optimisation of `bvh` (topology only; leaves untouched). Returns the best tree
 /// found (by SAH before any collapse) and the number of iterations made.
-pub fn optimize_by_insertion(bvh: &Bvh, batch_fraction: f64, patience: u32, max_iterations: u32) -> (Bvh, u32) {
+pub fn optimize_by_insertion(
+    bvh: &Bvh,
+    batch_fraction: f64,
+    round_robin_every: u32,
+    patience: u32,
+    max_iterations: u32,
+) -> (Bvh, u32) {
     let mut work = Work::from_bvh(bvh);
     let inner_count = bvh.inner_count();
     if inner_count < 3 {
@@ -260,6 +275,7 @@ pub fn optimize_by_insertion(bvh: &Bvh, batch_fraction: f64, patience: u32, max_
     let mut since_best = 0;
     let mut iterations = 0;
     let mut ranked: Vec<(f64, u32)> = Vec::with_capacity(inner_count);
+    let mut cursor = 0usize;
     while iterations < max_iterations && since_best < patience {
         iterations += 1;
         ranked.clear();
@@ -268,15 +284,22 @@ pub fn optimize_by_insertion(bvh: &Bvh, batch_fraction: f64, patience: u32, max_
                 ranked.push((work.inefficiency(i), i));
             }
         }
-        let by_worst = |a: &(f64, u32), b: &(f64, u32)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
         let take = batch.min(ranked.len());
         if take == 0 {
             break;
         }
-        if take < ranked.len() {
-            ranked.select_nth_unstable_by(take - 1, by_worst);
+        if round_robin_every > 0 && iterations % round_robin_every == 0 {
+            // a window of the inner nodes in index order, moving on each time
+            let start = cursor % ranked.len();
+            cursor = start + take;
+            ranked.rotate_left(start);
+        } else {
+            let by_worst = |a: &(f64, u32), b: &(f64, u32)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
+            if take < ranked.len() {
+                ranked.select_nth_unstable_by(take - 1, by_worst);
+            }
+            ranked[..take].sort_unstable_by(by_worst);
         }
-        ranked[..take].sort_unstable_by(by_worst);
         for k in 0..take {
             work.remove_and_reinsert(ranked[k].1);
         }
@@ -311,7 +334,8 @@ impl Builder for Bittner {
     fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
         let p = &self.params;
         let start = Lbvh::new(p.lbvh.clone()).build(scene)?;
-        let (tree, _) = optimize_by_insertion(&start, p.batch_fraction, p.patience, p.max_iterations);
+        let (tree, _) =
+            optimize_by_insertion(&start, p.batch_fraction, p.round_robin_every, p.patience, p.max_iterations);
         let mut out = collapse_and_keep_better(&start, &tree, p.c_inn, p.c_tri, leaf_cap(p.max_leaf_size));
         out.info = build_info(scene, self.name(), self.params(), out.info.max_leaf_size, start.info.splits_references);
         Ok(out)
@@ -402,11 +426,11 @@ mod tests {
     fn insertion_improves_a_poor_tree_and_keeps_it_valid() {
         for seed in 0..4 {
             let (scene, bvh) = shuffled_tree(300, seed);
-            let (out, iterations) = optimize_by_insertion(&bvh, 0.05, 3, 50);
+            let (out, iterations) = optimize_by_insertion(&bvh, 0.05, 2, 3, 50);
             out.validate(&scene).unwrap();
             assert!(iterations >= 1);
             assert!(sah_sum(&out, 1.2, 1.0) < 0.8 * sah_sum(&bvh, 1.2, 1.0));
-            let (again, _) = optimize_by_insertion(&bvh, 0.05, 3, 50);
+            let (again, _) = optimize_by_insertion(&bvh, 0.05, 2, 3, 50);
             assert_eq!(again.nodes, out.nodes);
         }
     }

@@ -15,8 +15,10 @@
 //! and one of the rotations uniformly; accepted if ΔSAH < 0, else with probability
 //! exp(−ΔSAH/T). T starts at `initial_temperature` × SAH(start) / (inner nodes) — a multiple
 //! of the average SAH share of one inner node, so it means the same on every scene size — and
-//! is multiplied by `cooling` after every sweep of (inner nodes) steps. Defaults: 1.0, 0.9,
-//! 60 sweeps (T ends at 0.9^60 ≈ 0.2% of T0), seed 1, then a hill climb to the local optimum.
+//! is multiplied by `cooling` after every sweep of (inner nodes) steps. Defaults: 0.3, 0.99,
+//! 300 sweeps (T ends at 0.99^300 ≈ 5% of T0), seed 1, then a hill climb to the local
+//! optimum (chosen on soups, clusters and spheres of 2K triangles: hotter starts end worse
+//! than the LBVH start within this budget, colder ones are barely better than hill climbing).
 //! Deterministic for a fixed seed. Both builders return the LBVH start (collapsed) instead of
 //! the result in the rare case that the collapse makes the rotated tree the costlier one.
 
@@ -340,9 +342,9 @@ pub struct AnnealParams {
 impl Default for AnnealParams {
     fn default() -> Self {
         AnnealParams {
-            initial_temperature: 1.0,
-            cooling: 0.9,
-            steps_per_node: 60.0,
+            initial_temperature: 0.3,
+            cooling: 0.99,
+            steps_per_node: 300.0,
             seed: 1,
             grandchild_swaps: false,
             final_hill_climb: true,

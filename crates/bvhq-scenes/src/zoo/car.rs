@@ -2,8 +2,9 @@
 //! into a boxy superellipsoid: long low nose, cabin bump, tapered tail) with interior detail
 //! hidden inside it, as in the paper's car models: two seats with cushions, a dashboard with
 //! gauges, a steering wheel with spokes, pedals, a gear lever; and four wheels (tyre torus,
-//! rim, spokes, hub, brake disc), a bumpy carpet that takes the rest of the budget. Shares of the budget: body 40%, wheels 34%, interior 26%.
-//! Views: three around the car and one from the driver's seat.
+//! rim, spokes, hub, brake disc). Shares of the budget: body 40%, wheels 34%, interior 26%,
+//! and a bumpy cabin carpet takes the rest. Views: three around the car and one from the
+//! driver's seat.
 
 use super::furniture::sides_within;
 use super::mesh::{grid_cells, look_at, MeshBuilder};

@@ -94,9 +94,10 @@ pub fn staircase(m: &mut MeshBuilder, foot: Vec3, dir: Vec3, width: f32, steps: 
     let (rise, run) = step;
     let rot = Quat::from_rotation_arc(Vec3::Z, dir);
     for i in 0..steps {
-        let c = foot + dir * (run * (i as f32 + 0.5)) + Vec3::Y * (rise * (i as f32 + 0.5) * 0.5 + 0.0);
+        // Step i is a solid block from the floor up to its tread.
+        let c = foot + dir * (run * (i as f32 + 0.5));
         let h = rise * (i as f32 + 1.0);
-        m.oriented_box(Vec3::new(c.x, foot.y + 0.5 * h, c.z), Vec3::new(0.5 * width, 0.5 * h, 0.5 * run), rot);
+        m.oriented_box(c + Vec3::Y * (0.5 * h), Vec3::new(0.5 * width, 0.5 * h, 0.5 * run), rot);
     }
     let side = Vec3::Y.cross(dir).normalize();
     for s in [-1.0, 1.0] {

@@ -5,10 +5,15 @@
 //!
 //! - Spec: `zoo:KIND[:BUDGET[:SEED]]` or a bare kind name; defaults: the kind's default budget
 //!   (100K–300K, so the default study is moderate) and seed 1. Budgets `1K`/`2M` suffixes work.
-//! - Budget: 1,000 ..= 50,000,000 triangles; a generator scales detail (tessellation, counts
-//!   of objects) with a continuous `detail` parameter, and [`generate`] corrects that parameter
-//!   from the first result (at most [`MAX_ATTEMPTS`] builds) until the count is within
-//!   [`TOLERANCE`] of the budget.
+//! - Budget: [`MIN_BUDGET`] ..= [`MAX_BUDGET`] (1,000 ..= 50,000,000) triangles; a generator
+//!   scales detail (tessellation, counts of objects) with a continuous `detail` parameter, and
+//!   [`generate`] corrects that parameter from the first result (at most [`MAX_ATTEMPTS`]
+//!   builds) until the count is within [`TOLERANCE`] of the budget. Most kinds also spend the
+//!   last part of their budget on a fine-grained part (tiles, books, bottles, pipes, lots, a
+//!   carpet), so one build usually lands within 1%. Tested: within 3% from 10K up (10K–61K
+//!   in the unit tests, 1M and 5M in the ignored `zoo_timings`); below about 5K the fixed
+//!   structure of the interiors (walls, columns, frames: atrium, plant and mixed need about
+//!   4.6K) can exceed the budget.
 //! - Randomness: `bvhq_core::rng::Rng` only (forked per object), noise from [`noise`]; f32
 //!   arithmetic without FMA, parallel passes only over pure per-vertex functions, so the same
 //!   arguments give a bit-identical scene (`Scene::hash`).

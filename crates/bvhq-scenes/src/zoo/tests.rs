@@ -229,33 +229,35 @@ fn names_are_short_and_distinct_per_spec() {
     assert_eq!(generate("scanned", 5_000, 3).unwrap().name, "scanned-5000-s3");
 }
 
+/// The median wall time of three generations, and the scene.
+fn timed(kind: &str, budget: usize) -> (f64, Scene) {
+    let mut times = Vec::new();
+    let mut scene = None;
+    for _ in 0..3 {
+        let t0 = std::time::Instant::now();
+        scene = Some(generate(kind, budget, 1).unwrap());
+        times.push(t0.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    (times[1], scene.unwrap())
+}
+
 /// `cargo test --release -p bvhq-scenes -- --ignored --nocapture zoo_timings`: every kind at its
-/// default budget and at 1M triangles, and a few at 5M, with the generation time.
+/// default budget and at 1M triangles, and a few at 5M, with the median generation time of three.
 #[test]
 #[ignore]
 fn zoo_timings() {
-    use std::time::Instant;
     println!("{:<12} {:>10} {:>10} {:>10} {:>6}", "kind", "default", "1M tris", "1M secs", "views");
     for k in kinds() {
         let d = generate(k.name, k.default_budget, 1).unwrap();
-        let t0 = Instant::now();
-        let m = generate(k.name, 1_000_000, 1).unwrap();
-        let secs = t0.elapsed().as_secs_f64();
-        println!(
-            "{:<12} {:>10} {:>10} {:>10.3} {:>6}",
-            k.name,
-            d.triangle_count(),
-            m.triangle_count(),
-            secs,
-            d.viewpoints.len()
-        );
+        let (secs, m) = timed(k.name, 1_000_000);
+        let (n, views) = (m.triangle_count(), d.viewpoints.len());
+        println!("{:<12} {:>10} {:>10} {:>10.3} {:>6}", k.name, d.triangle_count(), n, secs, views);
     }
     for kind in ["scanned", "city", "hair", "vegetation"] {
-        let t0 = Instant::now();
-        let s = generate(kind, 5_000_000, 1).unwrap();
-        let secs = t0.elapsed().as_secs_f64();
+        let (secs, s) = timed(kind, 5_000_000);
         let n = s.triangle_count() as f64;
-        println!("5M {kind}: {n} triangles in {secs:.3} s");
+        println!("5M {kind}: {n} triangles in {secs:.3} s (median of 3)");
         assert!((n / 5e6 - 1.0).abs() <= 0.03);
     }
 }
