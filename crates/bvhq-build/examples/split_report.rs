@@ -1,9 +1,9 @@
 //! SAH, duplicate fraction and build time of sbvh and streelet against sweep_sah.
 //!
 //! `cargo run --release -p bvhq-build --example split_report -- [N] [KIND] [REPEATS]`:
-//! KIND `slivers` (N long thin diagonal triangles), `soup` (bvhq_core::testing::random_soup,
-//! edge 0.02) or a path to a mesh (loaded as a scene by the bvhq-scenes loader is not a
-//! dependency here, so only the generated kinds).
+//! KIND `slivers` (N short thin random triangles), `soup` (bvhq_core::testing::random_soup,
+//! edge 0.02), `diag` (N parallel diagonal slivers) or a path to a binary PLY as in
+//! shared/scenes (N is then ignored).
 use bvhq_build::{make_builder, Builder};
 use bvhq_core::{rng::Rng, Bvh, NodeKind, Scene, Vec3};
 use std::time::Instant;
@@ -19,6 +19,31 @@ fn slivers(n: usize, seed: u64) -> Scene {
     }
     let idx = (0..n as u32).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect();
     Scene::new(format!("slivers{n}"), "example:slivers", p, idx).unwrap()
+}
+
+/// A binary little-endian PLY with float x, y, z vertices and uchar/int triangle lists (the
+/// format of shared/scenes).
+fn read_ply(path: &str) -> Scene {
+    let bytes = std::fs::read(path).expect("read the PLY");
+    let end = bytes.windows(11).position(|w| w == b"end_header\n").expect("PLY header") + 11;
+    let header = std::str::from_utf8(&bytes[..end]).unwrap();
+    let count = |el: &str| -> usize {
+        let line = header.lines().find(|l| l.starts_with(&format!("element {el} "))).unwrap();
+        line.split_whitespace().nth(2).unwrap().parse().unwrap()
+    };
+    let (nv, nf) = (count("vertex"), count("face"));
+    let f32_at = |o: usize| f32::from_le_bytes(bytes[o..o + 4].try_into().unwrap());
+    let u32_at = |o: usize| u32::from_le_bytes(bytes[o..o + 4].try_into().unwrap());
+    let positions =
+        (0..nv).map(|i| Vec3::new(f32_at(end + 12 * i), f32_at(end + 12 * i + 4), f32_at(end + 12 * i + 8)));
+    let base = end + 12 * nv;
+    let indices = (0..nf).map(|i| {
+        let o = base + 13 * i;
+        assert_eq!(bytes[o], 3, "triangles only");
+        [u32_at(o + 1), u32_at(o + 5), u32_at(o + 9)]
+    });
+    let name = std::path::Path::new(path).file_stem().unwrap().to_string_lossy().to_string();
+    Scene::new(name, path, positions.collect(), indices.collect()).unwrap()
 }
 
 /// SAH with C_inn 1.2, C_tri 1.0, distinct triangles per leaf.
@@ -56,8 +81,10 @@ fn main() {
             let idx = (0..n as u32).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect();
             Scene::new("diag", "example:diag", p, idx).unwrap()
         }
-        _ => slivers(n, 1),
+        "slivers" => slivers(n, 1),
+        path => read_ply(path),
     };
+    let n = scene.triangle_count();
     println!("scene {} ({} triangles), {} threads", scene.name, n, rayon::current_num_threads());
     let runs: Vec<(&str, Vec<(String, String)>)> = vec![
         ("sweep_sah", vec![]),

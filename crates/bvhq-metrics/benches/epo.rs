@@ -56,7 +56,8 @@ struct Row {
 }
 
 fn main() {
-    let mut criterion = Criterion::default().sample_size(10).measurement_time(Duration::from_secs(5)).configure_from_args();
+    let mut criterion =
+        Criterion::default().sample_size(10).measurement_time(Duration::from_secs(5)).configure_from_args();
     let kinds = env_list("BVHQ_EPO_BENCH_KINDS", "scanned,atrium,hair");
     let sizes: Vec<usize> =
         env_list("BVHQ_EPO_BENCH_SIZES", "100000,1000000").iter().map(|s| s.parse().expect("a size")).collect();

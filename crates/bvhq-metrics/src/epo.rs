@@ -398,12 +398,18 @@ pub fn end_point_overlap_monte_carlo(
                     let reference = &bvh.refs[r];
                     let tri = scene.triangle(reference.tri as usize);
                     let (u0, u1, u2) = (rng.f64(), rng.f64(), rng.f64());
-                    let p = if reference.bounds.contains_aabb(&Aabb::from_points(&tri)) {
+                    let tri_box = Aabb::from_points(&tri);
+                    let p = if reference.bounds.contains_aabb(&tri_box) {
                         let [a, b, c] = tri.map(|v| v.as_dvec3());
                         sample_triangle(a, b, c, u1, u2) // a whole triangle: no clipping
                     } else {
                         fragment_polygon(scene, reference).sample(u0, u1, u2)
                     };
+                    // Keep the point inside the fragment's box: a fragment flat in an axis (lying
+                    // in a box face, as axis-aligned walls do) must give points exactly in that
+                    // plane, or rounding would move them off the closed faces that count them.
+                    let frag_box = tri_box.intersection(&reference.bounds);
+                    let p = p.clamp(frag_box.min.as_dvec3(), frag_box.max.as_dvec3());
                     let (mut inner, mut leaf) = (0.0, 0.0);
                     let mut cur = leaf_of_ref[r];
                     while cur != u32::MAX && parent[cur as usize] != u32::MAX {

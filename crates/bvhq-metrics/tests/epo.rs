@@ -311,13 +311,7 @@ fn check_against_brute_force(what: &str, bvh: &Bvh, scene: &Scene) {
 }
 
 fn small_scenes() -> Vec<Scene> {
-    vec![
-        random_soup(60, 0.25, 1),
-        random_soup(40, 0.6, 2),
-        awkward_soup(24, 3),
-        icosphere(1),
-        clustered(3, 6, 4),
-    ]
+    vec![random_soup(60, 0.25, 1), random_soup(40, 0.6, 2), awkward_soup(24, 3), icosphere(1), clustered(3, 6, 4)]
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -328,7 +322,7 @@ fn small_scenes() -> Vec<Scene> {
 fn clip_hand_worked_cases() {
     let unit = bx(Vec3::ZERO, Vec3::ONE);
     let t = [v(0.0, 0.0, 0.0), v(2.0, 0.0, 0.0), v(0.0, 2.0, 0.0)]; // area 2, in z = 0
-    // inside
+                                                                    // inside
     assert_eq!(triangle_box_area(&t, &bx(v(-1.0, -1.0, -1.0), v(3.0, 3.0, 1.0))), 2.0);
     // outside (beside it, and above its plane)
     assert_eq!(triangle_box_area(&t, &bx(v(3.0, 0.0, -1.0), v(4.0, 1.0, 1.0))), 0.0);
@@ -409,7 +403,14 @@ proptest! {
 /// 1.2·4/4 + 1·(2 + 1)/4 + 1·(2 + 0)/4 = 2.45.
 #[test]
 fn hand_worked_two_leaves() {
-    let p = vec![v(0.0, 0.0, 0.0), v(2.0, 0.0, 0.0), v(0.0, 2.0, 0.0), v(1.0, 1.0, 0.0), v(3.0, 1.0, 0.0), v(1.0, 3.0, 0.0)];
+    let p = vec![
+        v(0.0, 0.0, 0.0),
+        v(2.0, 0.0, 0.0),
+        v(0.0, 2.0, 0.0),
+        v(1.0, 1.0, 0.0),
+        v(3.0, 1.0, 0.0),
+        v(1.0, 3.0, 0.0),
+    ];
     let s = Scene::new("two", "<test>", p, vec![[0, 1, 2], [3, 4, 5]]).unwrap();
     let refs = whole_refs(&s);
     let root = refs[0].bounds.union(&refs[1].bounds);
@@ -649,6 +650,27 @@ fn monte_carlo_agrees_within_four_standard_errors() {
         let again = end_point_overlap_monte_carlo(bvh, &s, COST, params, None);
         assert_eq!(mc, again);
     }
+    // axis-aligned planar geometry (walls, floors): every box is flat, and points must land
+    // exactly in the plane of the closed faces that hold them
+    let mut rng = Rng::new(3);
+    let mut pos = Vec::new();
+    for _ in 0..150 {
+        let (x, y) = (rng.f32(), rng.f32());
+        let z = [0.25f32, 0.3, 0.7][rng.below(3) as usize];
+        pos.extend([v(x, y, z), v(x + 0.2 * rng.f32(), y, z), v(x, y + 0.2 * rng.f32(), z)]);
+        let (x, z) = (rng.f32(), rng.f32()); // and some walls in y = 0.3
+        pos.extend([v(x, 0.3, z), v(x + 0.2 * rng.f32(), 0.3, z), v(x, 0.3, z + 0.2 * rng.f32())]);
+    }
+    let idx = (0..pos.len() as u32 / 3).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect();
+    let flat = Scene::new("flat", "<test>", pos, idx).unwrap();
+    for (what, bvh) in
+        [("flat median", median_tree(&flat, whole_refs(&flat), 2, false)), ("flat random", random_tree(&flat, 1))]
+    {
+        let exact = end_point_overlap(&bvh, &flat, COST, None);
+        let mc = end_point_overlap_monte_carlo(&bvh, &flat, COST, MonteCarloParams { samples: 40_000, seed: 5 }, None);
+        let z = (mc.estimate - exact.total) / mc.std_error;
+        assert!(z.abs() < 4.0, "{what}: MC {} ± {} vs exact {} (z = {z:.2})", mc.estimate, mc.std_error, exact.total);
+    }
     // zero overlap: the estimate is exactly 0 with error 0
     let c = clustered(2, 5, 1);
     let refs = whole_refs(&c);
@@ -678,15 +700,4 @@ fn progress_reaches_the_total() {
     end_point_overlap(&bvh, &s, COST, Some(&cb));
     assert_eq!(total.load(std::sync::atomic::Ordering::Relaxed), bvh.nodes.len() as u64);
     assert_eq!(seen.load(std::sync::atomic::Ordering::Relaxed), bvh.nodes.len() as u64);
-}
-
-#[test]
-#[ignore]
-fn zz_stats() {
-    let s = bvhq_scenes::zoo::generate("scanned", 100000, 1).unwrap();
-    let b = bvhq_build::make_builder("sweep_sah", &[]).unwrap().build(&s).unwrap();
-    let t = std::time::Instant::now();
-    let e = end_point_overlap(&b, &s, COST, None);
-    eprintln!("{:?} {:?} nodes {} depth {}", e, t.elapsed(), b.nodes.len(), b.max_depth());
-    eprintln!("{:?} zero {:?}", bvhq_metrics::epo::STATS, bvhq_metrics::epo::ZERO);
 }

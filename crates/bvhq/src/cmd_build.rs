@@ -98,6 +98,9 @@ pub fn builder_names(list: &Option<String>) -> Result<Vec<String>, CliError> {
         None => Ok(all),
         Some(s) => {
             let names: Vec<String> = s.split(',').map(|x| x.trim().to_string()).filter(|x| !x.is_empty()).collect();
+            if names.is_empty() {
+                return Err(CliError::usage(format!("--builders '{s}': no builder named (known: {})", all.join(", "))));
+            }
             for n in &names {
                 if !all.contains(n) {
                     return Err(CliError::usage(format!("unknown builder '{n}' (known: {})", all.join(", "))));
@@ -152,8 +155,14 @@ fn parse_collapse(s: &str) -> Result<Option<Option<u32>>, CliError> {
     }
 }
 
+/// Writes an output file atomically; a failure names the file.
+fn write_output(path: &Path, bytes: &[u8]) -> Result<(), CliError> {
+    treefile::write_atomic(path, bytes).map_err(|e| CliError::other(format!("{}: cannot write: {e}", path.display())))
+}
+
 pub fn build(a: BuildArgs) -> Result<(), CliError> {
-    let kv = split_kv(&a.params)?;
+    // a malformed `--param` is bad input (exit 2), whatever error kind `split_kv` reports
+    let kv = split_kv(&a.params).map_err(|e| CliError::usage(e.to_string()))?;
     let collapse = parse_collapse(&a.collapse)?;
     // make the builder first so that bad parameters fail before a scene is loaded
     bvhq_build::make_builder(&a.builder, &kv)?;
@@ -170,7 +179,7 @@ pub fn build(a: BuildArgs) -> Result<(), CliError> {
     }
     let m = tree_metrics(&bvh, &scene, CostModel::default());
     let extra = serde_json::json!({"scene_source": a.scene, "metrics": m, "build_seconds": secs});
-    treefile::write(&a.out, &bvh, extra)?;
+    write_output(&a.out, &treefile::to_bytes(&bvh, extra))?;
     println!(
         "{}: {} nodes, {} leaves, SAH {:.3}, built in {:.3} s ({:.2} Mtris/s) -> {}",
         a.builder,
@@ -254,7 +263,7 @@ pub fn export(a: ExportArgs) -> Result<(), CliError> {
     let m = tree_metrics(&bvh, &scene, CostModel::default());
     let json = export_json(&bvh, &m);
     let bytes = serde_json::to_vec_pretty(&json).map_err(|e| CliError::other(e.to_string()))?;
-    treefile::write_atomic(&a.json, &bytes)?;
+    write_output(&a.json, &bytes)?;
     println!("wrote {}", a.json.display());
     Ok(())
 }

@@ -49,8 +49,14 @@ pub fn run(cmd: ScenesCommand) -> Result<(), CliError> {
         }
         ScenesCommand::Gen(a) => {
             let scene = zoo::generate(&a.kind, a.budget, a.seed)?;
-            bvhq_scenes::ply::write_binary(&a.out, &scene)?;
-            bvhq_scenes::views::write(&a.out.with_extension("views.json"), &scene)?;
+            let views_path = a.out.with_extension("views.json");
+            bvhq_scenes::ply::write_binary(&a.out, &scene)
+                .map_err(|e| CliError::other(format!("{}: cannot write: {e}", a.out.display())))?;
+            if let Err(e) = bvhq_scenes::views::write(&views_path, &scene) {
+                // never leave a scene without the views it was generated with
+                let _ = std::fs::remove_file(&a.out);
+                return Err(CliError::other(format!("{}: cannot write: {e}", views_path.display())));
+            }
             println!(
                 "wrote {} ({} triangles, {} viewpoints, hash {})",
                 a.out.display(),

@@ -19,6 +19,7 @@ use crate::common::{build_info, triangle_references};
 use crate::params::{invalid, BuildError, Params};
 use crate::Builder;
 use bvhq_core::{Aabb, Bvh, Node, Reference, Scene, Vec3};
+use glam::Vec3A;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -93,13 +94,30 @@ impl Item {
     }
 }
 
+/// A bin: the box of its references (SIMD lanes) and their count.
 #[derive(Clone, Copy)]
 struct Bin {
-    bounds: Aabb,
+    min: Vec3A,
+    max: Vec3A,
     count: u32,
 }
 
-const EMPTY_BIN: Bin = Bin { bounds: Aabb::EMPTY, count: 0 };
+const EMPTY_BIN: Bin = Bin { min: Vec3A::INFINITY, max: Vec3A::NEG_INFINITY, count: 0 };
+
+impl Bin {
+    #[inline]
+    fn grow(&mut self, min: Vec3A, max: Vec3A) {
+        self.min = self.min.min(min);
+        self.max = self.max.max(max);
+    }
+}
+
+/// Half area of a box known to be non-empty.
+#[inline]
+fn half_area(min: Vec3A, max: Vec3A) -> f32 {
+    let d = max - min;
+    d.x * d.y + d.y * d.z + d.z * d.x
+}
 
 /// Maps doubled centroids to bins on each axis over the node's (doubled) centroid bounds.
 #[derive(Clone, Copy)]
@@ -122,7 +140,14 @@ impl Binning {
     fn bin(&self, c2: Vec3) -> [usize; 3] {
         let q = (c2 - self.origin) * self.scale;
         let last = self.bins - 1;
-        [(q.x as usize).min(last), (q.y as usize).min(last), (q.z as usize).min(last)]
+        [(q.x as u32 as usize).min(last), (q.y as u32 as usize).min(last), (q.z as u32 as usize).min(last)]
+    }
+
+    /// Bin index on one axis, as [`Binning::bin`].
+    #[inline]
+    fn bin_on(&self, c2: Vec3, axis: usize) -> usize {
+        let q = (c2[axis] - self.origin[axis]) * self.scale[axis];
+        (q as u32 as usize).min(self.bins - 1)
     }
 }
 
@@ -151,9 +176,10 @@ fn bin_items_into(items: &[Item], binning: &Binning, bins: &mut [Bin]) {
     let k = binning.bins;
     for it in items {
         let b = binning.bin(it.centroid2());
+        let (min, max) = (Vec3A::from(it.bounds.min), Vec3A::from(it.bounds.max));
         for axis in 0..3 {
             let bin = &mut bins[axis * k + b[axis]];
-            bin.bounds.grow_aabb(&it.bounds);
+            bin.grow(min, max);
             bin.count += 1;
         }
     }
@@ -183,23 +209,23 @@ fn best_bin_split(
             continue;
         }
         let bins = &bins[axis * k..(axis + 1) * k];
-        let mut b = Aabb::EMPTY;
-        let mut c = 0u32;
+        // Areas of empty boxes are garbage but never used: sides with no reference are skipped.
+        let mut b = EMPTY_BIN;
         for i in (1..k).rev() {
-            b.grow_aabb(&bins[i].bounds);
-            c += bins[i].count;
-            right_area[i] = b.half_area();
-            right_count[i] = c;
+            b.grow(bins[i].min, bins[i].max);
+            b.count += bins[i].count;
+            right_area[i] = half_area(b.min, b.max);
+            right_count[i] = b.count;
         }
-        let mut b = Aabb::EMPTY;
-        let mut c = 0u32;
+        let mut b = EMPTY_BIN;
         for i in 1..k {
-            b.grow_aabb(&bins[i - 1].bounds);
-            c += bins[i - 1].count;
+            b.grow(bins[i - 1].min, bins[i - 1].max);
+            b.count += bins[i - 1].count;
+            let c = b.count;
             if c == 0 || right_count[i] == 0 {
                 continue;
             }
-            let cost = b.half_area() * c as f32 + right_area[i] * right_count[i] as f32;
+            let cost = half_area(b.min, b.max) * c as f32 + right_area[i] * right_count[i] as f32;
             if cost < best.0 {
                 best = (cost, axis, i);
             }
@@ -241,6 +267,15 @@ fn item_bounds(items: &[Item]) -> (Aabb, Aabb) {
     (b, c)
 }
 
+/// True when a leaf is no dearer than any split could be: every child box holds its
+/// references' boxes, so Σ A_child·N_child ≥ Σ A_ref and a split costs at least
+/// C_inn·A + C_tri·Σ A_ref. Saves binning most small nodes without changing the result.
+fn surely_leaf(items: &[Item], bounds: &Aabb, p: &BinnedSahParams) -> bool {
+    let a = bounds.half_area() as f64;
+    let sum: f64 = items.iter().map(|it| it.bounds.half_area() as f64).sum();
+    a > 0.0 && p.c_tri * items.len() as f64 * a <= p.c_inn * a + p.c_tri * sum
+}
+
 #[allow(clippy::too_many_arguments)]
 fn build_node(
     ctx: &Context,
@@ -262,6 +297,10 @@ fn build_node(
     let k = p.bins as usize;
     let binning = Binning::new(&centroid2_bounds, k);
     let mut best = (f32::INFINITY, 0usize, 0usize);
+    if n <= p.max_leaf_size as usize && depth < p.max_depth && surely_leaf(items, &bounds, p) {
+        slots[0] = Node::leaf(bounds, ref_base, n as u32);
+        return;
+    }
     if depth < p.max_depth && bounds.half_area() > 0.0 && binning.scale != Vec3::ZERO {
         let Scratch { bins, right_area, right_count } = scratch;
         if n >= PARALLEL_BINNING {
@@ -280,7 +319,7 @@ fn build_node(
         }
         Decision::Sah => {
             let (_, axis, first_right) = best;
-            partition(items, |it| binning.bin(it.centroid2())[axis] < first_right)
+            partition(items, |it| binning.bin_on(it.centroid2(), axis) < first_right)
         }
         Decision::Median => {
             // Object median on the largest axis of the centroid bounds, ties by id.
@@ -322,7 +361,7 @@ fn build_node(
 
 fn merge_bins(mut a: Vec<Bin>, b: Vec<Bin>) -> Vec<Bin> {
     for (x, y) in a.iter_mut().zip(&b) {
-        x.bounds.grow_aabb(&y.bounds);
+        x.grow(y.min, y.max);
         x.count += y.count;
     }
     a

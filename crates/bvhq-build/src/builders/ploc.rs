@@ -172,6 +172,9 @@ fn nearest_in_chunk(boxes: &[LaneBox], radius: usize, chunk_start: usize, out: &
     }
 }
 
+/// One chunk's share of a pass: surviving cluster ids and boxes, and the merges it made.
+type PassPart = (Vec<u32>, Vec<LaneBox>, Vec<(u32, u32)>);
+
 /// Positions per parallel work item in a pass.
 const CHUNK: usize = 8192;
 
@@ -206,7 +209,7 @@ pub fn ploc_merges(boxes: &[Aabb], radius: usize) -> Vec<(u32, u32)> {
             first_merge.push(total);
             total += m;
         }
-        let parts: Vec<(Vec<u32>, Vec<LaneBox>, Vec<(u32, u32)>)> = first_merge
+        let parts: Vec<PassPart> = first_merge
             .par_iter()
             .enumerate()
             .map(|(c, &first)| {

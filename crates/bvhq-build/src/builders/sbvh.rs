@@ -529,11 +529,8 @@ pub fn sbvh_from_refs(
     let info = build_info(scene, builder_name, builder_params, Some(params.max_leaf_size), true);
     let bounds =
         refs.par_iter().fold(|| Aabb::EMPTY, |b, r| b.union(&r.bounds)).reduce(|| Aabb::EMPTY, |a, b| a.union(&b));
-    let overlap_threshold = if params.spatial_enabled() {
-        (params.alpha * bounds.half_area() as f64) as f32
-    } else {
-        f32::INFINITY
-    };
+    let overlap_threshold =
+        if params.spatial_enabled() { (params.alpha * bounds.half_area() as f64) as f32 } else { f32::INFINITY };
     let allowance = if params.spatial_enabled() {
         params.reference_limit(scene.triangle_count()).saturating_sub(refs.len() as u64)
     } else {

@@ -20,6 +20,7 @@ use crate::common::{build_info, triangle_references};
 use crate::params::{invalid, BuildError, Params};
 use crate::Builder;
 use bvhq_core::{Aabb, Bvh, Node, NodeKind, Reference, Scene};
+use glam::Vec3A;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -261,17 +262,24 @@ impl<'a> NodeWork<'a> {
 /// The cheapest prefix split of `items` (in their order): (Σ A·N in half areas, k), where the
 /// left child takes items[..k]. The lowest k wins ties.
 fn sweep_axis(items: &[Item], suffix_area: &mut [f32]) -> (f32, usize) {
+    // Running boxes in SIMD lanes; never empty when their area is taken.
+    let half_area = |min: Vec3A, max: Vec3A| {
+        let d = max - min;
+        d.x * d.y + d.y * d.z + d.z * d.x
+    };
     let n = items.len();
-    let mut b = Aabb::EMPTY;
+    let (mut min, mut max) = (Vec3A::INFINITY, Vec3A::NEG_INFINITY);
     for k in (1..n).rev() {
-        b.grow_aabb(&items[k].bounds);
-        suffix_area[k] = b.half_area();
+        min = min.min(items[k].bounds.min.into());
+        max = max.max(items[k].bounds.max.into());
+        suffix_area[k] = half_area(min, max);
     }
-    let mut b = Aabb::EMPTY;
+    let (mut min, mut max) = (Vec3A::INFINITY, Vec3A::NEG_INFINITY);
     let mut best = (f32::INFINITY, 0usize);
     for k in 1..n {
-        b.grow_aabb(&items[k - 1].bounds);
-        let cost = b.half_area() * k as f32 + suffix_area[k] * (n - k) as f32;
+        min = min.min(items[k - 1].bounds.min.into());
+        max = max.max(items[k - 1].bounds.max.into());
+        let cost = half_area(min, max) * k as f32 + suffix_area[k] * (n - k) as f32;
         if cost < best.0 {
             best = (cost, k);
         }

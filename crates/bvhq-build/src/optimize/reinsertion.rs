@@ -460,4 +460,24 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn moving_a_child_of_the_root_changes_the_root_and_stays_valid() {
+        for seed in 0..4 {
+            let (scene, bvh) = lbvh_tree(20, seed);
+            let mut tree = Tree { nodes: bvh.nodes.clone(), parent: bvh.parents(), root: 0 };
+            let [x, s] = tree.children(0).unwrap();
+            // a target deep inside the sibling's subtree
+            let mut t = s;
+            while let Some([l, _]) = tree.children(t) {
+                t = l;
+            }
+            let mut journal = Vec::new();
+            tree.try_move(Move { from: x, to: t, gain: 1.0 }, -f64::INFINITY, &mut journal);
+            assert_eq!(tree.root, s, "the sibling replaced the old root");
+            let moved = tree.into_bvh(&bvh);
+            moved.validate(&scene).unwrap();
+            assert_eq!(moved.nodes[0].bounds, bvh.nodes[0].bounds);
+        }
+    }
 }

@@ -369,7 +369,8 @@ mod tests {
             slab.max.x = slab.max.x.min(planes[j + 1]);
             let clipped = clip_triangle_to_box(&t, &slab);
             assert!(!clipped.is_empty());
-            let d = (bins[j].min - clipped.min).abs().max_element().max((bins[j].max - clipped.max).abs().max_element());
+            let d =
+                (bins[j].min - clipped.min).abs().max_element().max((bins[j].max - clipped.max).abs().max_element());
             assert!(d <= 1e-6, "slab {j}: {:?} vs {clipped:?}", bins[j]);
         }
     }
