@@ -105,7 +105,10 @@ fn contenders(scene: &'static Scene) -> Vec<Contender> {
     let tris: &'static [Triangle] = Box::leak(obvhs_triangles(scene).into_boxed_slice());
     let peer = |name: &'static str, params: BvhBuildParams| Contender {
         name,
-        build: Box::new(move || Tree::Peer(build_bvh2_from_tris(tris, params, &mut Duration::ZERO))),
+        build: Box::new(move || {
+            let mut core_time = Duration::ZERO;
+            Tree::Peer(build_bvh2_from_tris(tris, params, &mut core_time))
+        }),
     };
     let all = vec![
         ours("lbvh", Box::new(Lbvh::new(LbvhParams::default()))),

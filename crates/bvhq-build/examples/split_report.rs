@@ -4,7 +4,7 @@
 //! KIND `slivers` (N short thin random triangles), `soup` (bvhq_core::testing::random_soup,
 //! edge 0.02), `diag` (N parallel diagonal slivers) or a path to a binary PLY as in
 //! shared/scenes (N is then ignored).
-use bvhq_build::{make_builder, Builder};
+use bvhq_build::make_builder;
 use bvhq_core::{rng::Rng, Bvh, NodeKind, Scene, Vec3};
 use std::time::Instant;
 

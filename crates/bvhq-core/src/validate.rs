@@ -120,10 +120,13 @@ impl Bvh {
                             return Err(LeafTooLarge { node: i, size: count, max });
                         }
                     }
-                    for r in first as usize..(first + count) as usize {
-                        ref_times[r] += 1;
-                        if !node.bounds.contains_aabb(&self.refs[r].bounds) {
-                            return Err(RefOutsideLeaf { node: i, reference: r });
+                    let range = first as usize..(first + count) as usize;
+                    for (r, (times, reference)) in
+                        ref_times[range.clone()].iter_mut().zip(&self.refs[range.clone()]).enumerate()
+                    {
+                        *times += 1;
+                        if !node.bounds.contains_aabb(&reference.bounds) {
+                            return Err(RefOutsideLeaf { node: i, reference: range.start + r });
                         }
                     }
                 }

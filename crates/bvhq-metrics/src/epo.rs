@@ -185,8 +185,9 @@ fn subtree_area_in_box(
                 stack.push(left);
             }
             NodeKind::Leaf { first, count } => {
-                for ri in first as usize..(first + count) as usize {
-                    sum += fragment_box_area(scene, &bvh.refs[ri], frag[ri], b);
+                let range = first as usize..(first + count) as usize;
+                for (r, &whole) in bvh.refs[range.clone()].iter().zip(&frag[range]) {
+                    sum += fragment_box_area(scene, r, whole, b);
                 }
             }
         }

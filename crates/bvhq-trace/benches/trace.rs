@@ -139,10 +139,7 @@ fn runs(s: &Setup) -> Vec<Run<'_>> {
     let isa = Isa::best();
     vec![
         ("bvhq_scalar(our tree)", Box::new(move || hits(&trace_rays(&s.ours, &s.rays.rays, q, false).hits))),
-        (
-            "bvhq_scalar(obvhs tree)",
-            Box::new(move || hits(&trace_rays(&s.obvhs_as_ours, &s.rays.rays, q, false).hits)),
-        ),
+        ("bvhq_scalar(obvhs tree)", Box::new(move || hits(&trace_rays(&s.obvhs_as_ours, &s.rays.rays, q, false).hits))),
         ("obvhs_bvh2(obvhs tree)", Box::new(move || obvhs_trace(s))),
         (
             "bvhq_simd32_ww(our tree)",
@@ -181,11 +178,7 @@ fn interleaved_report(s: &Setup) {
     for ((name, _), m) in rs.iter().zip(&med) {
         eprintln!("   {name:<26} {m:>8.1} ns/ray");
     }
-    eprintln!(
-        "   ratio bvhq_scalar/obvhs_bvh2: same tree {:.2}, our tree {:.2}",
-        med[1] / med[2],
-        med[0] / med[2]
-    );
+    eprintln!("   ratio bvhq_scalar/obvhs_bvh2: same tree {:.2}, our tree {:.2}", med[1] / med[2], med[0] / med[2]);
 }
 
 fn bench(c: &mut Criterion) {

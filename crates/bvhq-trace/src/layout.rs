@@ -77,6 +77,7 @@ impl TraceLayout {
     /// Converts a core tree. Fails (naming the node) when the tree is not a tree (a node
     /// reached twice), an index is out of range, or a reference names a triangle the scene
     /// lacks, so that a corrupt tree file never gives a measurement.
+    #[allow(clippy::needless_range_loop)]
     pub fn from_bvh(bvh: &Bvh, scene: &Scene) -> Result<TraceLayout, InputError> {
         let src = format!("tree ({})", bvh.info.builder);
         if bvh.nodes.is_empty() {

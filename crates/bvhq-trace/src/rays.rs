@@ -170,7 +170,7 @@ impl RayParams {
             return Err(format!("ao length {}: must be in (0, 10] (fraction of the scene diagonal)", self.ao_fraction));
         }
         if let OriginOffset::PullBack { fraction } = self.offset {
-            if !(fraction >= 0.0 && fraction <= 0.1) {
+            if !(0.0..=0.1).contains(&fraction) {
                 return Err(format!("pull-back {fraction}: must be in [0, 0.1] (fraction of the scene diagonal)"));
             }
         }
@@ -237,7 +237,8 @@ pub fn offset_along_normal(p: Vec3, n: Vec3) -> Vec3 {
     let mut out = [0.0f32; 3];
     for a in 0..3 {
         let of_i = (INT_SCALE * n[a]) as i32;
-        let shifted = f32::from_bits((p[a].to_bits() as i32).wrapping_add(if p[a] < 0.0 { -of_i } else { of_i }) as u32);
+        let shifted =
+            f32::from_bits((p[a].to_bits() as i32).wrapping_add(if p[a] < 0.0 { -of_i } else { of_i }) as u32);
         out[a] = if p[a].abs() < ORIGIN { p[a] + FLOAT_SCALE * n[a] } else { shifted };
     }
     Vec3::from_array(out)
@@ -291,18 +292,19 @@ impl RaySet {
         let mut rays = Vec::new();
         let mut primary_hits = 0u64;
         for (vi, view) in views.iter().enumerate() {
-            let prim: Vec<Ray> = (0..pixels_per_view).map(|p| primary_ray(view, w, h, (p % w as u64) as u32, (p / w as u64) as u32)).collect();
+            let prim: Vec<Ray> = (0..pixels_per_view)
+                .map(|p| primary_ray(view, w, h, (p % w as u64) as u32, (p / w as u64) as u32))
+                .collect();
+            let hits = {
+                let parts: Vec<Vec<Hit>> =
+                    prim.par_chunks(4096).map(|c| trace_rays(&layout, c, crate::Query::Closest, false).hits).collect();
+                parts.concat()
+            };
             if params.kind == RayKind::Primary {
+                primary_hits += hits.iter().filter(|h| h.is_hit()).count() as u64;
                 rays.extend_from_slice(&prim);
                 continue;
             }
-            let hits = {
-                let parts: Vec<Vec<Hit>> = prim
-                    .par_chunks(4096)
-                    .map(|c| trace_rays(&layout, c, crate::Query::Closest, false).hits)
-                    .collect();
-                parts.concat()
-            };
             let per_pixel: Vec<Vec<Ray>> = (0..pixels_per_view as usize)
                 .into_par_iter()
                 .map(|p| {
@@ -386,7 +388,11 @@ impl RaySet {
     pub fn from_bytes(bytes: &[u8], file: &str) -> Result<RaySet, InputError> {
         let need = |n: usize, what: &str| -> Result<(), InputError> {
             if bytes.len() < n {
-                Err(InputError::at(file, format!("byte {}", bytes.len()), format!("file ends inside the {what}: truncated")))
+                Err(InputError::at(
+                    file,
+                    format!("byte {}", bytes.len()),
+                    format!("file ends inside the {what}: truncated"),
+                ))
             } else {
                 Ok(())
             }

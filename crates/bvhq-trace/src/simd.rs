@@ -17,6 +17,8 @@
 //! Lanes are plain `[f32; W]` arrays; the same code is compiled for AVX-512, AVX2 and a
 //! portable target and chosen at run time. Default W = 32; 8 and 16 are also compiled.
 
+#![allow(clippy::needless_range_loop)] // lane loops index several lane arrays at once
+
 use crate::counters::RayCounters;
 use crate::layout::{ChildRef, TraceLayout};
 use crate::rays::{Query, Ray, RaySet};
@@ -108,7 +110,10 @@ impl SimdStats {
     }
     /// Over all steps.
     pub fn utilisation(&self) -> f64 {
-        ratio(self.inner_active_lanes + self.leaf_active_lanes, (self.inner_steps + self.leaf_steps) * self.width as u64)
+        ratio(
+            self.inner_active_lanes + self.leaf_active_lanes,
+            (self.inner_steps + self.leaf_steps) * self.width as u64,
+        )
     }
     /// The deterministic lockstep cost per ray: C_inn·inner steps + C_tri·leaf steps per packet,
     /// times packets, divided by rays (each step costs W lanes' work).
@@ -568,7 +573,8 @@ pub fn trace_simd_with(
     let f = select(width, isa).unwrap_or_else(|| panic!("SIMD width {width} with {isa:?} is not available"));
     let mut hits = vec![Hit { t: 0.0, tri: Hit::NONE }; rays.len()];
     let mut ctr = if counters { vec![RayCounters::default(); rays.len()] } else { Vec::new() };
-    let stats = f(layout, rays, query == Query::Any, variant == SimdVariant::Speculative, counters, &mut hits, &mut ctr);
+    let stats =
+        f(layout, rays, query == Query::Any, variant == SimdVariant::Speculative, counters, &mut hits, &mut ctr);
     (TraceResult { hits, counters: counters.then_some(ctr) }, stats)
 }
 

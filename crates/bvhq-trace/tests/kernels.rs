@@ -23,7 +23,11 @@ fn closest_and_any_hits_equal_brute_force_for_every_tree() {
         let tris = scene_tris(&scene);
         let rays: Vec<Ray> = (0..3).flat_map(|seed| random_rays(&scene, 250, 11 + seed)).collect();
         let reference: Vec<_> = rays.iter().map(|r| brute_force(&tris, r, Query::Closest)).collect();
-        assert!(reference.iter().filter(|h| h.is_hit()).count() > rays.len() / 3, "{}: too few hits to test", scene.name);
+        assert!(
+            reference.iter().filter(|h| h.is_hit()).count() > rays.len() / 3,
+            "{}: too few hits to test",
+            scene.name
+        );
         for bvh in trees(&scene) {
             let layout = TraceLayout::from_bvh(&bvh, &scene).unwrap();
             let got = trace_rays(&layout, &rays, Query::Closest, true);
@@ -53,7 +57,8 @@ fn simd_equals_scalar_for_every_width_variant_and_isa() {
                     for isa in Isa::available() {
                         for variant in [SimdVariant::WhileWhile, SimdVariant::Speculative] {
                             let (simd, stats) = trace_simd_with(&layout, &rays, query, w, variant, isa, true);
-                            let what = format!("{} {} w{w} {isa:?} {variant:?} {query:?}", scene.name, bvh.info.builder);
+                            let what =
+                                format!("{} {} w{w} {isa:?} {variant:?} {query:?}", scene.name, bvh.info.builder);
                             assert_eq!(stats.packets as usize, rays.len().div_ceil(w), "{what}");
                             assert!(stats.inner_utilisation() <= 1.0 && stats.leaf_utilisation() <= 1.0);
                             if variant == SimdVariant::WhileWhile {
@@ -123,7 +128,7 @@ fn counters_hand_worked() {
         down(0.25, 0.25), // root, A; leaf t0 hits at t = 1; t1 (t = 2) and B (t = 3) culled
         down(0.9, 0.9),   // inside every box, outside every triangle: all 3 inner, 4 leaves
         Ray::new(Vec3::new(0.25, 0.25, -10.0), Vec3::Z, 0.0, f32::INFINITY), // from below: B, t3
-        Ray::new(Vec3::new(-1.0, 0.5, 0.5), Vec3::X, 0.0, f32::INFINITY),  // above every box
+        Ray::new(Vec3::new(-1.0, 0.5, 0.5), Vec3::X, 0.0, f32::INFINITY), // above every box
         Ray::new(Vec3::new(0.25, 0.25, 1.0), -Vec3::Z, 0.0, 1.5), // t_max 1.5: t0 only, rest culled
     ];
     let r = trace_rays(&layout, &rays, Query::Closest, true);

@@ -173,8 +173,11 @@ pub fn build(a: BuildArgs) -> Result<(), CliError> {
         let (c_inn, c_tri) = (bvhq_core::C_INN, bvhq_core::C_TRI);
         let mut collapsed = bvhq_build::optimize::leaf_collapse::collapse_leaves(&bvh, c_inn, c_tri, cap);
         secs += t0.elapsed().as_secs_f64();
-        collapsed.info.params["post_collapse"] = serde_json::json!({"c_inn": c_inn, "c_tri": c_tri, "max_leaf_size": cap});
-        collapsed.validate(&scene).map_err(|e| CliError::other(format!("leaf collapse produced an invalid tree: {e}")))?;
+        collapsed.info.params["post_collapse"] =
+            serde_json::json!({"c_inn": c_inn, "c_tri": c_tri, "max_leaf_size": cap});
+        collapsed
+            .validate(&scene)
+            .map_err(|e| CliError::other(format!("leaf collapse produced an invalid tree: {e}")))?;
         bvh = collapsed;
     }
     let m = tree_metrics(&bvh, &scene, CostModel::default());

@@ -66,22 +66,24 @@ pub struct ReportArgs {
     pub out: Option<PathBuf>,
 }
 
-/// The built-in scene sets of the presets.
+/// The built-in scene sets of the presets: `--quick` three small scenes; the default every
+/// zoo kind at a moderate size (hair, the overlap worst case for SBVH and EPO, smaller);
+/// `--full` the zoo's default budgets ×4, like the paper's scene sizes.
 fn preset_scenes(quick: bool, full: bool) -> Vec<String> {
     if quick {
-        return ["zoo:scanned:12000:1", "zoo:conference:15000:1", "zoo:hair:12000:1"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
+        return ["zoo:scanned:12000:1", "zoo:conference:15000:1", "zoo:hair:6000:1"].iter().map(|s| s.to_string()).collect();
     }
     bvhq_scenes::zoo::kinds()
         .iter()
         .map(|k| {
-            if full {
-                format!("zoo:{}:{}:1", k.name, (k.default_budget * 5).min(2_000_000))
+            let budget = if full {
+                (k.default_budget * 4).min(2_000_000)
+            } else if k.name == "hair" {
+                30_000
             } else {
-                format!("zoo:{}:{}:1", k.name, k.default_budget)
-            }
+                k.default_budget.min(60_000)
+            };
+            format!("zoo:{}:{}:1", k.name, budget)
         })
         .collect()
 }

@@ -150,9 +150,11 @@ pub fn rays(a: RaysArgs) -> Result<(), CliError> {
     let light = match &a.light {
         None => None,
         Some(s) => {
-            let v: Vec<f32> = s.split(',').map(|x| x.trim().parse::<f32>()).collect::<Result<_, _>>().map_err(|_| {
-                CliError::usage(format!("--light {s}: expected x,y,z"))
-            })?;
+            let v: Vec<f32> = s
+                .split(',')
+                .map(|x| x.trim().parse::<f32>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| CliError::usage(format!("--light {s}: expected x,y,z")))?;
             if v.len() != 3 {
                 return Err(CliError::usage(format!("--light {s}: expected x,y,z")));
             }
@@ -226,7 +228,10 @@ fn kernels(kernel: &str, simd: &SimdArgs) -> Result<Vec<Kernel>, CliError> {
     }
     let isa = isa(&simd.isa)?;
     let simds = || -> Result<Vec<Kernel>, CliError> {
-        Ok(variants(&simd.variant)?.into_iter().map(|variant| Kernel::Simd { width: simd.width, variant, isa }).collect())
+        Ok(variants(&simd.variant)?
+            .into_iter()
+            .map(|variant| Kernel::Simd { width: simd.width, variant, isa })
+            .collect())
     };
     match kernel {
         "scalar" => Ok(vec![Kernel::Scalar]),
@@ -333,11 +338,18 @@ pub fn trace(a: TraceArgs) -> Result<(), CliError> {
         print_timing(&Kernel::ScalarParallel.name(), &t);
         timings.push(t);
     }
-    println!("machine   {} ({} CPUs, {}, features {})", machine.cpu, machine.logical_cpus, machine.simd_isa.name(), machine.features.join(" "));
+    println!(
+        "machine   {} ({} CPUs, {}, features {})",
+        machine.cpu,
+        machine.logical_cpus,
+        machine.simd_isa.name(),
+        machine.features.join(" ")
+    );
     report["timings"] = serde_json::json!(timings);
     report["simd"] = serde_json::json!(simd_stats);
     if let Some(h) = &a.hits {
-        let extra = serde_json::json!({"rays_file": a.rays.display().to_string(), "tree": a.tree.display().to_string()});
+        let extra =
+            serde_json::json!({"rays_file": a.rays.display().to_string(), "tree": a.tree.display().to_string()});
         bvhq_trace::hitfile::write(h, &rays, &counted.hits, extra)?;
     }
     if let Some(j) = &a.json {
@@ -357,7 +369,11 @@ pub fn bench_trace(a: BenchTraceArgs) -> Result<(), CliError> {
     let scene = &loaded[0].1;
     for (t, (_, s)) in a.trees.iter().zip(&loaded) {
         if s.hash() != scene.hash() {
-            return Err(CliError::usage(format!("{}: built for another scene than {}", t.display(), a.trees[0].display())));
+            return Err(CliError::usage(format!(
+                "{}: built for another scene than {}",
+                t.display(),
+                a.trees[0].display()
+            )));
         }
     }
     let rays = load_rays(&a.rays, scene)?;
@@ -366,7 +382,13 @@ pub fn bench_trace(a: BenchTraceArgs) -> Result<(), CliError> {
     let refs: Vec<&TraceLayout> = layouts.iter().collect();
     let mut rows = Vec::new();
     for k in &ks {
-        println!("{} on {} {} rays (interleaved, {} runs each):", k.name(), rays.len(), rays.header.kind.name(), tp.reps);
+        println!(
+            "{} on {} {} rays (interleaved, {} runs each):",
+            k.name(),
+            rays.len(),
+            rays.header.kind.name(),
+            tp.reps
+        );
         let ts = measure_interleaved(&refs, &rays, *k, &tp);
         for ((t, path), layout) in ts.iter().zip(&a.trees).zip(&layouts) {
             let c = trace_scalar(layout, &rays, true);
@@ -374,17 +396,16 @@ pub fn bench_trace(a: BenchTraceArgs) -> Result<(), CliError> {
             print_timing(&format!("  {}", path.display()), t);
             println!(
                 "{:<28} inner {:.2}, leaves {:.2}, triangles {:.2}, LCV {:.3}",
-                "",
-                summary.inner.mean,
-                summary.leaves.mean,
-                summary.tris.mean,
-                lcv
+                "", summary.inner.mean, summary.leaves.mean, summary.tris.mean, lcv
             );
-            rows.push(serde_json::json!({"tree": path.display().to_string(), "timing": t, "counters": summary, "lcv": lcv}));
+            rows.push(
+                serde_json::json!({"tree": path.display().to_string(), "timing": t, "counters": summary, "lcv": lcv}),
+            );
         }
     }
     if let Some(j) = &a.json {
-        let report = serde_json::json!({"rays_file": a.rays.display().to_string(), "machine": machine_info(), "results": rows});
+        let report =
+            serde_json::json!({"rays_file": a.rays.display().to_string(), "machine": machine_info(), "results": rows});
         bvhq_core::treefile::write_atomic(j, serde_json::to_string_pretty(&report).unwrap().as_bytes())?;
     }
     Ok(())

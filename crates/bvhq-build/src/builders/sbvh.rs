@@ -81,7 +81,7 @@ impl Default for SbvhParams {
 
 impl Params for SbvhParams {
     fn check(&self, builder: &str) -> Result<(), BuildError> {
-        if !(self.alpha >= 0.0) {
+        if self.alpha.is_nan() || self.alpha < 0.0 {
             return Err(invalid(builder, "alpha", self.alpha, "must be ≥ 0 (inf disables spatial splits)"));
         }
         if !(2..=4096).contains(&self.spatial_bins) {
@@ -222,7 +222,7 @@ fn union_of(refs: &[Reference], order: &[u32]) -> Aabb {
 fn bin_axis(ctx: &Context, refs: &[Reference], bounds: &Aabb, axis: usize) -> Option<(f32, f32)> {
     let k_bins = ctx.params.spatial_bins as usize;
     let (lo, hi) = (bounds.min[axis], bounds.max[axis]);
-    if !(hi > lo) {
+    if hi <= lo {
         return None;
     }
     let planes: Vec<f32> = (0..=k_bins)
@@ -278,7 +278,7 @@ fn bin_axis(ctx: &Context, refs: &[Reference], bounds: &Aabb, axis: usize) -> Op
             continue;
         }
         let cost = b.half_area() * count as f32 + right_area * right_count as f32;
-        if best.map_or(true, |(c, _)| cost < c) {
+        if best.filter(|&(c, _)| c <= cost).is_none() {
             best = Some((cost, planes[j]));
         }
     }
@@ -436,7 +436,7 @@ fn build_node(ctx: &Context, refs: Vec<Reference>, bounds: Aabb, depth: u32, all
             };
             for (a, s) in per_axis.into_iter().enumerate() {
                 if let Some((cost, pos)) = s {
-                    if cost < object_cost && spatial.map_or(true, |(c, _, _)| cost < c) {
+                    if cost < object_cost && spatial.filter(|&(c, _, _)| c <= cost).is_none() {
                         spatial = Some((cost, a, pos));
                     }
                 }

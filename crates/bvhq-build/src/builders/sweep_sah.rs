@@ -117,6 +117,7 @@ pub(crate) enum Decision {
 
 /// Leaf, SAH split or median split for a node of `n` references whose box has half area
 /// `half_area`, given the best split's Σ A_child·N_child (half areas) `best_split`.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn decide(
     n: usize,
     depth: u32,
@@ -131,7 +132,7 @@ pub(crate) fn decide(
     if n <= 1 {
         return Decision::Leaf;
     }
-    if depth >= max_depth || !(half_area > 0.0) || !best_split.is_finite() {
+    if depth >= max_depth || half_area.is_nan() || half_area <= 0.0 || !best_split.is_finite() {
         return if fits { Decision::Leaf } else { Decision::Median };
     }
     let leaf_cost = c_tri * n as f64 * half_area as f64;

@@ -300,8 +300,8 @@ pub fn optimize_by_insertion(
             }
             ranked[..take].sort_unstable_by(by_worst);
         }
-        for k in 0..take {
-            work.remove_and_reinsert(ranked[k].1);
+        for &(_, node) in &ranked[..take] {
+            work.remove_and_reinsert(node);
         }
         let cost = work.inner_area_sum();
         if cost < best.0 {

@@ -284,7 +284,7 @@ mod tests {
                 let mut bounds = scene.triangle_bounds(tri as usize);
                 if ref_tris.iter().filter(|&&t| t == tri).count() > 1 {
                     let mid = bounds.center().x;
-                    if uses[tri as usize] % 2 == 0 {
+                    if uses[tri as usize].is_multiple_of(2) {
                         bounds.max.x = mid;
                     } else {
                         bounds.min.x = mid;

@@ -233,7 +233,7 @@ fn restructure_treelet(
     let leaf_counts: Vec<u32> = leaves.iter().map(|&g| counts[local(g)]).collect();
     let best = treelet_dp(&leaf_boxes, &leaf_costs, &leaf_counts, ctx.c_inn, ctx.c_tri, scratch);
     let old = costs[0];
-    if !(best < old - 1e-12 * old.abs()) {
+    if best.is_nan() || best >= old - 1e-12 * old.abs() {
         return;
     }
     // Rebuild: the root keeps its index, the other inner nodes are reused in order.

@@ -174,7 +174,7 @@ pub fn chop_into_slabs(
         if a[axis] > b[axis] {
             std::mem::swap(&mut a, &mut b);
         }
-        if !(a[axis] < b[axis]) {
+        if a[axis] == b[axis] {
             continue;
         }
         let mut j = inner.partition_point(|&q| q as f64 <= a[axis]);

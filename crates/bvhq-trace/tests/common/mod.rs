@@ -18,7 +18,13 @@ fn bounds_of(refs: &[Reference]) -> Aabb {
 }
 
 /// Top-down split of `refs` by `split`, leaves of at most `leaf` references.
-fn build_rec(nodes: &mut Vec<Node>, refs: &mut [Reference], offset: u32, leaf: usize, split: &mut dyn FnMut(&mut [Reference]) -> usize) -> u32 {
+fn build_rec(
+    nodes: &mut Vec<Node>,
+    refs: &mut [Reference],
+    offset: u32,
+    leaf: usize,
+    split: &mut dyn FnMut(&mut [Reference]) -> usize,
+) -> u32 {
     let me = nodes.len() as u32;
     let b = bounds_of(refs);
     if refs.len() <= leaf {
@@ -95,7 +101,13 @@ pub fn duplicated_refs(scene: &Scene) -> Bvh {
 
 /// Every tree to test on: hand-built ones and one per registered builder.
 pub fn trees(scene: &Scene) -> Vec<Bvh> {
-    let mut v = vec![median_tree(scene, 1), median_tree(scene, 4), random_tree(scene, 3, 7), single_leaf(scene), duplicated_refs(scene)];
+    let mut v = vec![
+        median_tree(scene, 1),
+        median_tree(scene, 4),
+        random_tree(scene, 3, 7),
+        single_leaf(scene),
+        duplicated_refs(scene),
+    ];
     for e in bvhq_build::registry() {
         match (e.make)(&[]).and_then(|b| b.build(scene)) {
             Ok(t) => v.push(t),
