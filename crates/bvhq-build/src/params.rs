@@ -41,8 +41,8 @@ pub fn invalid(builder: &str, name: &str, value: impl std::fmt::Display, reason:
 /// parameter. Then runs `P::check`.
 pub fn parse_params<P: Params>(builder: &str, kv: &[(String, String)]) -> Result<P, BuildError> {
     let mut json = serde_json::to_value(P::default()).expect("params serialise");
-    let obj = json.as_object_mut().expect("params are a struct");
     for (k, v) in kv {
+        let obj = json.as_object_mut().expect("params are a struct");
         if !obj.contains_key(k) {
             let known: Vec<&str> = obj.keys().map(|s| s.as_str()).collect();
             return Err(BuildError::UnknownParam { builder: builder.into(), name: k.clone(), known: known.join(", ") });
@@ -52,13 +52,38 @@ pub fn parse_params<P: Params>(builder: &str, kv: &[(String, String)]) -> Result
             t => serde_json::from_str(t).unwrap_or_else(|_| serde_json::Value::String(t.to_string())),
         };
         obj.insert(k.clone(), value);
+        // Check each override as it is laid on, so that an error names its parameter and value.
+        if let Err(e) = serde_json::from_value::<P>(json.clone()) {
+            return Err(BuildError::InvalidParam {
+                builder: builder.into(),
+                name: k.clone(),
+                value: v.clone(),
+                reason: e.to_string(),
+            });
+        }
     }
-    let p: P = serde_json::from_value(json.clone()).map_err(|e| {
-        let name = kv.iter().map(|(k, _)| k.as_str()).collect::<Vec<_>>().join(", ");
-        BuildError::InvalidParam { builder: builder.into(), name, value: json.to_string(), reason: e.to_string() }
-    })?;
+    check_cost_constants(builder, &json)?;
+    let p: P = serde_json::from_value(json).expect("checked above");
     p.check(builder)?;
     Ok(p)
+}
+
+/// The SAH cost constants, wherever a builder (or a nested start builder) has them, must be
+/// finite and in (0, 1e6]: one rule for every builder.
+fn check_cost_constants(builder: &str, json: &serde_json::Value) -> Result<(), BuildError> {
+    if let Some(obj) = json.as_object() {
+        for (k, v) in obj {
+            if k == "c_inn" || k == "c_tri" {
+                let x = v.as_f64().unwrap_or(f64::NAN);
+                if !(x > 0.0 && x <= 1e6) {
+                    return Err(invalid(builder, k, v, "must be a cost in (0, 1e6]"));
+                }
+            } else if v.is_object() {
+                check_cost_constants(builder, v)?;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Splits `k=v` strings from the command line.
@@ -109,7 +134,9 @@ mod tests {
         let e = parse_params::<P>("x", &[("bins".into(), "0".into())]).err().unwrap();
         assert!(e.to_string().contains("bins"), "{e}");
         let e = parse_params::<P>("x", &[("bins".into(), "-3".into())]).err().unwrap();
-        assert!(e.to_string().contains("bins"), "{e}");
+        assert!(e.to_string().contains("'bins' = -3"), "{e}");
+        let e = parse_params::<P>("x", &[("alpha".into(), "1".into()), ("bins".into(), "abc".into())]).err().unwrap();
+        assert!(e.to_string().contains("'bins' = abc"), "{e}");
         assert!(split_kv(&["a=1".into(), "b".into()]).is_err());
     }
 }

@@ -3,13 +3,16 @@
 
 use crate::{BuildError, Builder};
 
+/// Makes a builder from `key=value` overrides of its default parameters.
+pub type MakeBuilder = fn(&[(String, String)]) -> Result<Box<dyn Builder>, BuildError>;
+
 pub struct BuilderEntry {
     pub name: &'static str,
     pub summary: &'static str,
     /// The paper it implements.
     pub paper: &'static str,
     /// Makes the builder from `key=value` overrides of its default parameters.
-    pub make: fn(&[(String, String)]) -> Result<Box<dyn Builder>, BuildError>,
+    pub make: MakeBuilder,
 }
 
 /// The nine builders of Aila, Karras & Laine 2013, in the order of the paper's tables.

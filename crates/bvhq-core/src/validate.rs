@@ -39,7 +39,7 @@ impl fmt::Display for ValidationError {
             ChildOutsideParent { node, child } => write!(f, "node {node}: box of child {child} is not inside it"),
             EmptyLeaf { node } => write!(f, "leaf {node} has no references"),
             LeafRangeOutOfBounds { node } => write!(f, "leaf {node}: reference range past the array"),
-            LeafTooLarge { node, size, max } => write!(f, "leaf {node} holds {size} references, limit {max}"),
+            LeafTooLarge { node, size, max } => write!(f, "leaf {node} holds {size} triangles, limit {max}"),
             RefOutsideLeaf { node, reference } => {
                 write!(f, "leaf {node}: box of reference {reference} is not inside it")
             }
@@ -68,7 +68,8 @@ impl Bvh {
     /// (`max_leaf_size`, `splits_references`).
     ///
     /// Checks: child boxes inside the parent's; every node reachable exactly once; leaves
-    /// non-empty, within the reference array and the leaf size limit, containing their
+    /// non-empty, within the reference array and the leaf size limit (in distinct triangles),
+    /// containing their
     /// references' boxes; every reference in exactly one leaf; each reference box non-empty,
     /// finite and inside its triangle's box; every triangle referenced (exactly once unless
     /// the builder splits references); node count = 2·leaves − 1.
@@ -116,8 +117,19 @@ impl Bvh {
                         return Err(LeafRangeOutOfBounds { node: i });
                     }
                     if let Some(max) = self.info.max_leaf_size {
-                        if count > max {
-                            return Err(LeafTooLarge { node: i, size: count, max });
+                        // The limit counts distinct triangles (as the SAH does): fragments of one
+                        // split triangle in one leaf count once.
+                        let refs = &self.refs[first as usize..(first + count) as usize];
+                        let size = if count > max {
+                            let mut ids: Vec<u32> = refs.iter().map(|r| r.tri).collect();
+                            ids.sort_unstable();
+                            ids.dedup();
+                            ids.len() as u32
+                        } else {
+                            count
+                        };
+                        if size > max {
+                            return Err(LeafTooLarge { node: i, size, max });
                         }
                     }
                     let range = first as usize..(first + count) as usize;

@@ -68,12 +68,14 @@ fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
         }
         a.swap(col, piv);
         b.swap(col, piv);
-        for row in col + 1..k {
-            let f = a[row][col] / a[col][col];
-            for c in col..k {
-                a[row][c] -= f * a[col][c];
+        let (top, bottom) = a.split_at_mut(col + 1);
+        let pivot_row = &top[col];
+        for (r, row) in bottom.iter_mut().enumerate() {
+            let f = row[col] / pivot_row[col];
+            for (x, p) in row[col..].iter_mut().zip(&pivot_row[col..]) {
+                *x -= f * p;
             }
-            b[row] -= f * b[col];
+            b[col + 1 + r] -= f * b[col];
         }
     }
     let mut w = vec![0.0; k];
@@ -170,7 +172,7 @@ pub fn best_fixed_weights(scenes: &[SceneSamples], k: usize, grid: usize) -> Opt
     }
     let mut points: Vec<(f64, Vec<f64>)> = Vec::new();
     let mut w = vec![0usize; k];
-    simplex_grid(k, grid, 0, grid, &mut w, &mut |p| {
+    simplex_grid(k, 0, grid, &mut w, &mut |p| {
         let wf: Vec<f64> = p.iter().map(|&v| v as f64 / grid as f64).collect();
         if let Some(r) = mean_correlation(scenes, &wf) {
             points.push((r, wf));
@@ -187,7 +189,7 @@ pub fn best_fixed_weights(scenes: &[SceneSamples], k: usize, grid: usize) -> Opt
     best
 }
 
-fn simplex_grid(k: usize, grid: usize, i: usize, left: usize, w: &mut Vec<usize>, f: &mut dyn FnMut(&[usize])) {
+fn simplex_grid(k: usize, i: usize, left: usize, w: &mut Vec<usize>, f: &mut dyn FnMut(&[usize])) {
     if i == k - 1 {
         w[i] = left;
         f(w);
@@ -195,7 +197,7 @@ fn simplex_grid(k: usize, grid: usize, i: usize, left: usize, w: &mut Vec<usize>
     }
     for v in 0..=left {
         w[i] = v;
-        simplex_grid(k, grid, i + 1, left - v, w, f);
+        simplex_grid(k, i + 1, left - v, w, f);
     }
 }
 

@@ -190,9 +190,12 @@ fn index(rows: &[ResultRow]) -> BTreeMap<(String, u64, String, String), &ResultR
         .collect()
 }
 
+/// Rotated ÷ original: (ns/ray, SAH, EPO, composite prediction).
+type Ratios = (f64, f64, f64, f64);
+
 fn rotation(rows: &[ResultRow], fits: &[SceneFit]) -> Vec<RotationRow> {
     let idx = index(rows);
-    let mut per_builder: BTreeMap<String, Vec<(f64, f64, f64, f64)>> = BTreeMap::new();
+    let mut per_builder: BTreeMap<String, Vec<Ratios>> = BTreeMap::new();
     let alpha = mean(
         &fits
             .iter()
@@ -215,7 +218,7 @@ fn rotation(rows: &[ResultRow], fits: &[SceneFit]) -> Vec<RotationRow> {
             ));
         }
     }
-    let mut per_builder: Vec<(String, Vec<(f64, f64, f64, f64)>)> = per_builder.into_iter().collect();
+    let mut per_builder: Vec<(String, Vec<Ratios>)> = per_builder.into_iter().collect();
     per_builder.sort_by_key(|(b, _)| (crate::store::builder_order(b), b.clone()));
     per_builder
         .into_iter()

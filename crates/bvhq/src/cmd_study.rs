@@ -71,7 +71,10 @@ pub struct ReportArgs {
 /// `--full` the zoo's default budgets ×4, like the paper's scene sizes.
 fn preset_scenes(quick: bool, full: bool) -> Vec<String> {
     if quick {
-        return ["zoo:scanned:12000:1", "zoo:conference:15000:1", "zoo:hair:6000:1"].iter().map(|s| s.to_string()).collect();
+        return ["zoo:scanned:12000:1", "zoo:conference:15000:1", "zoo:hair:6000:1"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
     }
     bvhq_scenes::zoo::kinds()
         .iter()

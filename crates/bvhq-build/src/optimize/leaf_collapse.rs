@@ -6,9 +6,10 @@
 //! Bottom-up: a leaf costs C_tri·A·T; an inner node costs
 //! C(n) = min(C_inn·A + C(l) + C(r), C_tri·A·T(n)), and n is marked when the second term wins
 //! (strictly, and only when T(n) ≤ cap). Top-down, every topmost marked subtree becomes one
-//! leaf. T counts *distinct* triangle ids, as the SAH does: fragments of one triangle (split
-//! references) that meet in a leaf are merged into one reference whose box is the union of
-//! theirs (still inside the triangle's box), so no leaf tests a triangle twice. Distinct counts
+//! leaf. T counts *distinct* triangle ids, as the SAH does; fragments of one triangle (split
+//! references) that meet in a leaf stay separate references, so that a triangle's fragments
+//! keep partitioning it (EPO relies on that; a union box could overlap the triangle's other
+//! fragments), and the leaf size limit counts distinct triangles. Distinct counts
 //! per subtree come from the classic "distinct colours in a subtree" trick (one −1 at the
 //! lowest common ancestor of each pair of DFS-consecutive fragments of a triangle), so the
 //! whole pass is O(N) plus O(depth) per duplicate reference.
@@ -19,8 +20,6 @@ use bvhq_core::{Aabb, Bvh, Node, NodeKind, Reference};
 pub(crate) struct SubtreeCounts {
     /// Distinct triangle ids in each node's subtree.
     pub distinct: Vec<u32>,
-    /// True when some triangle has several references in the tree.
-    pub has_duplicates: bool,
 }
 
 /// Distinct triangle ids per subtree, for every node.
@@ -89,15 +88,15 @@ pub(crate) fn subtree_distinct_counts(bvh: &Bvh) -> SubtreeCounts {
         minus_in[i] = m + minus[i];
     }
     let distinct = refs_in.iter().zip(&minus_in).map(|(&r, &m)| r - m).collect();
-    SubtreeCounts { distinct, has_duplicates }
+    SubtreeCounts { distinct }
 }
 
 /// Replaces the topmost subtrees whose SAH is lower as a single leaf by that leaf: the optimal
 /// cut of `bvh`'s topology for the SAH with costs `c_inn`, `c_tri`, with leaves of at most
 /// `max_leaf` distinct triangles when capped.
 ///
-/// The result is in depth-first order, its leaves hold one reference per distinct triangle
-/// (fragments of a triangle in one leaf merged), and `info` is `bvh.info` with
+/// The result is in depth-first order, fragments of a triangle that meet in a leaf are kept as
+/// they are (T counts them once), and `info` is `bvh.info` with
 /// `max_leaf_size` set to the cap (`None` when uncapped). A leaf of the input that already
 /// exceeds the cap cannot be split here: it is kept, and `max_leaf_size` is raised to its size.
 pub fn collapse_leaves(bvh: &Bvh, c_inn: f64, c_tri: f64, max_leaf: Option<u32>) -> Bvh {
@@ -149,13 +148,10 @@ pub fn collapse_leaves(bvh: &Bvh, c_inn: f64, c_tri: f64, max_leaf: Option<u32>)
             _ => {
                 gathered.clear();
                 gather_subtree_refs(bvh, old, &mut gathered);
-                if counts.has_duplicates {
-                    merge_fragments(&mut gathered);
-                }
                 let first = refs.len() as u32;
                 refs.extend_from_slice(&gathered);
                 let count = gathered.len() as u32;
-                largest_leaf = largest_leaf.max(count);
+                largest_leaf = largest_leaf.max(counts.distinct[old as usize]);
                 nodes.push(Node::leaf(node.bounds, first, count));
             }
         }
@@ -196,26 +192,6 @@ fn gather_subtree_refs(bvh: &Bvh, root: u32, out: &mut Vec<Reference>) {
             NodeKind::Leaf { .. } => out.extend_from_slice(bvh.leaf_refs(node)),
         }
     }
-}
-
-/// Merges references to the same triangle into one whose box is the union of theirs; the
-/// result is ordered by first appearance.
-fn merge_fragments(refs: &mut Vec<Reference>) {
-    if refs.len() < 2 {
-        return;
-    }
-    let mut keyed: Vec<(u32, usize)> = refs.iter().enumerate().map(|(k, r)| (r.tri, k)).collect();
-    keyed.sort_unstable();
-    let mut merged: Vec<(usize, Reference)> = Vec::with_capacity(refs.len());
-    for &(tri, k) in &keyed {
-        match merged.last_mut() {
-            Some((_, last)) if last.tri == tri => last.bounds.grow_aabb(&refs[k].bounds),
-            _ => merged.push((k, Reference { tri, bounds: refs[k].bounds })),
-        }
-    }
-    merged.sort_unstable_by_key(|&(k, _)| k);
-    refs.clear();
-    refs.extend(merged.into_iter().map(|(_, r)| r));
 }
 
 /// The unnormalised SAH sum C_inn·ΣA_inner + C_tri·Σ T_l·A_l (T = distinct ids), in f64: the
@@ -335,18 +311,16 @@ mod tests {
     }
 
     #[test]
-    fn fragments_of_one_triangle_merge_and_count_once() {
+    fn fragments_of_one_triangle_stay_separate_and_count_once() {
         // refs 0 and 1 are the two halves of triangle 0; triangles 1 and 2 are far away
         let (scene, bvh) = row_tree(&[0, 0, 1, 2], 100.0);
         let counts = subtree_distinct_counts(&bvh);
-        assert!(counts.has_duplicates);
         assert_eq!(counts.distinct[0], 3);
         assert_eq!(counts.distinct[1], 1);
         let c = collapse_leaves(&bvh, 1.2, 1.0, None);
         c.validate(&scene).unwrap();
-        // the two halves meet in one leaf holding one reference with the whole box
-        assert_eq!(c.refs.len(), 3);
-        assert_eq!(c.refs[0].bounds, scene.triangle_bounds(0));
+        // the two halves meet in one leaf and stay two references, counted once by the SAH
+        assert_eq!(c.refs.len(), 4);
         assert!(sah_sum(&c, 1.2, 1.0) < sah_sum(&bvh, 1.2, 1.0));
         // halves in different leaves stay two references (cheap inner nodes: no collapse)
         let (scene, bvh) = row_tree(&[0, 1, 2, 0], 100.0);

@@ -358,8 +358,8 @@ impl Default for AnnealParams {
 
 impl Params for AnnealParams {
     fn check(&self, builder: &str) -> Result<(), BuildError> {
-        if !(self.initial_temperature.is_finite() && self.initial_temperature >= 0.0) {
-            return Err(invalid(builder, "initial_temperature", self.initial_temperature, "must be finite and ≥ 0"));
+        if !(self.initial_temperature >= 0.0 && self.initial_temperature <= 1e3) {
+            return Err(invalid(builder, "initial_temperature", self.initial_temperature, "must be in [0, 1000]"));
         }
         if !(self.cooling > 0.0 && self.cooling <= 1.0) {
             return Err(invalid(builder, "cooling", self.cooling, "must be in (0, 1]"));
