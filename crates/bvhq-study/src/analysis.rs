@@ -261,7 +261,7 @@ mod tests {
     #[test]
     fn anti_correlated_column_gets_zero_weight() {
         let a = [1.0, 2.0, 3.0, 4.0, 5.0];
-        let b = [5.0, 4.1, 2.9, 2.0, 1.2];
+        let b = [5.0, 4.0, 3.0, 2.0, 1.0]; // exactly 6 − a: no part of x it could explain
         let x = [1.1, 2.0, 2.9, 4.2, 5.0];
         let bl = best_blend(&x, &[&a, &b]).unwrap();
         assert_eq!(bl.weights[1], 0.0);
