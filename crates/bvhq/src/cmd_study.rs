@@ -82,9 +82,9 @@ fn preset_scenes(quick: bool, full: bool) -> Vec<String> {
             let budget = if full {
                 (k.default_budget * 4).min(2_000_000)
             } else if k.name == "hair" {
-                30_000
+                20_000
             } else {
-                k.default_budget.min(60_000)
+                k.default_budget.min(40_000)
             };
             format!("zoo:{}:{}:1", k.name, budget)
         })
@@ -173,7 +173,7 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
     } else if a.full {
         ((512, 384), 16, 7)
     } else {
-        ((128, 96), 4, 5)
+        ((96, 72), 3, 5)
     };
     let res = match &a.res {
         Some(r) => parse_res(r)?,
