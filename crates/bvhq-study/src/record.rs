@@ -39,6 +39,9 @@ pub struct ResultRow {
     pub ray_kind: String,
     /// The ray generation parameters (JSON text).
     pub ray_params: String,
+    /// Every `ray_stride`-th ray of the generated set was traced (1: all of them).
+    #[serde(default = "one")]
+    pub ray_stride: u32,
     pub rays: u64,
     /// Median over the timed repetitions.
     pub ns_per_ray: f64,
@@ -59,6 +62,10 @@ pub struct ResultRow {
     pub simd_leaf_steps: Option<f64>,
     /// CPU model and features, threads, OS.
     pub machine: String,
+}
+
+fn one() -> u32 {
+    1
 }
 
 impl ResultRow {
@@ -109,6 +116,7 @@ impl ResultRow {
             simd_width: 1,
             ray_kind: "diffuse".into(),
             ray_params: "{}".into(),
+            ray_stride: 1,
             rays: 1,
             ns_per_ray: 1.0,
             ns_per_ray_q1: 1.0,

@@ -38,6 +38,15 @@ pub struct StudyConfig {
     pub timing: TimingParams,
     /// Run the rotated study (§4.4).
     pub rotated: bool,
+    /// Kernels measured on the rotated scenes (empty: all of `kernels`). The paper's §4.4
+    /// reports the SIMD slow-down, so the default and quick presets rotate for SIMD only.
+    #[serde(default)]
+    pub rotated_kernels: Vec<String>,
+    /// On the rotated scenes, trace every k-th ray of the generated set (1: all). Rotation
+    /// can slow tracing down by 30× (thin axis-aligned parts become diagonal), so the default
+    /// preset subsamples; the ratio rotated ÷ original compares two samples of one distribution.
+    #[serde(default = "one")]
+    pub rotated_ray_stride: u32,
     /// Run the node-layout test (§6).
     pub layout_test: bool,
     /// Seed of the node permutation of the layout test.
@@ -51,6 +60,10 @@ pub struct StudyConfig {
     /// `K/N`: run only the scenes whose index i has i mod N == K − 1.
     pub shard: Option<(usize, usize)>,
     pub out: PathBuf,
+}
+
+fn one() -> u32 {
+    1
 }
 
 /// What was stored for one built tree.
@@ -191,7 +204,12 @@ fn run_scene(
     rot: f64,
     machine: &str,
 ) -> Result<usize, String> {
-    let rays = scene_rays(cfg, store, scene)?;
+    let mut rays = scene_rays(cfg, store, scene)?;
+    let ray_stride = if rot != 0.0 { cfg.rotated_ray_stride.max(1) } else { 1 };
+    if ray_stride > 1 {
+        rays.rays = rays.rays.iter().step_by(ray_stride as usize).copied().collect();
+        rays.header.rays = rays.rays.len() as u64;
+    }
     let pb = bar(cfg.builders.len() as u64, format!("{} build+metrics", scene.name));
     let mut trees = Vec::new();
     for b in &cfg.builders {
@@ -209,8 +227,18 @@ fn run_scene(
     }
     // Every unfinished cell of this scene.
     let mut jobs = Vec::new();
+    let kernels: Vec<&String> = if rot != 0.0 && !cfg.rotated_kernels.is_empty() {
+        let k: Vec<&String> = cfg.kernels.iter().filter(|k| cfg.rotated_kernels.contains(k)).collect();
+        if k.is_empty() {
+            cfg.kernels.iter().collect()
+        } else {
+            k
+        }
+    } else {
+        cfg.kernels.iter().collect()
+    };
     for (li, (lname, _)) in layouts.iter().enumerate() {
-        for kernel in &cfg.kernels {
+        for &kernel in &kernels {
             for (ti, (_, cell, _)) in trees.iter().enumerate() {
                 let key = key_of(&(
                     scene.hash(),
@@ -300,6 +328,7 @@ fn run_scene(
                 simd_width: if kernel == "scalar" { 1 } else { cfg.simd_width as u32 },
                 ray_kind: format!("{:?}", cfg.rays.kind).to_lowercase(),
                 ray_params: serde_json::to_string(&cfg.rays).unwrap_or_default(),
+                ray_stride,
                 rays: rays.len() as u64,
                 ns_per_ray: t.median_ns_per_ray,
                 ns_per_ray_q1: t.q1_ns_per_ray,

@@ -70,6 +70,9 @@ pub struct CompareArgs {
     /// Comma-separated builder names (default: all registered).
     #[arg(long)]
     pub builders: Option<String>,
+    /// Print a Markdown table.
+    #[arg(long)]
+    pub markdown: bool,
 }
 
 #[derive(Args)]
@@ -309,25 +312,60 @@ pub fn export_json(bvh: &Bvh, m: &TreeMetrics) -> serde_json::Value {
 pub fn compare(a: CompareArgs) -> Result<(), CliError> {
     let names = builder_names(&a.builders)?;
     let scene = bvhq_scenes::open_scene(&a.scene)?;
-    println!("scene {} ({} triangles, hash {})", scene.name, scene.triangle_count(), scene.hash());
     println!(
-        "{:<12} {:>9} {:>9} {:>9} {:>8} {:>7} {:>9} {:>9}",
-        "builder", "SAH", "nodes", "leaves", "leaf μ", "depth", "build s", "Mtris/s"
+        "scene {} ({} triangles, hash {}), {} threads",
+        scene.name,
+        scene.triangle_count(),
+        scene.hash(),
+        rayon::current_num_threads()
     );
+    let header =
+        ["builder", "build s", "Mtris/s", "SAH", "EPO", "dup %", "nodes", "leaves", "leaf μ", "depth", "EPO s"];
+    if a.markdown {
+        println!("| {} |", header.join(" | "));
+        println!("|---|{}", "---:|".repeat(header.len() - 1));
+    } else {
+        println!(
+            "{:<12} {:>9} {:>8} {:>9} {:>9} {:>6} {:>9} {:>9} {:>6} {:>5} {:>8}",
+            header[0],
+            header[1],
+            header[2],
+            header[3],
+            header[4],
+            header[5],
+            header[6],
+            header[7],
+            header[8],
+            header[9],
+            header[10]
+        );
+    }
     for name in names {
         let (bvh, secs) = build_one(&scene, &name, &[])?;
+        let t0 = Instant::now();
         let m = tree_metrics(&bvh, &scene, CostModel::default());
-        println!(
-            "{:<12} {:>9.3} {:>9} {:>9} {:>8.2} {:>7} {:>9.3} {:>9.2}",
-            name,
-            m.sah,
-            m.stats.nodes,
-            m.stats.leaves,
-            m.stats.mean_leaf_size,
-            m.stats.max_depth,
-            secs,
-            scene.triangle_count() as f64 / secs / 1e6
-        );
+        let metric_secs = t0.elapsed().as_secs_f64();
+        let cells = [
+            format!("{secs:.3}"),
+            format!("{:.2}", scene.triangle_count() as f64 / secs / 1e6),
+            format!("{:.3}", m.sah),
+            format!("{:.3}", m.epo),
+            format!("{:.1}", 100.0 * m.stats.duplicate_fraction),
+            m.stats.nodes.to_string(),
+            m.stats.leaves.to_string(),
+            format!("{:.2}", m.stats.mean_leaf_size),
+            m.stats.max_depth.to_string(),
+            format!("{metric_secs:.2}"),
+        ];
+        if a.markdown {
+            println!("| {name} | {} |", cells.join(" | "));
+        } else {
+            let c = &cells;
+            println!(
+                "{:<12} {:>9} {:>8} {:>9} {:>9} {:>6} {:>9} {:>9} {:>6} {:>5} {:>8}",
+                name, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
+            );
+        }
     }
     Ok(())
 }

@@ -45,6 +45,13 @@ pub struct StudyArgs {
     /// Skip the rotated study (§4.4).
     #[arg(long)]
     pub no_rotated: bool,
+    /// Kernels measured on the rotated scenes (default: simd, as in the paper's §4.4; with
+    /// --full: all of --kernels).
+    #[arg(long)]
+    pub rotated_kernels: Option<String>,
+    /// On the rotated scenes trace every k-th ray (default 4; 1 with --quick and --full).
+    #[arg(long)]
+    pub rotated_ray_stride: Option<u32>,
     /// Skip the node-layout test (§6).
     #[arg(long)]
     pub no_layout_test: bool,
@@ -139,6 +146,20 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
     if kernels.is_empty() {
         return Err(CliError::usage("--kernels: give at least one of scalar, simd"));
     }
+    if let Some(r) = &a.rotated_kernels {
+        let rk = list(r);
+        if rk.is_empty() || rk.iter().any(|k| !kernels.contains(k)) {
+            return Err(CliError::usage(format!(
+                "--rotated-kernels {r}: give one or more of the measured kernels ({})",
+                kernels.join(", ")
+            )));
+        }
+    }
+    if let Some(k) = a.rotated_ray_stride {
+        if k == 0 || k > 1_000_000 {
+            return Err(CliError::usage(format!("--rotated-ray-stride {k}: must be in 1..=1000000")));
+        }
+    }
     if ![8, 16, 32].contains(&a.simd_width) {
         return Err(CliError::usage(format!("--simd-width {}: must be 8, 16 or 32", a.simd_width)));
     }
@@ -168,12 +189,14 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
             )));
         }
     }
-    let (res, spp, reps) = if a.quick {
-        ((64, 48), 4, 3)
+    // (resolution, diffuse rays per pixel, timed repetitions, warm-up rounds): the default
+    // set is sized to finish in well under 30 minutes on 2 cores.
+    let (res, spp, reps, warmup) = if a.quick {
+        ((64, 48), 4, 3, 1)
     } else if a.full {
-        ((512, 384), 16, 7)
+        ((512, 384), 16, 7, 2)
     } else {
-        ((96, 72), 3, 5)
+        ((64, 48), 3, 5, 1)
     };
     let res = match &a.res {
         Some(r) => parse_res(r)?,
@@ -191,7 +214,7 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
     let rays =
         RayParams { kind: RayKind::Diffuse, width: res.0, height: res.1, spp, seed: a.seed, ..RayParams::default() };
     rays.check().map_err(CliError::usage)?;
-    let timing = TimingParams { reps: reps as usize, ..TimingParams::default() };
+    let timing = TimingParams { reps: reps as usize, warmup, ..TimingParams::default() };
     let cfg = StudyConfig {
         scenes,
         builders,
@@ -201,6 +224,16 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
         simd_width: a.simd_width,
         timing,
         rotated: !a.no_rotated,
+        rotated_kernels: match &a.rotated_kernels {
+            Some(k) => list(k),
+            None if a.full => Vec::new(),
+            None => vec!["simd".to_string()],
+        },
+        rotated_ray_stride: match a.rotated_ray_stride {
+            Some(k) => k,
+            None if a.quick || a.full => 1,
+            None => 4,
+        },
         layout_test: !a.no_layout_test,
         layout_seed: 1,
         image_width: if a.quick { 64 } else { 128 },
@@ -219,8 +252,15 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
 }
 
 fn notes(cfg: &StudyConfig) -> String {
+    let rotated = if cfg.rotated {
+        let kernels =
+            if cfg.rotated_kernels.is_empty() { cfg.kernels.join(", ") } else { cfg.rotated_kernels.join(", ") };
+        format!(" Rotated scenes (45° about (1,1,1)): kernels {kernels}, every {}-th ray.", cfg.rotated_ray_stride)
+    } else {
+        String::new()
+    };
     format!(
-        "Rays: {} {}×{} × {} spp, seed {}; SIMD width {}; {} timed repetitions per cell (median, interleaved across builders); C_inn {}, C_tri {}.",
+        "Rays: {} {}×{} × {} spp, seed {}; SIMD width {}; {} timed repetitions per cell after {} warm-up round(s) (median, interleaved across builders); C_inn {}, C_tri {}.{rotated}",
         cfg.rays.kind.name(),
         cfg.rays.width,
         cfg.rays.height,
@@ -228,6 +268,7 @@ fn notes(cfg: &StudyConfig) -> String {
         cfg.rays.seed,
         cfg.simd_width,
         cfg.timing.reps,
+        cfg.timing.warmup,
         cfg.cost.c_inn,
         cfg.cost.c_tri
     )

@@ -56,11 +56,12 @@ fn tiny_study_writes_every_section_and_csv_matches() {
     for section in ["Table 2", "Fixed weights", "Table 1", "Rotated scenes", "Top-down", "Node layout", "Machine"] {
         assert!(md.contains(section), "report.md lacks {section}");
     }
-    // One row per (scene, builder, rotation, layout, kernel): 2 scenes × 3 builders × 2 kernels
-    // × (original + rotated + permuted layout).
+    // One row per (scene, builder, rotation, layout, kernel): 2 scenes × 3 builders × (2 kernels
+    // × (original + permuted layout) + the rotated scene, measured with the SIMD kernel only as
+    // in the paper's §4.4).
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
-    assert_eq!(lines.len() - 1, 2 * 3 * 2 * 3, "{csv}");
+    assert_eq!(lines.len() - 1, 2 * 3 * (2 * 2 + 1), "{csv}");
     // Every ns/ray of the scalar, unrotated, depth-first rows appears in report.md as printed.
     let header: Vec<&str> = lines[0].split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
@@ -68,6 +69,9 @@ fn tiny_study_writes_every_section_and_csv_matches() {
     let rows = json["rows"].as_array().unwrap();
     assert_eq!(rows.len(), lines.len() - 1);
     for r in rows {
+        if r["rotation_deg"] != 0.0 {
+            assert_eq!(r["kernel"], "simd", "rotated rows are SIMD only by default");
+        }
         if r["rotation_deg"] == 0.0 && r["layout"] == "depth_first" {
             let ns = format!("{:.1}", r["ns_per_ray"].as_f64().unwrap());
             assert!(md.contains(&ns), "ns/ray {ns} of {} not in report.md", r["builder"]);
