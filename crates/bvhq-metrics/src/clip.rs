@@ -58,19 +58,42 @@ impl ConvexPolygon {
         fan_area(self.vertices())
     }
 
-    /// The part of the polygon inside the closed box `b` (empty if `b` is empty).
-    pub fn clip_to_box(&self, b: &Aabb) -> ConvexPolygon {
-        if b.is_empty() || self.len == 0 {
-            return ConvexPolygon::EMPTY;
-        }
-        let (mut lo, mut hi) = (self.vertices[0], self.vertices[0]);
+    /// The bounds `(min, max)` of the vertices in f64 (`+inf`, `-inf` for an empty polygon).
+    #[inline]
+    pub fn bounds(&self) -> (DVec3, DVec3) {
+        let (mut lo, mut hi) = (DVec3::INFINITY, DVec3::NEG_INFINITY);
         for v in self.vertices() {
             lo = lo.min(*v);
             hi = hi.max(*v);
         }
+        (lo, hi)
+    }
+
+    /// The part of the polygon inside the closed box `b` (empty if `b` is empty).
+    pub fn clip_to_box(&self, b: &Aabb) -> ConvexPolygon {
+        let (lo, hi) = self.bounds();
+        self.clip_to_box_within(lo, hi, b)
+    }
+
+    /// [`ConvexPolygon::clip_to_box`] for a polygon whose vertex bounds `lo..hi` are known
+    /// ([`ConvexPolygon::bounds`]): only the planes of `b` that cut them are applied, so a
+    /// polygon already clipped to a box around `b` costs only the planes the two boxes do not share.
+    #[inline]
+    pub fn clip_to_box_within(&self, lo: DVec3, hi: DVec3, b: &Aabb) -> ConvexPolygon {
         let mut out = ConvexPolygon::EMPTY;
-        out.len = clip_vertices_to_box(&self.vertices, self.len, lo, hi, b, &mut out.vertices);
+        self.clip_to_box_into(lo, hi, b, &mut out);
         out
+    }
+
+    /// [`ConvexPolygon::clip_to_box_within`] writing the result to `out` (no copies of
+    /// whole polygons: for inner loops that keep polygons in place).
+    #[inline]
+    pub fn clip_to_box_into(&self, lo: DVec3, hi: DVec3, b: &Aabb, out: &mut ConvexPolygon) {
+        out.len = if b.is_empty() || self.len == 0 {
+            0
+        } else {
+            clip_vertices_to_box(self.vertices(), lo, hi, b, &mut out.vertices)
+        };
     }
 
     /// A point of the polygon from three uniform numbers in [0, 1): uniform by area
@@ -129,32 +152,50 @@ fn clip_half_space(src: &[DVec3], dst: &mut Vertices, axis: usize, plane: f64, s
     len
 }
 
-/// Clips the convex polygon `src[..n]`, whose bounds are `lo..hi`, to the closed box `b`,
-/// writing the result to `out`; returns its vertex count. Only the planes that cut the bounds
-/// are applied (a polygon inside a half-space stays inside it when clipped further).
-fn clip_vertices_to_box(src: &Vertices, n: usize, lo: DVec3, hi: DVec3, b: &Aabb, out: &mut Vertices) -> usize {
+/// Clips the convex polygon `src`, whose bounds are `lo..hi`, to the closed box `b`, writing
+/// the result to `out`; returns its vertex count. Only the planes that cut the bounds are
+/// applied (a polygon inside a half-space stays inside it when clipped further); the passes
+/// alternate between `out` and one scratch buffer so that the last one lands in `out`.
+fn clip_vertices_to_box(src: &[DVec3], lo: DVec3, hi: DVec3, b: &Aabb, out: &mut Vertices) -> usize {
     let (blo, bhi) = (b.min.as_dvec3(), b.max.as_dvec3());
     if b.is_empty() || hi.cmplt(blo).any() || lo.cmpgt(bhi).any() {
         return 0;
     }
-    let mut buf_a = *src;
-    let mut buf_b = [DVec3::ZERO; MAX_CLIPPED_VERTICES];
-    let (mut cur, mut next) = (&mut buf_a, &mut buf_b);
-    let mut len = n;
+    // the planes to apply: (axis, plane, sign)
+    let mut planes = [(0usize, 0.0f64, 0.0f64); 6];
+    let mut count = 0;
     for axis in 0..3 {
         if lo[axis] < blo[axis] {
-            len = clip_half_space(&cur[..len], next, axis, blo[axis], 1.0);
-            std::mem::swap(&mut cur, &mut next);
+            planes[count] = (axis, blo[axis], 1.0);
+            count += 1;
         }
-        if len > 0 && hi[axis] > bhi[axis] {
-            len = clip_half_space(&cur[..len], next, axis, bhi[axis], -1.0);
-            std::mem::swap(&mut cur, &mut next);
+        if hi[axis] > bhi[axis] {
+            planes[count] = (axis, bhi[axis], -1.0);
+            count += 1;
         }
+    }
+    if count == 0 {
+        out[..src.len()].copy_from_slice(src);
+        return src.len();
+    }
+    let mut scratch = [DVec3::ZERO; MAX_CLIPPED_VERTICES];
+    let mut len = src.len();
+    for (i, &(axis, plane, sign)) in planes[..count].iter().enumerate() {
+        // pass i writes to `out` when an odd number of passes remains, so the last one does
+        let to_out = (count - i) % 2 == 1;
+        len = match (i == 0, to_out) {
+            (true, true) => clip_half_space(src, out, axis, plane, sign),
+            (true, false) => clip_half_space(src, &mut scratch, axis, plane, sign),
+            (false, true) => clip_half_space(&scratch[..len], out, axis, plane, sign),
+            (false, false) => {
+                let n = len;
+                clip_half_space(&out[..n], &mut scratch, axis, plane, sign)
+            }
+        };
         if len == 0 {
             return 0;
         }
     }
-    out[..len].copy_from_slice(&cur[..len]);
     len
 }
 
@@ -212,7 +253,7 @@ pub fn triangle_box_area(tri: &[Vec3; 3], b: &Aabb) -> f64 {
     }
     let src = ConvexPolygon::triangle(tri);
     let mut out = [DVec3::ZERO; MAX_CLIPPED_VERTICES];
-    let n = clip_vertices_to_box(&src.vertices, 3, tb.min.as_dvec3(), tb.max.as_dvec3(), b, &mut out);
+    let n = clip_vertices_to_box(src.vertices(), tb.min.as_dvec3(), tb.max.as_dvec3(), b, &mut out);
     fan_area(&out[..n])
 }
 

@@ -14,13 +14,20 @@
 //! partition, A((S \ Q(n)) ∩ box(n)) = Σ_{fragments f outside n's subtree} A(f ∩ box(n)), and
 //! A(S ∩ box(n)) = that + A(Q(n)) because box(n) contains its own fragments.
 //!
-//! Exact computation ([`node_overlap_areas`]): for every node n, the foreign geometry lies in
-//! the subtrees of the siblings of n and of its ancestors. Each such subtree is queried
-//! top-down: a subtree whose box misses box(n) adds nothing, one whose box lies inside box(n)
-//! adds its precomputed fragment area without descent, a leaf straddling box(n) clips each of
-//! its fragments (whole area when the fragment's box is inside). Parallel over nodes with
-//! rayon; memory is one stack per task (independent of the number of overlapping pairs);
-//! results are bitwise deterministic (each node's sum is formed in a fixed order).
+//! Exact computation ([`node_overlap_areas`]), per fragment: the nodes whose subtree does not
+//! hold fragment f are the sibling subtrees along the root path of f's leaf. Each fragment
+//! walks up that path once; every sibling subtree whose box meets it is descended, adding
+//! A(f ∩ box(m)) to every node m met. The part of f inside a child's box is the part inside
+//! its parent's box clipped again (child boxes lie inside their parents'), so each visit clips
+//! a polygon that already fits the parent by the one or two planes the child does not share
+//! (none when the polygon lies inside the box); Sutherland–Hodgman in f64, fan area in f64.
+//! Contributions are summed in fixed point (a u64 per node and worker, quantum 2⁻⁶¹ of the
+//! total fragment area): integer sums do not depend on the order, so the result is bitwise
+//! the same for any thread count; memory is one accumulator array per worker thread, whatever
+//! the overlap. Trees whose boxes do not nest fall back to the per-node formulation
+//! ([`node_overlap_areas_by_node`]: for every node, a box query over the sibling subtrees
+//! along its path, whole subtrees inside the box adding their precomputed area), which the
+//! tests also use as a second exact implementation.
 //!
 //! Monte Carlo check ([`end_point_overlap_monte_carlo`]): points uniform by area over the
 //! fragments; per point, Σ C_n over nodes whose closed box contains it but whose subtree does
@@ -29,11 +36,11 @@
 use crate::clip::{sample_triangle, triangle_area, triangle_box_area, ConvexPolygon};
 use crate::sah::distinct_triangles;
 use crate::CostModel;
-use bvhq_core::{rng::Rng, Aabb, Bvh, NodeKind, Reference, Scene};
+use bvhq_core::{rng::Rng, Aabb, Bvh, NodeKind, Reference, Scene, Vec3};
 use glam::DVec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 /// A progress callback: `(done, total)` work units; may be called from any worker thread.
 pub type Progress<'a> = &'a (dyn Fn(u64, u64) + Sync);
@@ -196,11 +203,37 @@ fn subtree_area_in_box(
 }
 
 /// For every node, the foreign and own geometry areas inside its box (see
-/// [`NodeOverlapAreas`]). Exact up to f64 rounding; parallel over nodes; `progress` counts
-/// nodes. Unreachable nodes get 0.
+/// [`NodeOverlapAreas`]). Exact up to f64 rounding (and a fixed-point quantum of 2⁻⁶¹ of the
+/// total fragment area per contribution); parallel over fragments; `progress` counts nodes
+/// (fragments done, scaled to the node count). Unreachable nodes get 0. The result does not
+/// depend on the number of threads (bitwise).
+///
+/// Per fragment (the formulation of the module docs): trees whose child boxes lie inside their
+/// parents' and whose reference boxes lie inside their leaves' (every valid tree) take the
+/// per-fragment walk; any other tree takes [`node_overlap_areas_by_node`].
 pub fn node_overlap_areas(bvh: &Bvh, scene: &Scene, progress: Option<Progress>) -> NodeOverlapAreas {
     let frag = fragment_areas(bvh, scene);
     let own = subtree_areas(bvh, &frag);
+    let foreign = match NestedTree::of(bvh) {
+        Some(tree) => foreign_areas_by_fragment(bvh, scene, &frag, &tree, progress),
+        None => foreign_areas_by_node(bvh, scene, &frag, &own, progress),
+    };
+    NodeOverlapAreas { foreign, own }
+}
+
+/// [`node_overlap_areas`] by the per-node formulation: for every node, a box query over the
+/// sibling subtrees along its root path (a subtree inside the box adds its precomputed area,
+/// straddling leaves clip their fragments). Needs no nesting of boxes; parallel over nodes,
+/// each node's sum formed in a fixed order. Slower than the per-fragment walk on most trees;
+/// kept as an independent implementation (tests compare the two).
+pub fn node_overlap_areas_by_node(bvh: &Bvh, scene: &Scene, progress: Option<Progress>) -> NodeOverlapAreas {
+    let frag = fragment_areas(bvh, scene);
+    let own = subtree_areas(bvh, &frag);
+    let foreign = foreign_areas_by_node(bvh, scene, &frag, &own, progress);
+    NodeOverlapAreas { foreign, own }
+}
+
+fn foreign_areas_by_node(bvh: &Bvh, scene: &Scene, frag: &[f64], own: &[f64], progress: Option<Progress>) -> Vec<f64> {
     let parent = bvh.parents();
     let total = bvh.nodes.len() as u64;
     let done = AtomicU64::new(0);
@@ -218,7 +251,7 @@ pub fn node_overlap_areas(bvh: &Bvh, scene: &Scene, progress: Option<Progress>) 
                     let p = parent[cur as usize];
                     if let Some([l, r]) = bvh.nodes[p as usize].children() {
                         let sibling = if l == cur { r } else { l };
-                        sum += subtree_area_in_box(bvh, scene, &frag, &own, sibling, &b, stack);
+                        sum += subtree_area_in_box(bvh, scene, frag, own, sibling, &b, stack);
                     }
                     cur = p;
                 }
@@ -231,7 +264,290 @@ pub fn node_overlap_areas(bvh: &Bvh, scene: &Scene, progress: Option<Progress>) 
             }
         },
     );
-    NodeOverlapAreas { foreign, own }
+    foreign
+}
+
+/// The reachable part of a tree whose boxes nest (child box ⊆ parent box, reference box ⊆
+/// leaf box), as the per-fragment walk needs it: parents and the reachable leaves.
+struct NestedTree {
+    /// Parent of every reachable node (`u32::MAX` for the root and unreachable nodes).
+    parent: Vec<u32>,
+    /// The reachable leaves, in depth-first order.
+    leaves: Vec<u32>,
+}
+
+impl NestedTree {
+    /// `None` when some box is not inside its parent's, or a node is reached twice.
+    fn of(bvh: &Bvh) -> Option<NestedTree> {
+        if bvh.nodes.is_empty() {
+            return Some(NestedTree { parent: Vec::new(), leaves: Vec::new() });
+        }
+        let mut parent = vec![u32::MAX; bvh.nodes.len()];
+        let mut seen = vec![false; bvh.nodes.len()];
+        let mut leaves = Vec::new();
+        let mut stack = vec![0u32];
+        seen[0] = true;
+        while let Some(i) = stack.pop() {
+            let node = &bvh.nodes[i as usize];
+            match node.kind {
+                NodeKind::Inner { left, right } => {
+                    for c in [right, left] {
+                        let child = bvh.nodes.get(c as usize)?;
+                        if seen[c as usize] || !node.bounds.contains_aabb(&child.bounds) {
+                            return None;
+                        }
+                        seen[c as usize] = true;
+                        parent[c as usize] = i;
+                        stack.push(c);
+                    }
+                }
+                NodeKind::Leaf { first, count } => {
+                    let refs = bvh.refs.get(first as usize..first as usize + count as usize)?;
+                    if !refs.iter().all(|r| node.bounds.contains_aabb(&r.bounds)) {
+                        return None;
+                    }
+                    leaves.push(i);
+                }
+            }
+        }
+        Some(NestedTree { parent, leaves })
+    }
+}
+
+/// A fragment clipped to a node's box, with its vertex bounds and area.
+#[derive(Clone, Copy)]
+struct ClippedFragment {
+    polygon: ConvexPolygon,
+    lo: DVec3,
+    hi: DVec3,
+    area: f64,
+}
+
+impl ClippedFragment {
+    const EMPTY: ClippedFragment =
+        ClippedFragment { polygon: ConvexPolygon::EMPTY, lo: DVec3::ZERO, hi: DVec3::ZERO, area: 0.0 };
+}
+
+/// Leaves per unit of parallel work.
+const LEAVES_PER_BLOCK: usize = 64;
+
+/// Σ_{fragments f outside n's subtree} A(f ∩ box(n)) for every node n, per fragment: each
+/// fragment walks up its root path; every sibling subtree whose box meets it is descended with
+/// the fragment clipped to each visited box (children's boxes lie inside their parent's, so
+/// the part inside a child is the parent's clipped polygon clipped again, usually by one or two
+/// planes). Contributions are summed as integers (fixed point, 2⁻⁶¹ of the total fragment
+/// area): exact and order-free, so any thread count gives the same bits. Memory: one
+/// accumulator per worker thread, independent of the overlap.
+fn foreign_areas_by_fragment(
+    bvh: &Bvh,
+    scene: &Scene,
+    frag: &[f64],
+    tree: &NestedTree,
+    progress: Option<Progress>,
+) -> Vec<f64> {
+    let node_count = bvh.nodes.len();
+    let fragment_total: f64 = frag.iter().sum();
+    if node_count == 0 || fragment_total <= 0.0 || !fragment_total.is_finite() {
+        if let Some(cb) = progress {
+            cb(node_count as u64, node_count as u64);
+        }
+        return vec![0.0; node_count];
+    }
+    // Each node's sum is at most the total fragment area (each fragment adds at most its own
+    // area), so 2^61 quanta (plus half a quantum per contribution) fit a u64.
+    let quantum = fragment_total / (1u64 << 61) as f64;
+    let scale = 1.0 / quantum;
+    let work_total: u64 =
+        tree.leaves.iter().map(|&l| bvh.nodes[l as usize].ref_range().map_or(0, |r| r.len()) as u64).sum();
+    let blocks = tree.leaves.len().div_ceil(LEAVES_PER_BLOCK);
+    let next_block = AtomicUsize::new(0);
+    let done = AtomicU64::new(0);
+    let report = |d: u64| {
+        if let Some(cb) = progress {
+            let scaled = if work_total == 0 {
+                node_count as u64
+            } else {
+                (d as u128 * node_count as u128 / work_total as u128) as u64
+            };
+            cb(scaled, node_count as u64);
+        }
+    };
+    let workers = rayon::current_num_threads().max(1);
+    let partials: Vec<Vec<u64>> = (0..workers)
+        .into_par_iter()
+        .map(|_| {
+            let mut acc: Vec<u64> = Vec::new();
+            let mut walk = FragmentWalk::default();
+            loop {
+                let b = next_block.fetch_add(1, Ordering::Relaxed);
+                if b >= blocks {
+                    break;
+                }
+                if acc.is_empty() {
+                    acc = vec![0u64; node_count];
+                }
+                let leaves = &tree.leaves[b * LEAVES_PER_BLOCK..((b + 1) * LEAVES_PER_BLOCK).min(tree.leaves.len())];
+                let mut refs_done = 0u64;
+                for &leaf in leaves {
+                    refs_done += walk.leaf(bvh, scene, frag, &tree.parent, leaf, scale, &mut acc);
+                }
+                report(done.fetch_add(refs_done, Ordering::Relaxed) + refs_done);
+            }
+            acc
+        })
+        .collect();
+    if work_total == 0 {
+        report(0);
+    }
+    let mut sums = vec![0u64; node_count];
+    for p in partials.iter().filter(|p| !p.is_empty()) {
+        for (s, &x) in sums.iter_mut().zip(p) {
+            *s = s.wrapping_add(x);
+        }
+    }
+    sums.iter().map(|&q| q as f64 * quantum).collect()
+}
+
+/// The plane of a triangle, n·x = d (n = (b − a) × (c − a), not normalised), in f64.
+struct Plane {
+    n: DVec3,
+    abs_n: DVec3,
+    d: f64,
+}
+
+impl Plane {
+    fn of(tri: &[Vec3; 3]) -> Plane {
+        let [a, b, c] = tri.map(|v| v.as_dvec3());
+        let n = (b - a).cross(c - a);
+        Plane { n, abs_n: n.abs(), d: n.dot(a) }
+    }
+
+    /// True when the closed box `lo..hi` lies strictly on one side of the plane, by a margin
+    /// far above the rounding of the test (so a box the plane touches is never missed).
+    #[inline]
+    fn misses(&self, lo: DVec3, hi: DVec3) -> bool {
+        let (centre, half) = ((lo + hi) * 0.5, (hi - lo) * 0.5);
+        let distance = self.n.dot(centre) - self.d;
+        let reach = self.abs_n.dot(half);
+        let margin = 1e-9 * (self.abs_n.dot(centre.abs() + half) + self.d.abs());
+        distance.abs() > reach + margin
+    }
+}
+
+/// Scratch space of one worker for [`foreign_areas_by_fragment`].
+#[derive(Default)]
+struct FragmentWalk {
+    /// Sibling subtrees along the current leaf's root path whose boxes meet the leaf's box.
+    siblings: Vec<u32>,
+    /// (node, index of its parent's clipped fragment in `clipped`) still to visit.
+    stack: Vec<(u32, u32)>,
+    /// The fragment clipped to the boxes along the current descent (slot k: depth k).
+    clipped: Vec<ClippedFragment>,
+}
+
+impl FragmentWalk {
+    /// Adds the contributions of every fragment of `leaf` to `acc`; returns the fragment count.
+    #[allow(clippy::too_many_arguments)]
+    fn leaf(
+        &mut self,
+        bvh: &Bvh,
+        scene: &Scene,
+        frag: &[f64],
+        parent: &[u32],
+        leaf: u32,
+        scale: f64,
+        acc: &mut [u64],
+    ) -> u64 {
+        let node = &bvh.nodes[leaf as usize];
+        let Some(range) = node.ref_range() else { return 0 };
+        self.siblings.clear();
+        let mut cur = leaf;
+        while parent[cur as usize] != u32::MAX {
+            let p = parent[cur as usize];
+            if let Some([l, r]) = bvh.nodes[p as usize].children() {
+                let sibling = if l == cur { r } else { l };
+                if bvh.nodes[sibling as usize].bounds.overlaps(&node.bounds) {
+                    self.siblings.push(sibling);
+                }
+            }
+            cur = p;
+        }
+        if self.siblings.is_empty() {
+            return range.len() as u64;
+        }
+        for (r, &whole) in bvh.refs[range.clone()].iter().zip(&frag[range.clone()]) {
+            if whole > 0.0 {
+                self.fragment(bvh, scene, r, whole, scale, acc);
+            }
+        }
+        range.len() as u64
+    }
+
+    /// Adds A(f ∩ box(m)) for the fragment f of `r` to every node m of the sibling subtrees.
+    fn fragment(&mut self, bvh: &Bvh, scene: &Scene, r: &Reference, whole: f64, scale: f64, acc: &mut [u64]) {
+        let tri = scene.triangle(r.tri as usize);
+        let tri_box = Aabb::from_points(&tri);
+        let frag_box = tri_box.intersection(&r.bounds);
+        let triangle = ConvexPolygon::triangle(&tri);
+        if self.clipped.is_empty() {
+            self.clipped.push(ClippedFragment::EMPTY);
+        }
+        let first = &mut self.clipped[0];
+        if r.bounds.contains_aabb(&tri_box) {
+            first.polygon = triangle;
+        } else {
+            let (lo, hi) = triangle.bounds();
+            triangle.clip_to_box_into(lo, hi, &r.bounds, &mut first.polygon);
+        }
+        (first.lo, first.hi) = first.polygon.bounds();
+        first.area = whole;
+        let plane = Plane::of(&tri);
+        self.stack.clear();
+        for &s in &self.siblings {
+            if bvh.nodes[s as usize].bounds.overlaps(&frag_box) {
+                self.stack.push((s, 0));
+            }
+        }
+        // Slot k + 1 of `clipped` holds the polygon clipped by a node whose parent's polygon is
+        // in slot k; when a node of slot k is popped, every descent through slot k + 1 is over.
+        while let Some((m, k)) = self.stack.pop() {
+            let k = k as usize;
+            let node = &bvh.nodes[m as usize];
+            let (blo, bhi) = (node.bounds.min.as_dvec3(), node.bounds.max.as_dvec3());
+            let c = &self.clipped[k];
+            if c.hi.cmplt(blo).any() || c.lo.cmpgt(bhi).any() {
+                continue;
+            }
+            let (area, here) = if blo.cmple(c.lo).all() && c.hi.cmple(bhi).all() {
+                (c.area, k) // inside the box: the same polygon
+            } else {
+                if plane.misses(blo, bhi) {
+                    continue; // the box lies off the fragment's plane
+                }
+                if self.clipped.len() == k + 1 {
+                    self.clipped.push(ClippedFragment::EMPTY);
+                }
+                let (parent, rest) = self.clipped.split_at_mut(k + 1);
+                let (c, out) = (&parent[k], &mut rest[0]);
+                c.polygon.clip_to_box_into(c.lo, c.hi, &node.bounds, &mut out.polygon);
+                if out.polygon.is_empty() {
+                    continue;
+                }
+                out.area = out.polygon.area();
+                (out.lo, out.hi) = out.polygon.bounds();
+                (out.area, k + 1)
+            };
+            if area <= 0.0 {
+                continue; // the boxes below lie inside this one: nothing there either
+            }
+            // area · scale ≥ 0: adding ½ and truncating rounds to nearest
+            acc[m as usize] = acc[m as usize].wrapping_add((area * scale + 0.5) as u64);
+            if let NodeKind::Inner { left, right } = node.kind {
+                self.stack.push((right, here as u32));
+                self.stack.push((left, here as u32));
+            }
+        }
+    }
 }
 
 /// The cost weight C_n of every node: C_inn for inner nodes, C_tri · (distinct triangles) for leaves.
@@ -456,5 +772,127 @@ pub fn end_point_overlap_monte_carlo(
         std_error: (var / n).sqrt() * scale,
         inner: t[2] / n * scale,
         leaf: t[3] / n * scale,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bvhq_core::testing::random_soup;
+    use bvhq_core::Node;
+
+    fn build(name: &str, scene: &Scene) -> Bvh {
+        let builder = bvhq_build::make_builder(name, &[]).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let bvh = builder.build(scene).unwrap_or_else(|e| panic!("{name}: {e}"));
+        bvh.validate(scene).unwrap_or_else(|e| panic!("{name}: {e}"));
+        bvh
+    }
+
+    /// Brute force: every fragment against every node box outside the fragment's own subtree.
+    fn brute_foreign(bvh: &Bvh, scene: &Scene) -> Vec<f64> {
+        let mut leaf_of_ref = vec![u32::MAX; bvh.refs.len()];
+        for (i, n) in bvh.nodes.iter().enumerate() {
+            if let Some(rr) = n.ref_range() {
+                leaf_of_ref[rr].iter_mut().for_each(|l| *l = i as u32);
+            }
+        }
+        let parent = bvh.parents();
+        let mut foreign = vec![0.0; bvh.nodes.len()];
+        for (ri, r) in bvh.refs.iter().enumerate() {
+            let mut on_path = vec![false; bvh.nodes.len()];
+            let mut cur = leaf_of_ref[ri];
+            while cur != u32::MAX {
+                on_path[cur as usize] = true;
+                cur = parent[cur as usize];
+            }
+            let tri = scene.triangle(r.tri as usize);
+            for (n, node) in bvh.nodes.iter().enumerate() {
+                if !on_path[n] {
+                    foreign[n] += triangle_box_area(&tri, &r.bounds.intersection(&node.bounds));
+                }
+            }
+        }
+        foreign
+    }
+
+    fn assert_close(what: &str, a: &[f64], b: &[f64], scene_area: f64) {
+        assert_eq!(a.len(), b.len());
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!((x - y).abs() <= 1e-9 * scene_area, "{what}: node {i}: {x} vs {y}");
+        }
+    }
+
+    /// The per-fragment walk equals the brute force and the per-node formulation, node by
+    /// node, for trees of `builders` on an overlapping zoo scene and a random soup.
+    fn check_builders(builders: &[&str], splits: bool) {
+        let scene = bvhq_scenes::zoo::generate("hair", 1000, 3).unwrap();
+        let soup = random_soup(200, 0.3, 8);
+        for (what, s) in [("hair", &scene), ("soup", &soup)] {
+            for &name in builders {
+                if what == "hair" && name == "sbvh" {
+                    continue; // SBVH splits the hair scene 48-fold: too big for the brute force
+                }
+                let bvh = build(name, s);
+                if splits {
+                    assert!(bvh.refs.len() > s.triangle_count(), "{what} {name}: nothing split, the case is untested");
+                }
+                assert!(NestedTree::of(&bvh).is_some());
+                let fast = node_overlap_areas(&bvh, s, None);
+                let by_node = node_overlap_areas_by_node(&bvh, s, None);
+                assert!(fast.foreign.iter().any(|&a| a > 0.0), "{what} {name}: no overlap, nothing tested");
+                assert_close(&format!("{what} {name} by node"), &fast.foreign, &by_node.foreign, s.total_area());
+                assert_close(&format!("{what} {name} brute"), &fast.foreign, &brute_foreign(&bvh, s), s.total_area());
+                assert_eq!(fast.own, by_node.own);
+            }
+        }
+    }
+
+    /// Split references (SBVH, STreelet): fragments of one triangle in several leaves.
+    #[test]
+    fn per_fragment_matches_brute_force_on_split_reference_trees() {
+        check_builders(&["sbvh", "streelet"], true);
+    }
+
+    #[test]
+    fn per_fragment_matches_brute_force_on_lbvh_and_sweep_trees() {
+        check_builders(&["lbvh", "sweep_sah"], false);
+    }
+
+    /// The same bits for 1, 2 and 3 threads (fixed-point sums do not depend on the order).
+    #[test]
+    fn bitwise_equal_for_any_thread_count() {
+        let scene = bvhq_scenes::zoo::generate("hair", 1000, 1).unwrap();
+        for name in ["lbvh", "sweep_sah"] {
+            let bvh = build(name, &scene);
+            let run = |t: usize| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap();
+                pool.install(|| end_point_overlap(&bvh, &scene, CostModel::default(), None))
+            };
+            let one = run(1);
+            assert!(one.total > 0.0);
+            for t in [2, 3] {
+                let e = run(t);
+                assert_eq!(one.total.to_bits(), e.total.to_bits(), "{name}: {t} threads");
+                assert_eq!(one, e, "{name}: {t} threads");
+            }
+        }
+    }
+
+    /// A child box reaching outside its parent's: not nested, so the per-node formulation runs
+    /// (the per-fragment walk would miss the part of the child outside its parent).
+    #[test]
+    fn boxes_that_do_not_nest_take_the_per_node_formulation() {
+        let s = random_soup(40, 0.4, 2);
+        let mut bvh = build("sweep_sah", &s);
+        assert!(NestedTree::of(&bvh).is_some());
+        let leaf = bvh.nodes.iter().position(|n| n.is_leaf()).unwrap();
+        let root_box = bvh.nodes[0].bounds;
+        bvh.nodes[leaf] = Node { bounds: Aabb::new(root_box.min - 1.0, root_box.max + 1.0), ..bvh.nodes[leaf] };
+        assert!(NestedTree::of(&bvh).is_none());
+        let fast = node_overlap_areas(&bvh, &s, None);
+        assert_close("not nested", &fast.foreign, &brute_foreign(&bvh, &s), s.total_area());
+        // the enlarged leaf holds every foreign triangle
+        let own: f64 = bvh.leaf_refs(&bvh.nodes[leaf]).iter().map(|r| fragment_area(&s, r)).sum();
+        assert!((fast.foreign[leaf] - (s.total_area() - own)).abs() <= 1e-9 * s.total_area());
     }
 }

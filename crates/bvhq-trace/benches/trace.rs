@@ -2,15 +2,15 @@
 //! BVH2 traversal on the same triangles and rays (and on the same tree: obvhs's tree converted
 //! to our layout, which separates the kernel from the tree).
 //!
-//! Before criterion's runs, prints an interleaved comparison (median of 7 runs each) with the
-//! ratios the targets are stated in. Scenes from /work/shared/scenes (or $BVHQ_SHARED/scenes);
-//! skipped with a message when absent. `BVHQ_BENCH_SCENES=tinybvh-bunny,stanford-dragon`
+//! Before criterion's runs, prints an interleaved comparison (median of 13 runs each, wall clock
+//! and thread CPU time) with the ratios the targets are stated in. Scenes from
+//! /work/shared/scenes (or $BVHQ_SHARED/scenes); skipped with a message when absent. `BVHQ_BENCH_SCENES=tinybvh-bunny,stanford-dragon`
 //! picks scenes (default: the bunny).
 
 use bvhq_core::{BuildInfo, Bvh, Node, Reference, Scene};
 use bvhq_trace::{
-    brute::median_split_tree, scalar::trace_rays, simd::trace_simd_with, Isa, Query, RayKind, RayParams, RaySet,
-    SimdVariant, TraceLayout,
+    brute::median_split_tree, scalar::trace_rays, simd::trace_simd_with, CounterSummary, Isa, Query, RayKind,
+    RayParams, RaySet, SimdVariant, TraceLayout,
 };
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use obvhs::{bvh2::builder::build_bvh2_from_tris, ray::RayHit, triangle::Triangle, BvhBuildParams};
@@ -154,31 +154,75 @@ fn hits(h: &[bvhq_trace::Hit]) -> usize {
     h.iter().filter(|h| h.is_hit()).count()
 }
 
+/// CPU time of the calling thread (Linux), which excludes the time the thread waits for a
+/// core: on a shared machine a steadier measure than the wall clock. `None` elsewhere.
+fn thread_cpu_ns() -> Option<f64> {
+    #[cfg(target_os = "linux")]
+    {
+        let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+        // SAFETY: clock_gettime writes the timespec it is given.
+        if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) } == 0 {
+            return Some(ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64);
+        }
+    }
+    None
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+const ROUNDS: usize = 15;
+const WARMUP_ROUNDS: usize = 2;
+
 fn interleaved_report(s: &Setup) {
     let rs = runs(s);
     let n = s.rays.len() as f64;
-    let mut samples = vec![Vec::new(); rs.len()];
-    for round in 0..9 {
+    let mut wall = vec![Vec::new(); rs.len()];
+    let mut cpu = vec![Vec::new(); rs.len()];
+    for round in 0..ROUNDS {
         for (i, (_, f)) in rs.iter().enumerate() {
+            let c0 = thread_cpu_ns();
             let t0 = Instant::now();
             std::hint::black_box(f());
-            if round >= 2 {
-                samples[i].push(t0.elapsed().as_nanos() as f64 / n);
+            let dt = t0.elapsed().as_nanos() as f64;
+            if round >= WARMUP_ROUNDS {
+                wall[i].push(dt / n);
+                if let (Some(a), Some(b)) = (c0, thread_cpu_ns()) {
+                    cpu[i].push((b - a) / n);
+                }
             }
         }
     }
-    let med: Vec<f64> = samples
-        .iter_mut()
-        .map(|v| {
-            v.sort_by(|a, b| a.total_cmp(b));
-            v[v.len() / 2]
-        })
-        .collect();
-    eprintln!("== {} ({} rays), interleaved median of 7 runs, single thread:", s.name, s.rays.len());
-    for ((name, _), m) in rs.iter().zip(&med) {
-        eprintln!("   {name:<26} {m:>8.1} ns/ray");
+    let wall: Vec<f64> = wall.iter_mut().map(|v| median(v)).collect();
+    let cpu: Vec<f64> = cpu.iter_mut().map(|v| if v.is_empty() { f64::NAN } else { median(v) }).collect();
+    eprintln!(
+        "== {} ({} rays), interleaved median of {} runs, single thread (wall clock | thread CPU time):",
+        s.name,
+        s.rays.len(),
+        ROUNDS - WARMUP_ROUNDS
+    );
+    for (((name, _), w), c) in rs.iter().zip(&wall).zip(&cpu) {
+        eprintln!("   {name:<26} {w:>8.1} | {c:>8.1} ns/ray");
     }
-    eprintln!("   ratio bvhq_scalar/obvhs_bvh2: same tree {:.2}, our tree {:.2}", med[1] / med[2], med[0] / med[2]);
+    for (what, m) in [("wall", &wall), ("cpu", &cpu)] {
+        eprintln!(
+            "   {what:>4} ratios: bvhq_scalar/obvhs_bvh2 same tree {:.2}, our tree {:.2}; \
+             bvhq_simd32_ww/obvhs_bvh2 {:.2}, bvhq_simd32_ww/bvhq_scalar {:.2}",
+            m[1] / m[2],
+            m[0] / m[2],
+            m[3] / m[2],
+            m[3] / m[0]
+        );
+    }
+    for (what, layout) in [("our tree", &s.ours), ("obvhs tree", &s.obvhs_as_ours)] {
+        let c = CounterSummary::of(&trace_rays(layout, &s.rays.rays, s.rays.query(), true).counters.unwrap());
+        eprintln!(
+            "   per ray ({what}): {:.1} inner nodes, {:.1} leaves, {:.1} triangles",
+            c.inner.mean, c.leaves.mean, c.tris.mean
+        );
+    }
 }
 
 fn bench(c: &mut Criterion) {

@@ -7,10 +7,20 @@
 //! Leaves test their triangles with the watertight test of [`crate::triangle`]. Closest hit
 //! breaks exact ties by the smallest triangle id; any-hit stops at the first hit in range.
 //! Counting is a `const COUNT: bool` parameter: the uncounted instantiation is the timed one.
+//!
+//! Speed (results unchanged): on x86-64 both boxes are tested in one 4-wide SSE pass
+//! ([`test_node`], the same arithmetic as the reference [`test_children`]), the child order is
+//! chosen with selects instead of branches, both children's data are prefetched while their
+//! boxes are tested, and the whole loop is compiled a second time for AVX2 + FMA, chosen at
+//! run time. The slab distances stay `(plane − org)·inv`: the FMA form `plane·inv − org·inv`
+//! has an absolute error of about ε·|org·inv| rather than a relative one, which the
+//! 1 + 2γ(3) scaling of the far distance does not cover near the ray origin.
 
 use crate::counters::RayCounters;
 use crate::layout::{ChildRef, TraceLayout, TraceNode};
 use crate::rays::{Query, Ray, RaySet};
+#[cfg(target_arch = "x86_64")]
+use crate::triangle::intersect4;
 use crate::triangle::{closer, intersect, RayPre, FAR_SCALE, HIT_SLACK};
 use rayon::prelude::*;
 
@@ -64,7 +74,8 @@ pub fn fmin(a: f32, b: f32) -> f32 {
     }
 }
 
-/// Slab test of both children of `node`: entry distances and hit flags.
+/// Slab test of both children of `node`: entry distances and hit flags. The reference form of
+/// the test (plain Rust); the kernels use [`test_node`], which computes the same values.
 #[inline(always)]
 pub fn test_children(pre: &RayPre, node: &TraceNode, t_best: f32) -> ([f32; 2], [bool; 2]) {
     let mut t_enter = [0.0f32; 2];
@@ -73,9 +84,9 @@ pub fn test_children(pre: &RayPre, node: &TraceNode, t_best: f32) -> ([f32; 2], 
         let mut near = pre.t_min;
         let mut far = f32::INFINITY;
         for a in 0..3 {
-            let s = pre.neg[a];
+            let s = pre.neg[a] & 1;
             let tn = (node.planes[a][s][c] - pre.org[a]) * pre.inv[a];
-            let tf = (node.planes[a][1 - s][c] - pre.org[a]) * pre.inv[a];
+            let tf = (node.planes[a][s ^ 1][c] - pre.org[a]) * pre.inv[a];
             near = fmax(near, tn);
             far = fmin(far, tf);
         }
@@ -87,7 +98,138 @@ pub fn test_children(pre: &RayPre, node: &TraceNode, t_best: f32) -> ([f32; 2], 
     (t_enter, hit)
 }
 
+/// The per-ray constants of the box test in the form [`test_node`] uses.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+pub struct BoxPre {
+    org: [std::arch::x86_64::__m128; 3],
+    inv: [std::arch::x86_64::__m128; 3],
+    /// Offsets (in f32s) into the flattened `planes[axis][side][child]` of the near and far
+    /// plane pairs of each axis: `4·axis + 2·side`, so always even and at most 10.
+    near: [usize; 3],
+    far: [usize; 3],
+    t_min: std::arch::x86_64::__m128,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl BoxPre {
+    #[inline(always)]
+    pub fn new(pre: &RayPre) -> BoxPre {
+        use std::arch::x86_64::_mm_set1_ps;
+        let side = |a: usize| pre.neg[a] & 1;
+        // SAFETY: SSE is part of the x86-64 baseline.
+        unsafe {
+            BoxPre {
+                org: [_mm_set1_ps(pre.org[0]), _mm_set1_ps(pre.org[1]), _mm_set1_ps(pre.org[2])],
+                inv: [_mm_set1_ps(pre.inv[0]), _mm_set1_ps(pre.inv[1]), _mm_set1_ps(pre.inv[2])],
+                near: [0, 1, 2].map(|a| 4 * a + 2 * side(a)),
+                far: [0, 1, 2].map(|a| 4 * a + 2 * (side(a) ^ 1)),
+                t_min: _mm_set1_ps(pre.t_min),
+            }
+        }
+    }
+}
+
+/// Both children of `node` in one 4-wide SSE pass: per axis, one register holds
+/// `[near₀, near₁, far₀, far₁]` (loaded sign-selected, no shuffles), the slab distances are
+/// `(plane − org)·inv` as in [`test_children`], and the entry / exit distances are the max /
+/// min over the axes. `far_limit` is `t_best · HIT_SLACK`. Returns the hit mask (bit c for
+/// child c) and the entry distances: exactly [`test_children`]'s values.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub fn test_node(b: &BoxPre, node: &TraceNode, far_limit: f32) -> (u32, [f32; 2]) {
+    use std::arch::x86_64::*;
+    // SAFETY: SSE and SSE2 are part of the x86-64 baseline; the loads: see `pair`.
+    unsafe {
+        let p = node.planes.as_ptr() as *const f32;
+        // SAFETY: `near`/`far` are `4·axis + 2·side` ≤ 10 (BoxPre::new), so the two f32s at
+        // p + offset lie inside the 12 planes; the address is 8-byte aligned (the node is
+        // 64-byte aligned, `planes` is its first field and the offset is even), as the f64 loads
+        // require.
+        let pair = |n: usize, f: usize| {
+            let lo = _mm_load_sd(p.add(n) as *const f64);
+            _mm_castpd_ps(_mm_loadh_pd(lo, p.add(f) as *const f64))
+        };
+        let tx = _mm_mul_ps(_mm_sub_ps(pair(b.near[0], b.far[0]), b.org[0]), b.inv[0]);
+        let ty = _mm_mul_ps(_mm_sub_ps(pair(b.near[1], b.far[1]), b.org[1]), b.inv[1]);
+        let tz = _mm_mul_ps(_mm_sub_ps(pair(b.near[2], b.far[2]), b.org[2]), b.inv[2]);
+        // Lanes 0, 1: entry distances; lanes 2, 3: exit distances.
+        let near = _mm_max_ps(_mm_max_ps(b.t_min, tx), _mm_max_ps(ty, tz));
+        let far = _mm_min_ps(_mm_min_ps(tx, ty), tz);
+        let far = _mm_min_ps(_mm_mul_ps(_mm_movehl_ps(far, far), _mm_set1_ps(FAR_SCALE)), _mm_set1_ps(far_limit));
+        let mask = (_mm_movemask_ps(_mm_cmple_ps(near, far)) & 3) as u32;
+        let t0 = _mm_cvtss_f32(near);
+        let t1 = _mm_cvtss_f32(_mm_shuffle_ps::<1>(near, near));
+        (mask, [t0, t1])
+    }
+}
+
+/// Elsewhere the per-ray constants are the [`RayPre`] itself.
+#[cfg(not(target_arch = "x86_64"))]
+#[derive(Clone, Copy)]
+pub struct BoxPre(RayPre);
+
+#[cfg(not(target_arch = "x86_64"))]
+impl BoxPre {
+    #[inline(always)]
+    pub fn new(pre: &RayPre) -> BoxPre {
+        BoxPre(*pre)
+    }
+}
+
+/// The portable form of the two-child test: [`test_children`] with its flags as a mask.
+#[cfg(not(target_arch = "x86_64"))]
+#[inline(always)]
+pub fn test_node(b: &BoxPre, node: &TraceNode, far_limit: f32) -> (u32, [f32; 2]) {
+    let pre = &b.0;
+    let mut t_enter = [0.0f32; 2];
+    let mut mask = 0u32;
+    for c in 0..2 {
+        let mut near = pre.t_min;
+        let mut far = f32::INFINITY;
+        for a in 0..3 {
+            let s = pre.neg[a] & 1;
+            near = fmax(near, (node.planes[a][s][c] - pre.org[a]) * pre.inv[a]);
+            far = fmin(far, (node.planes[a][s ^ 1][c] - pre.org[a]) * pre.inv[a]);
+        }
+        t_enter[c] = near;
+        mask |= ((near <= fmin(far * FAR_SCALE, far_limit)) as u32) << c;
+    }
+    (mask, t_enter)
+}
+
+/// Whether the kernel asks for both children's data (node or first triangles) while it
+/// tests their boxes, so that the next visit finds them in cache.
+const PREFETCH_CHILDREN: bool = true;
+
+/// Leaves with at least this many triangles are tested four at a time ([`intersect4`]).
+#[cfg(target_arch = "x86_64")]
+const QUAD_LEAF_MIN: usize = 2;
+
+/// A cache hint for the node or the first triangles of `r`; no effect on results.
+#[inline(always)]
+fn prefetch_child(layout: &TraceLayout, r: ChildRef) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let addr = if r.is_leaf() {
+            layout.tris.as_ptr().wrapping_add(r.index as usize) as *const i8
+        } else {
+            layout.nodes.as_ptr().wrapping_add(r.index as usize) as *const i8
+        };
+        // SAFETY: a prefetch never faults and reads nothing the program sees.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(addr) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (layout, r);
+}
+
 /// Traces one ray. `stack` must hold at least `layout.stack_size()` entries.
+///
+/// At an inner node the nearer hit child is entered (child 0 on a tie) and, when both are hit,
+/// the other is pushed; the choice is made with selects rather than a four-way branch, and the
+/// push is a store that always happens with the stack pointer advanced only when both are hit
+/// (the slot is in range: the stack depth never exceeds the current node's depth).
 #[inline(always)]
 pub fn trace_ray<const COUNT: bool, const ANY: bool>(
     layout: &TraceLayout,
@@ -96,8 +238,11 @@ pub fn trace_ray<const COUNT: bool, const ANY: bool>(
     counters: &mut RayCounters,
 ) -> Hit {
     let pre = RayPre::new(ray);
+    let boxes = BoxPre::new(&pre);
     let mut best_t = ray.t_max;
     let mut best_id = Hit::NONE;
+    // A box is entered when its entry distance is at most this (see HIT_SLACK).
+    let mut far_limit = best_t * HIT_SLACK;
     let mut sp = 0usize;
     let mut cur = layout.root;
     let nodes = &layout.nodes[..];
@@ -108,31 +253,59 @@ pub fn trace_ray<const COUNT: bool, const ANY: bool>(
             if COUNT {
                 counters.inner += 1;
             }
-            let (t, hit) = test_children(&pre, node, best_t);
-            match (hit[0], hit[1]) {
-                (true, true) => {
-                    let (near, far) = if t[0] <= t[1] { (0, 1) } else { (1, 0) };
-                    stack[sp] = StackEntry { index: node.child[far], count: node.count[far], t: t[far] };
-                    sp += 1;
-                    cur = node.child_ref(near);
-                    continue;
-                }
-                (true, false) => {
-                    cur = node.child_ref(0);
-                    continue;
-                }
-                (false, true) => {
-                    cur = node.child_ref(1);
-                    continue;
-                }
-                (false, false) => {}
+            if PREFETCH_CHILDREN {
+                prefetch_child(layout, node.child_ref(0));
+                prefetch_child(layout, node.child_ref(1));
+            }
+            let (mask, t) = test_node(&boxes, node, far_limit);
+            if mask != 0 {
+                let both = mask == 3;
+                let first = ((mask == 2) | (both & (t[1] < t[0]))) as usize;
+                let second = first ^ 1;
+                stack[sp] = StackEntry { index: node.child[second], count: node.count[second], t: t[second] };
+                sp += both as usize;
+                cur = node.child_ref(first);
+                continue;
             }
         } else {
             if COUNT {
                 counters.leaves += 1;
             }
             let first = cur.index as usize;
-            for tri in &tris[first..first + cur.leaf_len() as usize] {
+            let leaf = &tris[first..first + cur.leaf_len() as usize];
+            // The triangles left to test one at a time.
+            #[allow(unused_mut)]
+            let mut singles = leaf;
+            #[cfg(target_arch = "x86_64")]
+            if leaf.len() >= QUAD_LEAF_MIN {
+                // Four triangles per test, lanes taken in leaf order: the same hits, the same
+                // first occluder and the same counts as one at a time.
+                for quad in leaf.chunks(4) {
+                    let n = quad.len();
+                    let quad = [0, 1, 2, 3].map(|l| &quad[l.min(n - 1)]);
+                    let (mut mask, t) = intersect4(&pre, quad, n);
+                    while mask != 0 {
+                        let l = mask.trailing_zeros() as usize;
+                        mask &= mask - 1;
+                        if closer(t[l], quad[l].id, pre.t_min, best_t, best_id) {
+                            best_t = t[l];
+                            best_id = quad[l].id;
+                            far_limit = best_t * HIT_SLACK;
+                            if ANY {
+                                if COUNT {
+                                    counters.tris += l as u32 + 1;
+                                }
+                                return Hit { t: best_t, tri: best_id };
+                            }
+                        }
+                    }
+                    if COUNT {
+                        counters.tris += n as u32;
+                    }
+                }
+                singles = &[];
+            }
+            for tri in singles {
                 if COUNT {
                     counters.tris += 1;
                 }
@@ -140,6 +313,7 @@ pub fn trace_ray<const COUNT: bool, const ANY: bool>(
                     if closer(h.t, tri.id, pre.t_min, best_t, best_id) {
                         best_t = h.t;
                         best_id = tri.id;
+                        far_limit = best_t * HIT_SLACK;
                         if ANY {
                             return Hit { t: best_t, tri: best_id };
                         }
@@ -154,7 +328,7 @@ pub fn trace_ray<const COUNT: bool, const ANY: bool>(
             }
             sp -= 1;
             let e = stack[sp];
-            if e.t <= best_t * HIT_SLACK {
+            if e.t <= far_limit {
                 cur = ChildRef { index: e.index, count: e.count };
                 break;
             }
@@ -173,8 +347,38 @@ pub fn trace_one(layout: &TraceLayout, ray: &Ray, query: Query) -> (Hit, RayCoun
     (h, c)
 }
 
-/// Traces a slice of rays into `hits` (and `counters` when `COUNT`).
+/// Traces a slice of rays into `hits` (and `counters` when `COUNT`). On x86-64 CPUs with
+/// AVX2 and FMA the same code runs compiled for them (chosen once per call).
 pub fn trace_slice<const COUNT: bool, const ANY: bool>(
+    layout: &TraceLayout,
+    rays: &[Ray],
+    hits: &mut [Hit],
+    counters: &mut [RayCounters],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has the features `trace_slice_avx2` is compiled for.
+            unsafe { trace_slice_avx2::<COUNT, ANY>(layout, rays, hits, counters) };
+            return;
+        }
+    }
+    trace_slice_any_cpu::<COUNT, ANY>(layout, rays, hits, counters)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,bmi1,bmi2,popcnt")]
+unsafe fn trace_slice_avx2<const COUNT: bool, const ANY: bool>(
+    layout: &TraceLayout,
+    rays: &[Ray],
+    hits: &mut [Hit],
+    counters: &mut [RayCounters],
+) {
+    trace_slice_any_cpu::<COUNT, ANY>(layout, rays, hits, counters)
+}
+
+#[inline(always)]
+fn trace_slice_any_cpu<const COUNT: bool, const ANY: bool>(
     layout: &TraceLayout,
     rays: &[Ray],
     hits: &mut [Hit],
@@ -224,4 +428,56 @@ pub fn trace_scalar_parallel(layout: &TraceLayout, rays: &RaySet, counters: bool
         }
     }
     TraceResult { hits, counters: counters.then_some(c) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bvhq_core::rng::Rng;
+
+    /// The kernels' box test against the reference form, on random boxes (some flat, some
+    /// shared faces) and random rays (some with zero direction components).
+    #[test]
+    #[allow(clippy::needless_range_loop)] // axis and child index several arrays
+    fn test_node_equals_the_reference_slab_test() {
+        let mut rng = Rng::new(3);
+        let coord = |rng: &mut Rng| (rng.f32() - 0.5) * 4.0;
+        let mut hits = 0;
+        for i in 0..20_000 {
+            let mut planes = [[[0.0f32; 2]; 2]; 3];
+            for a in 0..3 {
+                for c in 0..2 {
+                    let (x, y) = (coord(&mut rng), coord(&mut rng));
+                    let (lo, hi) = if i % 5 == a { (x, x) } else { (x.min(y), x.max(y)) };
+                    planes[a][0][c] = lo;
+                    planes[a][1][c] = hi;
+                }
+            }
+            if i % 3 == 0 {
+                planes[0][0][1] = planes[0][1][0]; // the children touch
+            }
+            let node = TraceNode { planes, child: [0, 0], count: [0, 0] };
+            let mut dir = [rng.f32() - 0.5, rng.f32() - 0.5, rng.f32() - 0.5];
+            let org = [coord(&mut rng), coord(&mut rng), coord(&mut rng)];
+            if i % 3 != 2 {
+                // Aim at a point near one child's box so that about half the tests hit.
+                let c = i % 2;
+                for a in 0..3 {
+                    let mid = 0.5 * (planes[a][0][c] + planes[a][1][c]) + (rng.f32() - 0.5) * 0.5;
+                    dir[a] = mid - org[a];
+                }
+            }
+            if i % 7 == 0 {
+                dir[i % 3] = 0.0;
+            }
+            let t_max = if i % 2 == 0 { f32::INFINITY } else { rng.f32() * 3.0 };
+            let pre = RayPre::new(&Ray { org, dir, t_min: if i % 11 == 0 { 0.5 } else { 0.0 }, t_max });
+            let (t, hit) = test_children(&pre, &node, t_max);
+            let (mask, t2) = test_node(&BoxPre::new(&pre), &node, t_max * HIT_SLACK);
+            assert_eq!(mask, hit[0] as u32 | (hit[1] as u32) << 1, "case {i}");
+            assert_eq!(t, t2, "case {i}");
+            hits += mask.count_ones();
+        }
+        assert!(hits > 5_000, "too few box hits to test: {hits}");
+    }
 }

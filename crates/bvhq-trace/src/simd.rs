@@ -16,6 +16,9 @@
 //! the same order, so hits (and, for while-while, the counters) equal the scalar kernel's.
 //! Lanes are plain `[f32; W]` arrays; the same code is compiled for AVX-512, AVX2 and a
 //! portable target and chosen at run time. Default W = 32; 8 and 16 are also compiled.
+//! The per-lane decisions after a step (which child, push, pop, park) visit only the active
+//! lanes (a bit mask, not a branch per lane) and choose the child with selects, as the scalar
+//! kernel does.
 
 #![allow(clippy::needless_range_loop)] // lane loops index several lane arrays at once
 
@@ -140,6 +143,35 @@ fn ratio(a: u64, b: u64) -> f64 {
     }
 }
 
+/// The active lanes as a bit mask (W ≤ 64).
+#[inline(always)]
+fn lane_mask<const W: usize>(active: &[bool; W]) -> u64 {
+    let mut m = 0u64;
+    for (l, &a) in active.iter().enumerate() {
+        m |= (a as u64) << l;
+    }
+    m
+}
+
+/// The lanes of a mask in increasing order.
+#[inline(always)]
+fn lanes_of_mask(mut m: u64) -> impl Iterator<Item = usize> {
+    std::iter::from_fn(move || {
+        if m == 0 {
+            return None;
+        }
+        let l = m.trailing_zeros() as usize;
+        m &= m - 1;
+        Some(l)
+    })
+}
+
+/// The active lanes in increasing order: the lane loops visit only them (no branch per lane).
+#[inline(always)]
+fn lanes_of<const W: usize>(active: &[bool; W]) -> impl Iterator<Item = usize> {
+    lanes_of_mask(lane_mask(active))
+}
+
 const NONE: u8 = 0;
 const INNER: u8 = 1;
 const LEAF: u8 = 2;
@@ -248,7 +280,7 @@ impl<'a, const W: usize> Packet<'a, W> {
                 let s = self.lanes.neg[a][l] as usize;
                 for c in 0..2 {
                     near[a][c][l] = n.planes[a][s][c];
-                    far[a][c][l] = n.planes[a][1 - s][c];
+                    far[a][c][l] = n.planes[a][s ^ 1][c];
                 }
             }
         }
@@ -271,30 +303,38 @@ impl<'a, const W: usize> Packet<'a, W> {
                 t_enter[c][l] = tn[l];
             }
         }
-        for l in 0..W {
-            if !active[l] {
-                continue;
-            }
+        // The lanes' decisions, in three passes over the active lanes (each lane does the
+        // scalar kernel's steps in its order; lanes are independent): move, pop, park.
+        let mut pops = 0u64;
+        for l in lanes_of(active) {
             if self.count {
                 self.lanes.ctr[l].inner += 1;
             }
             let node = &nodes[self.lanes.cur[l].index as usize];
-            match (hit[0][l], hit[1][l]) {
-                (true, true) => {
-                    let (nc, fc) = if t_enter[0][l] <= t_enter[1][l] { (0, 1) } else { (1, 0) };
-                    let sp = self.lanes.sp[l];
-                    self.stack[l * self.ss + sp] =
-                        StackEntry { index: node.child[fc], count: node.count[fc], t: t_enter[fc][l] };
-                    self.lanes.sp[l] = sp + 1;
-                    self.set_cur(l, node.child_ref(nc));
+            let (h0, h1) = (hit[0][l], hit[1][l]);
+            // As in the scalar kernel: enter the nearer hit child (child 0 on a tie), push the
+            // other when both are hit, with selects instead of a four-way branch. The slot is
+            // written even when it is not pushed (it is free, and in range: a lane's stack
+            // depth is at most its node's depth); a lane that hits neither child pops below.
+            let both = h0 & h1;
+            let first = (!h0 | (both & (t_enter[1][l] < t_enter[0][l]))) as usize;
+            let second = first ^ 1;
+            let sp = self.lanes.sp[l];
+            self.stack[l * self.ss + sp] =
+                StackEntry { index: node.child[second], count: node.count[second], t: t_enter[second][l] };
+            self.lanes.sp[l] = sp + both as usize;
+            self.set_cur(l, node.child_ref(first));
+            pops |= ((!(h0 | h1)) as u64) << l;
+        }
+        for l in lanes_of_mask(pops) {
+            self.pop(l);
+        }
+        if speculative {
+            for l in lanes_of(active) {
+                if self.lanes.kind[l] == LEAF && !self.lanes.has_parked[l] {
+                    self.park(l);
+                    self.pop(l);
                 }
-                (true, false) => self.set_cur(l, node.child_ref(0)),
-                (false, true) => self.set_cur(l, node.child_ref(1)),
-                (false, false) => self.pop(l),
-            }
-            if speculative && self.lanes.kind[l] == LEAF && !self.lanes.has_parked[l] {
-                self.park(l);
-                self.pop(l);
             }
         }
     }
@@ -311,8 +351,8 @@ impl<'a, const W: usize> Packet<'a, W> {
             let pre = &self.lanes.pre[l];
             for (v, pv) in p.iter_mut().enumerate() {
                 for (j, pj) in pv.iter_mut().enumerate() {
-                    let ax = pre.k[j];
-                    pj[l] = t.v[v][ax] - pre.org[ax];
+                    // min(2): a no-op (every k < 3) that drops the bounds check.
+                    pj[l] = t.v[v][pre.k[j].min(2)] - pre.org_k[j];
                 }
             }
         }
@@ -337,10 +377,7 @@ impl<'a, const W: usize> Packet<'a, W> {
             ok[l] = !outside && det != 0.0;
             tt[l] = t_scaled / det;
         }
-        for l in 0..W {
-            if !active[l] {
-                continue;
-            }
+        for l in lanes_of(active) {
             let id_index = self.lanes.parked_next[l] as usize;
             let tri = &tris[id_index];
             if exact_zero[l] {

@@ -8,8 +8,9 @@
 //! exactly 0 in f32 it is recomputed in f64, as in the paper. Triangles are two-sided; a
 //! degenerate triangle (determinant 0) is never hit.
 //!
-//! Every kernel (scalar, SIMD, brute force) calls [`intersect`], so hit distances are
-//! bit-identical across kernels.
+//! Every kernel (scalar, SIMD, brute force) calls [`intersect`] or repeats its operations in
+//! the same order ([`intersect4`]: four triangles of a leaf in SSE lanes; the SIMD kernel's
+//! lanes), so hit distances are bit-identical across kernels. No fused multiply-add is used.
 
 use crate::rays::Ray;
 
@@ -46,8 +47,10 @@ pub struct RayPre {
     pub inv: [f32; 3],
     /// 1 where the reciprocal direction is negative: the index of the near slab plane.
     pub neg: [usize; 3],
-    /// Woop's axis permutation: kz = the largest |direction| axis, then kx, ky.
+    /// Woop's axis permutation: kz = the largest |direction| axis, then kx, ky (each < 3).
     pub k: [usize; 3],
+    /// The origin in Woop's axis order: `org[kx], org[ky], org[kz]`.
+    pub org_k: [f32; 3],
     /// Shear constants Sx, Sy, Sz.
     pub shear: [f32; 3],
     pub t_min: f32,
@@ -83,7 +86,17 @@ impl RayPre {
             std::mem::swap(&mut kx, &mut ky);
         }
         let shear = [d[kx] / d[kz], d[ky] / d[kz], 1.0 / d[kz]];
-        RayPre { org: ray.org, inv, neg, k: [kx, ky, kz], shear, t_min: ray.t_min, t_max: ray.t_max }
+        let o = ray.org;
+        RayPre {
+            org: o,
+            inv,
+            neg,
+            k: [kx, ky, kz],
+            org_k: [o[kx], o[ky], o[kz]],
+            shear,
+            t_min: ray.t_min,
+            t_max: ray.t_max,
+        }
     }
 }
 
@@ -115,20 +128,29 @@ fn edges_f64(ax: f32, ay: f32, bx: f32, by: f32, cx: f32, cy: f32) -> (f32, f32,
 
 /// The watertight test. Returns the hit with t = T/det (any t: the caller checks the range),
 /// or `None` when the ray's line misses the triangle or the triangle is degenerate.
+///
+/// The corners are read in the ray's axis order straight from the triangle (no temporary
+/// copy): `a[k] = v0[k] - org[k]`, the same subtraction in the same order as the paper's
+/// `A = v0 - org` followed by the permutation, so every kernel gets bit-identical results.
 #[inline(always)]
 pub fn intersect(pre: &RayPre, tri: &TraceTri) -> Option<TriHit> {
-    let [kx, ky, kz] = pre.k;
+    // `min(2)` is a no-op (RayPre::new makes every k < 3); it lets the compiler drop the
+    // bounds checks of the nine loads below.
+    let kx = pre.k[0].min(2);
+    let ky = pre.k[1].min(2);
+    let kz = pre.k[2].min(2);
+    let [okx, oky, okz] = pre.org_k;
     let [sx, sy, sz] = pre.shear;
-    let o = pre.org;
-    let a = [tri.v[0][0] - o[0], tri.v[0][1] - o[1], tri.v[0][2] - o[2]];
-    let b = [tri.v[1][0] - o[0], tri.v[1][1] - o[1], tri.v[1][2] - o[2]];
-    let c = [tri.v[2][0] - o[0], tri.v[2][1] - o[1], tri.v[2][2] - o[2]];
-    let ax = a[kx] - sx * a[kz];
-    let ay = a[ky] - sy * a[kz];
-    let bx = b[kx] - sx * b[kz];
-    let by = b[ky] - sy * b[kz];
-    let cx = c[kx] - sx * c[kz];
-    let cy = c[ky] - sy * c[kz];
+    let v = &tri.v;
+    let (akx, aky, akz) = (v[0][kx] - okx, v[0][ky] - oky, v[0][kz] - okz);
+    let (bkx, bky, bkz) = (v[1][kx] - okx, v[1][ky] - oky, v[1][kz] - okz);
+    let (ckx, cky, ckz) = (v[2][kx] - okx, v[2][ky] - oky, v[2][kz] - okz);
+    let ax = akx - sx * akz;
+    let ay = aky - sy * akz;
+    let bx = bkx - sx * bkz;
+    let by = bky - sy * bkz;
+    let cx = ckx - sx * ckz;
+    let cy = cky - sy * ckz;
     let mut u = cx * by - cy * bx;
     let mut v = ax * cy - ay * cx;
     let mut w = bx * ay - by * ax;
@@ -142,11 +164,87 @@ pub fn intersect(pre: &RayPre, tri: &TraceTri) -> Option<TriHit> {
     if det == 0.0 {
         return None;
     }
-    let az = sz * a[kz];
-    let bz = sz * b[kz];
-    let cz = sz * c[kz];
+    let az = sz * akz;
+    let bz = sz * bkz;
+    let cz = sz * ckz;
     let t_scaled = u * az + v * bz + w * cz;
     Some(TriHit { t: t_scaled / det, u, v, w, det })
+}
+
+/// Up to four triangles of a leaf at once (x86-64 SSE): lane `l` computes exactly what
+/// [`intersect`] computes for `quad[l]` (the same operations in the same order; a lane with an
+/// exact zero edge function is redone by [`intersect`] itself), so the hits are bit-identical.
+/// Only the first `valid` lanes count (pad the others with any triangle). Returns the mask of
+/// lanes whose line hits their triangle and each lane's t = T/det.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub fn intersect4(pre: &RayPre, quad: [&TraceTri; 4], valid: usize) -> (u32, [f32; 4]) {
+    use std::arch::x86_64::*;
+    // SAFETY: SSE is part of the x86-64 baseline; the loads: see `row`, the store: see `t`.
+    unsafe {
+        let valid_mask = (1u32 << valid.min(4)) - 1;
+        // Corner `v` of the four triangles as (x, y, z) registers: load each triangle's row
+        // (x, y, z, next float) and transpose.
+        let corner = |v: usize| -> [__m128; 3] {
+            // SAFETY: the 16 bytes read start at corner v (offset 12·v ≤ 24) of a 40-byte
+            // TraceTri, so they lie inside it; the pointer is derived from the whole triangle.
+            let row = |t: &TraceTri| _mm_loadu_ps((t as *const TraceTri as *const f32).add(3 * v));
+            let (r0, r1, r2, r3) = (row(quad[0]), row(quad[1]), row(quad[2]), row(quad[3]));
+            let t0 = _mm_unpacklo_ps(r0, r1); // x0 x1 y0 y1
+            let t1 = _mm_unpacklo_ps(r2, r3); // x2 x3 y2 y3
+            let t2 = _mm_unpackhi_ps(r0, r1); // z0 z1 . .
+            let t3 = _mm_unpackhi_ps(r2, r3); // z2 z3 . .
+            [_mm_movelh_ps(t0, t1), _mm_movehl_ps(t1, t0), _mm_movelh_ps(t2, t3)]
+        };
+        let kx = pre.k[0].min(2);
+        let ky = pre.k[1].min(2);
+        let kz = pre.k[2].min(2);
+        let (okx, oky, okz) = (_mm_set1_ps(pre.org_k[0]), _mm_set1_ps(pre.org_k[1]), _mm_set1_ps(pre.org_k[2]));
+        let (sx, sy, sz) = (_mm_set1_ps(pre.shear[0]), _mm_set1_ps(pre.shear[1]), _mm_set1_ps(pre.shear[2]));
+        let rel = |c: [__m128; 3]| (_mm_sub_ps(c[kx], okx), _mm_sub_ps(c[ky], oky), _mm_sub_ps(c[kz], okz));
+        let (akx, aky, akz) = rel(corner(0));
+        let (bkx, bky, bkz) = rel(corner(1));
+        let (ckx, cky, ckz) = rel(corner(2));
+        let ax = _mm_sub_ps(akx, _mm_mul_ps(sx, akz));
+        let ay = _mm_sub_ps(aky, _mm_mul_ps(sy, akz));
+        let bx = _mm_sub_ps(bkx, _mm_mul_ps(sx, bkz));
+        let by = _mm_sub_ps(bky, _mm_mul_ps(sy, bkz));
+        let cx = _mm_sub_ps(ckx, _mm_mul_ps(sx, ckz));
+        let cy = _mm_sub_ps(cky, _mm_mul_ps(sy, ckz));
+        let u = _mm_sub_ps(_mm_mul_ps(cx, by), _mm_mul_ps(cy, bx));
+        let v = _mm_sub_ps(_mm_mul_ps(ax, cy), _mm_mul_ps(ay, cx));
+        let w = _mm_sub_ps(_mm_mul_ps(bx, ay), _mm_mul_ps(by, ax));
+        let zero = _mm_setzero_ps();
+        let any_zero = _mm_or_ps(_mm_or_ps(_mm_cmpeq_ps(u, zero), _mm_cmpeq_ps(v, zero)), _mm_cmpeq_ps(w, zero));
+        let any_neg = _mm_or_ps(_mm_or_ps(_mm_cmplt_ps(u, zero), _mm_cmplt_ps(v, zero)), _mm_cmplt_ps(w, zero));
+        let any_pos = _mm_or_ps(_mm_or_ps(_mm_cmpgt_ps(u, zero), _mm_cmpgt_ps(v, zero)), _mm_cmpgt_ps(w, zero));
+        let exact_zero = _mm_movemask_ps(any_zero) as u32 & valid_mask;
+        let outside = _mm_and_ps(any_neg, any_pos);
+        let det = _mm_add_ps(_mm_add_ps(u, v), w);
+        let miss = _mm_or_ps(outside, _mm_cmpeq_ps(det, zero));
+        let t_scaled = _mm_add_ps(
+            _mm_add_ps(_mm_mul_ps(u, _mm_mul_ps(sz, akz)), _mm_mul_ps(v, _mm_mul_ps(sz, bkz))),
+            _mm_mul_ps(w, _mm_mul_ps(sz, ckz)),
+        );
+        let mut hit = !(_mm_movemask_ps(miss) as u32) & valid_mask;
+        let mut t = [0.0f32; 4];
+        // `t` has room for four f32s (unaligned store).
+        _mm_storeu_ps(t.as_mut_ptr(), _mm_div_ps(t_scaled, det));
+        if exact_zero != 0 {
+            for l in 0..4 {
+                if exact_zero & (1 << l) != 0 {
+                    match intersect(pre, quad[l]) {
+                        Some(h) => {
+                            hit |= 1 << l;
+                            t[l] = h.t;
+                        }
+                        None => hit &= !(1 << l),
+                    }
+                }
+            }
+        }
+        (hit, t)
+    }
 }
 
 /// True when a hit at `t` on triangle `id` replaces the best so far: closer, or as close with
@@ -183,6 +281,54 @@ mod tests {
         // degenerate triangle
         let deg = TraceTri { v: [[0.0; 3], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]], id: 1 };
         assert!(intersect(&RayPre::new(&ray([0.5, 0.0, 1.0], [0.0, 0.0, -1.0])), &deg).is_none());
+    }
+
+    /// The four-lane test against the one-triangle test: random, degenerate, axis-aligned
+    /// and edge-sharing triangles (exact-zero edge functions), random rays, every lane count.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn four_lane_test_equals_one_triangle_test() {
+        let mut rng = bvhq_core::rng::Rng::new(5);
+        let c = |rng: &mut bvhq_core::rng::Rng| ((rng.f32() - 0.5) * 8.0).round() * 0.25;
+        let mut tris = Vec::new();
+        for i in 0..64u32 {
+            let mut v = [[0.0f32; 3]; 3];
+            for corner in v.iter_mut() {
+                *corner = [c(&mut rng), c(&mut rng), c(&mut rng)];
+            }
+            if i % 9 == 0 {
+                v[2] = v[1]; // degenerate
+            }
+            if i % 4 == 1 {
+                v[0][2] = 0.0; // shares the plane z = 0 (exact zeros on its edges)
+                v[1][2] = 0.0;
+                v[2][2] = 0.0;
+            }
+            tris.push(TraceTri { v, id: i });
+        }
+        let (mut hits, mut zeros) = (0, 0);
+        for i in 0..3000 {
+            let o = [c(&mut rng), c(&mut rng), c(&mut rng) + 1.0];
+            let mut d = [rng.f32() - 0.5, rng.f32() - 0.5, rng.f32() - 0.5];
+            if i % 5 == 0 {
+                d = [0.0, 0.0, -1.0]; // through grid points: exact zeros
+            }
+            let pre = RayPre::new(&ray(o, d));
+            let first = (i * 4) % 60;
+            let valid = 1 + i % 4;
+            let quad = [0, 1, 2, 3].map(|l| &tris[first + l.min(valid - 1)]);
+            let (mask, t) = intersect4(&pre, quad, valid);
+            for l in 0..4 {
+                let expect = if l < valid { intersect(&pre, quad[l]) } else { None };
+                assert_eq!(mask & (1 << l) != 0, expect.is_some(), "ray {i} lane {l}");
+                if let Some(h) = expect {
+                    assert_eq!(h.t.to_bits(), t[l].to_bits(), "ray {i} lane {l}");
+                    hits += 1;
+                    zeros += (h.u == 0.0 || h.v == 0.0 || h.w == 0.0) as u32;
+                }
+            }
+        }
+        assert!(hits > 300 && zeros > 20, "too few cases: {hits} hits, {zeros} on edges");
     }
 
     #[test]

@@ -3,7 +3,7 @@
 use crate::error::CliError;
 use bvhq_build::{params::split_kv, registry};
 use bvhq_core::{treefile, Bvh, Scene};
-use bvhq_metrics::{tree_metrics, CostModel, TreeMetrics};
+use bvhq_metrics::{tree_metrics_with_progress, CostModel, TreeMetrics};
 use clap::Args;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -136,6 +136,24 @@ pub fn builders(a: BuildersArgs) -> Result<(), CliError> {
 }
 
 /// Builds and validates one tree; returns it with its wall-clock build time in seconds.
+/// [`bvhq_metrics::tree_metrics`] with a progress bar on stderr for the EPO computation
+/// (seconds to minutes on millions of triangles; hidden when stderr is not a terminal).
+pub fn tree_metrics(bvh: &Bvh, scene: &Scene, cost: CostModel) -> TreeMetrics {
+    let pb = indicatif::ProgressBar::new(0);
+    pb.set_style(
+        indicatif::ProgressStyle::with_template("EPO {bar:30} {percent:>3}% {elapsed_precise} eta {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let progress = |done: u64, total: u64| {
+        pb.set_length(total);
+        pb.set_position(done);
+    };
+    let m = tree_metrics_with_progress(bvh, scene, cost, Some(&progress));
+    pb.finish_and_clear();
+    m
+}
+
 pub fn build_one(scene: &Scene, name: &str, kv: &[(String, String)]) -> Result<(Bvh, f64), CliError> {
     let b = bvhq_build::make_builder(name, kv)?;
     let t0 = Instant::now();

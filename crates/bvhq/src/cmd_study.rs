@@ -74,7 +74,9 @@ pub struct ReportArgs {
 }
 
 /// The built-in scene sets of the presets: `--quick` three small scenes; the default every
-/// zoo kind at a moderate size (hair, the overlap worst case for SBVH and EPO, smaller);
+/// zoo kind at a moderate size (hair and plant smaller: hair is the overlap worst case for
+/// SBVH and EPO, and the rotated plant — thin axis-aligned parts turned diagonal — traces
+/// 30–100× slower than the original and makes the optimisers search far);
 /// `--full` the zoo's default budgets ×4, like the paper's scene sizes.
 fn preset_scenes(quick: bool, full: bool) -> Vec<String> {
     if quick {
@@ -88,7 +90,7 @@ fn preset_scenes(quick: bool, full: bool) -> Vec<String> {
         .map(|k| {
             let budget = if full {
                 (k.default_budget * 4).min(2_000_000)
-            } else if k.name == "hair" {
+            } else if k.name == "hair" || k.name == "plant" {
                 20_000
             } else {
                 k.default_budget.min(40_000)

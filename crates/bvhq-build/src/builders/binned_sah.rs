@@ -10,15 +10,20 @@
 //! sweep result.
 //!
 //! Speed: references are partitioned in place (child boxes and centroid bounds gathered in
-//! the same pass), subtrees above a size threshold are built in parallel (rayon::join), and
-//! large nodes bin in parallel chunks merged by exact unions and integer sums, so the tree
-//! does not depend on thread timing.
+//! the same pass); the three axes' bin sweeps run in the same loops (independent dependency
+//! chains); nodes are appended in depth-first pre-order as they are made (no slot array to
+//! fill and compact). With more than one thread in the pool, subtrees above a size threshold
+//! are built in parallel (rayon::join, a right subtree built into its own array and appended
+//! after the left one) and large nodes bin in parallel chunks merged by exact unions and
+//! integer sums, so the tree does not depend on thread timing; with one thread none of that
+//! machinery runs. (Tried and dropped: 32-byte SIMD items with a separate id array and two
+//! alternating bin sets; no faster here.) The tree is bit-identical to the earlier version.
 
-use super::sweep_sah::{check_sah_params, compact_slots, decide, Decision, UNUSED_SLOT};
+use super::sweep_sah::{append_subtree, check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
 use crate::params::{invalid, BuildError, Params};
 use crate::Builder;
-use bvhq_core::{Aabb, Bvh, Node, Reference, Scene, Vec3};
+use bvhq_core::{Aabb, Bvh, Node, NodeKind, Reference, Scene, Vec3};
 use glam::Vec3A;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -160,7 +165,7 @@ struct Scratch {
 
 impl Scratch {
     fn new(k: usize) -> Scratch {
-        Scratch { bins: vec![EMPTY_BIN; 3 * k], right_area: vec![0.0; k], right_count: vec![0; k] }
+        Scratch { bins: vec![EMPTY_BIN; 3 * k], right_area: vec![0.0; 3 * k], right_count: vec![0; 3 * k] }
     }
 }
 
@@ -193,9 +198,13 @@ const PARALLEL_SUBTREE: usize = 4096;
 
 struct Context<'a> {
     params: &'a BinnedSahParams,
+    /// More than one thread in the pool: fork subtrees and bin large nodes in chunks.
+    parallel: bool,
 }
 
-/// The best bin boundary: (Σ A·N in half areas, axis, first bin of the right side).
+/// The best bin boundary: (Σ A·N in half areas, axis, first bin of the right side). The three
+/// axes are swept in the same loops (independent dependency chains the CPU overlaps); the
+/// winner is the lowest cost, ties to the lower axis, then to the lower boundary.
 fn best_bin_split(
     bins: &[Bin],
     binning: &Binning,
@@ -203,35 +212,43 @@ fn best_bin_split(
     right_count: &mut [u32],
 ) -> (f32, usize, usize) {
     let k = binning.bins;
-    let mut best = (f32::INFINITY, 0usize, 0usize);
-    for axis in 0..3 {
-        if binning.scale[axis] == 0.0 {
-            continue;
+    let axes = [&bins[..k], &bins[k..2 * k], &bins[2 * k..3 * k]];
+    // Right to left: suffix half areas and counts, axis-major in the scratch arrays.
+    // Areas of empty boxes are garbage but never used: sides with no reference are skipped.
+    let mut acc = [EMPTY_BIN; 3];
+    for i in (1..k).rev() {
+        for a in 0..3 {
+            let bin = &axes[a][i];
+            acc[a].grow(bin.min, bin.max);
+            acc[a].count += bin.count;
+            right_area[a * k + i] = half_area(acc[a].min, acc[a].max);
+            right_count[a * k + i] = acc[a].count;
         }
-        let bins = &bins[axis * k..(axis + 1) * k];
-        // Areas of empty boxes are garbage but never used: sides with no reference are skipped.
-        let mut b = EMPTY_BIN;
-        for i in (1..k).rev() {
-            b.grow(bins[i].min, bins[i].max);
-            b.count += bins[i].count;
-            right_area[i] = half_area(b.min, b.max);
-            right_count[i] = b.count;
-        }
-        let mut b = EMPTY_BIN;
-        for i in 1..k {
-            b.grow(bins[i - 1].min, bins[i - 1].max);
-            b.count += bins[i - 1].count;
-            let c = b.count;
-            if c == 0 || right_count[i] == 0 {
+    }
+    let mut best = [(f32::INFINITY, 0usize); 3];
+    let mut acc = [EMPTY_BIN; 3];
+    for i in 1..k {
+        for a in 0..3 {
+            let bin = &axes[a][i - 1];
+            acc[a].grow(bin.min, bin.max);
+            acc[a].count += bin.count;
+            let (c, rc) = (acc[a].count, right_count[a * k + i]);
+            if c == 0 || rc == 0 {
                 continue;
             }
-            let cost = half_area(b.min, b.max) * c as f32 + right_area[i] * right_count[i] as f32;
-            if cost < best.0 {
-                best = (cost, axis, i);
+            let cost = half_area(acc[a].min, acc[a].max) * c as f32 + right_area[a * k + i] * rc as f32;
+            if cost < best[a].0 {
+                best[a] = (cost, i);
             }
         }
     }
-    best
+    let mut out = (f32::INFINITY, 0usize, 0usize);
+    for (a, &(cost, i)) in best.iter().enumerate() {
+        if binning.scale[a] != 0.0 && cost < out.0 {
+            out = (cost, a, i);
+        }
+    }
+    out
 }
 
 /// Partitions `items` in place so that those with `goes_left` come first; returns the
@@ -281,29 +298,29 @@ fn build_node(
     ctx: &Context,
     scratch: &mut Scratch,
     items: &mut [Item],
-    slots: &mut [Node],
-    slot_base: u32,
     ref_base: u32,
     bounds: Aabb,
     centroid2_bounds: Aabb,
     depth: u32,
+    out: &mut Vec<Node>,
 ) {
     let n = items.len();
     let p = ctx.params;
+    let me = out.len();
     if n <= 1 {
-        slots[0] = Node::leaf(bounds, ref_base, n as u32);
+        out.push(Node::leaf(bounds, ref_base, n as u32));
         return;
     }
     let k = p.bins as usize;
     let binning = Binning::new(&centroid2_bounds, k);
     let mut best = (f32::INFINITY, 0usize, 0usize);
     if n <= p.max_leaf_size as usize && depth < p.max_depth && surely_leaf(items, &bounds, p) {
-        slots[0] = Node::leaf(bounds, ref_base, n as u32);
+        out.push(Node::leaf(bounds, ref_base, n as u32));
         return;
     }
     if depth < p.max_depth && bounds.half_area() > 0.0 && binning.scale != Vec3::ZERO {
         let Scratch { bins, right_area, right_count } = scratch;
-        if n >= PARALLEL_BINNING {
+        if ctx.parallel && n >= PARALLEL_BINNING {
             *bins = items.par_chunks(BINNING_CHUNK).map(|c| bin_items(c, &binning)).reduce_with(merge_bins).unwrap();
         } else {
             bins.fill(EMPTY_BIN);
@@ -314,7 +331,7 @@ fn build_node(
     let decision = decide(n, depth, bounds.half_area(), best.0, p.max_leaf_size, p.max_depth, p.c_inn, p.c_tri);
     let (split, boxes, centroids) = match decision {
         Decision::Leaf => {
-            slots[0] = Node::leaf(bounds, ref_base, n as u32);
+            out.push(Node::leaf(bounds, ref_base, n as u32));
             return;
         }
         Decision::Sah => {
@@ -337,26 +354,30 @@ fn build_node(
         }
     };
     debug_assert!(split > 0 && split < n);
-    slots[0] = Node::inner(bounds, slot_base + 1, slot_base + 2 * split as u32);
+    out.push(Node::inner(bounds, me as u32 + 1, 0));
     let (left_items, right_items) = items.split_at_mut(split);
-    let (left_slots, right_slots) = slots[1..].split_at_mut(2 * split - 1);
-    let (left_base, right_base) = (slot_base + 1, slot_base + 2 * split as u32);
     let right_ref_base = ref_base + split as u32;
     let [left_box, right_box] = boxes;
     let [left_centroids, right_centroids] = centroids;
-    let mut left = |scratch: &mut Scratch| {
-        build_node(ctx, scratch, left_items, left_slots, left_base, ref_base, left_box, left_centroids, depth + 1)
-    };
-    let right = |scratch: &mut Scratch| {
-        let (items, slots) = (right_items, right_slots);
-        build_node(ctx, scratch, items, slots, right_base, right_ref_base, right_box, right_centroids, depth + 1)
-    };
-    if n >= PARALLEL_SUBTREE {
-        rayon::join(|| left(scratch), || right(&mut Scratch::new(k)));
+    let right_index = if ctx.parallel && n >= PARALLEL_SUBTREE {
+        // The right subtree goes into its own array, numbered from 0, and is appended after
+        // the left one: the same pre-order as a sequential build.
+        let mut right_nodes = Vec::new();
+        rayon::join(
+            || build_node(ctx, scratch, left_items, ref_base, left_box, left_centroids, depth + 1, out),
+            || {
+                let (scratch, out) = (&mut Scratch::new(k), &mut right_nodes);
+                build_node(ctx, scratch, right_items, right_ref_base, right_box, right_centroids, depth + 1, out)
+            },
+        );
+        append_subtree(out, right_nodes)
     } else {
-        left(scratch);
-        right(scratch);
-    }
+        build_node(ctx, scratch, left_items, ref_base, left_box, left_centroids, depth + 1, out);
+        let right_index = out.len() as u32;
+        build_node(ctx, scratch, right_items, right_ref_base, right_box, right_centroids, depth + 1, out);
+        right_index
+    };
+    out[me].kind = NodeKind::Inner { left: me as u32 + 1, right: right_index };
 }
 
 fn merge_bins(mut a: Vec<Bin>, b: Vec<Bin>) -> Vec<Bin> {
@@ -386,11 +407,10 @@ pub fn binned_sah_from_refs(
         .par_chunks(BINNING_CHUNK)
         .map(item_bounds)
         .reduce(|| (Aabb::EMPTY, Aabb::EMPTY), |a, b| (a.0.union(&b.0), a.1.union(&b.1)));
-    let mut slots = vec![UNUSED_SLOT; 2 * n - 1];
-    let ctx = Context { params };
+    let ctx = Context { params, parallel: rayon::current_num_threads() > 1 };
+    let mut nodes = Vec::with_capacity(2 * n - 1);
     let mut scratch = Scratch::new(params.bins as usize);
-    build_node(&ctx, &mut scratch, &mut items, &mut slots, 0, 0, bounds, centroid2_bounds, 0);
-    let nodes = compact_slots(slots);
+    build_node(&ctx, &mut scratch, &mut items, 0, bounds, centroid2_bounds, 0, &mut nodes);
     let out_refs = items.par_iter().map(|it| refs[it.id as usize]).collect();
     Bvh { nodes, refs: out_refs, info }
 }

@@ -6,13 +6,19 @@
 //! 30-bit codes; 21 bits per axis gives 63-bit codes), radix sorted with ties broken by
 //! reference index, and the radix tree's n − 1 inner nodes are found independently (in
 //! parallel) from the sorted codes, equal codes told apart by their sorted position
-//! (δ = 64 + clz(i ⊕ j)). Boxes are computed bottom-up in parallel with one atomic counter
-//! per inner node. One reference per leaf (the seed paper's LBVH).
+//! (δ = 64 + clz(i ⊕ j)). Boxes are computed bottom-up by a post-order walk from the root
+//! (forked near the root with rayon::join when there are several threads; unions are exact,
+//! so the boxes do not depend on the schedule). One reference per leaf (the seed paper's LBVH).
+//!
+//! Speed: 30-bit codes are sorted as (index, code) pairs by a stable 4-pass radix sort
+//! ([`radix_sort_pairs`]: ties stay in index order, the same order as sorting the unique
+//! `code << 32 | index` keys in 8 passes); the bottom-up walk replaced a parent array and one
+//! atomic arrival counter per inner node (a locked instruction each).
 //!
 //! Node layout: inner nodes 0..n−1 (root 0, Karras's numbering), then leaves n−1..2n−1 in
 //! Morton order; leaf k holds reference k of the sorted reference array.
 
-use crate::common::{build_info, triangle_references};
+use crate::common::{build_info, radix_sort_pairs, triangle_references};
 use crate::params::{invalid, BuildError, Params};
 use crate::Builder;
 use bvhq_core::{Aabb, Bvh, Node, Reference, Scene, Vec3};
@@ -170,10 +176,10 @@ pub fn sorted_morton_codes(refs: &[Reference], bits: u32) -> (Vec<u64>, Vec<u32>
         .reduce(|| Aabb::EMPTY, |a, b| a.union(&b));
     let grid = MortonGrid::new(&centroid_bounds, bits);
     if bits <= 10 {
-        let mut keys: Vec<u64> =
-            refs.par_iter().enumerate().map(|(i, r)| (grid.code(r.bounds.center()) << 32) | i as u64).collect();
-        keys.radix_sort_unstable();
-        keys.into_par_iter().map(|k| (k >> 32, k as u32)).unzip()
+        // (index, code) pairs sorted stably by the 30-bit code: ties stay in index order.
+        let pairs: Vec<u64> =
+            refs.par_iter().enumerate().map(|(i, r)| ((i as u64) << 32) | grid.code(r.bounds.center())).collect();
+        radix_sort_pairs(pairs, 3 * bits).into_par_iter().map(|p| (p & 0xffff_ffff, (p >> 32) as u32)).unzip()
     } else {
         let mut keys: Vec<WideKey> = refs
             .par_iter()
@@ -249,8 +255,8 @@ pub fn radix_tree_children(codes: &[u64], i: usize) -> [RadixChild; 2] {
     [left, right]
 }
 
-/// A box shared between threads: six f32 stored as bits in relaxed atomics; the
-/// acquire/release counters of the bottom-up pass order the accesses.
+/// A box written by one task of the bottom-up walk and read after it: six f32 stored as bits
+/// in relaxed atomics (plain loads and stores); rayon::join orders the accesses.
 struct SharedBox([AtomicU32; 6]);
 
 impl SharedBox {
@@ -268,6 +274,37 @@ impl SharedBox {
     fn load(&self) -> Aabb {
         let v: [f32; 6] = std::array::from_fn(|k| f32::from_bits(self.0[k].load(Ordering::Relaxed)));
         Aabb::new(Vec3::new(v[0], v[1], v[2]), Vec3::new(v[3], v[4], v[5]))
+    }
+}
+
+/// The bottom-up box pass forks at inner nodes above this depth (with several threads).
+const PARALLEL_WALK_DEPTH: u32 = 10;
+
+/// The post-order box walk over the radix tree (nodes numbered as in [`lbvh_from_refs`]).
+struct BoxWalk<'a> {
+    children: &'a [[u32; 2]],
+    boxes: &'a [SharedBox],
+    /// The sorted references, one per leaf.
+    leaves: &'a [Reference],
+    fork_depth: u32,
+}
+
+impl BoxWalk<'_> {
+    /// The box of node `node` at depth `depth`, stored for every inner node on the way.
+    fn subtree_box(&self, node: u32, depth: u32) -> Aabb {
+        let inner_count = self.children.len();
+        if node as usize >= inner_count {
+            return self.leaves[node as usize - inner_count].bounds;
+        }
+        let [l, r] = self.children[node as usize];
+        let (lb, rb) = if depth < self.fork_depth {
+            rayon::join(|| self.subtree_box(l, depth + 1), || self.subtree_box(r, depth + 1))
+        } else {
+            (self.subtree_box(l, depth + 1), self.subtree_box(r, depth + 1))
+        };
+        let b = lb.union(&rb);
+        self.boxes[node as usize].store(&b);
+        b
     }
 }
 
@@ -301,35 +338,16 @@ pub fn lbvh_from_refs(
     let children: Vec<[u32; 2]> =
         (0..inner_count).into_par_iter().map(|i| radix_tree_children(&codes, i).map(node_index)).collect();
 
-    let parent: Vec<AtomicU32> = (0..2 * n - 1).into_par_iter().map(|_| AtomicU32::new(u32::MAX)).collect();
-    children.par_iter().enumerate().for_each(|(i, c)| {
-        parent[c[0] as usize].store(i as u32, Ordering::Relaxed);
-        parent[c[1] as usize].store(i as u32, Ordering::Relaxed);
-    });
-
-    // Bottom-up boxes: from every leaf, walk up; the second child to arrive at a node
-    // computes its box, the first stops. Unions are exact, so the result does not depend on
-    // which thread arrives first.
+    // Boxes bottom-up: a post-order walk from the root (each box the exact union of its
+    // children's, so forking the walk near the root does not change the result).
     let boxes: Vec<SharedBox> = (0..inner_count).into_par_iter().map(|_| SharedBox::new()).collect();
-    let arrivals: Vec<AtomicU32> = (0..inner_count).into_par_iter().map(|_| AtomicU32::new(0)).collect();
-    let node_box = |c: u32| -> Aabb {
-        if (c as usize) < inner_count {
-            boxes[c as usize].load()
-        } else {
-            sorted_refs[c as usize - inner_count].bounds
-        }
+    let walk = BoxWalk {
+        children: &children,
+        boxes: &boxes,
+        leaves: &sorted_refs,
+        fork_depth: if rayon::current_num_threads() > 1 { PARALLEL_WALK_DEPTH } else { 0 },
     };
-    (0..n).into_par_iter().for_each(|k| {
-        let mut p = parent[inner_count + k].load(Ordering::Relaxed);
-        while p != u32::MAX {
-            if arrivals[p as usize].fetch_add(1, Ordering::AcqRel) == 0 {
-                return;
-            }
-            let [l, r] = children[p as usize];
-            boxes[p as usize].store(&node_box(l).union(&node_box(r)));
-            p = parent[p as usize].load(Ordering::Relaxed);
-        }
-    });
+    walk.subtree_box(0, 0);
 
     let mut nodes: Vec<Node> = Vec::with_capacity(2 * n - 1);
     nodes.par_extend(children.par_iter().enumerate().map(|(i, c)| Node::inner(boxes[i].load(), c[0], c[1])));

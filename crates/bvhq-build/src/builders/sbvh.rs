@@ -29,7 +29,7 @@
 use crate::builders::sweep_sah::{check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
 use crate::params::{invalid, BuildError, Params};
-use crate::split::clip::{chop_into_slabs, split_fragment, Polygon};
+use crate::split::clip::{chop_into_slabs, split_fragment, Polygon, WideAabb};
 use crate::Builder;
 use bvhq_core::{Aabb, Bvh, Node, Reference, Scene};
 use rayon::prelude::*;
@@ -158,8 +158,10 @@ struct Context<'a> {
 
 /// Subtrees with at least this many references are built in parallel with their sibling.
 const PARALLEL_SUBTREE: usize = 1024;
-/// Nodes with at least this many references sort and bin their three axes in parallel.
-const PARALLEL_AXES: usize = 1 << 14;
+/// Nodes with at least this many references bin (and sort the root) in parallel chunks.
+const PARALLEL_BINNING: usize = 1 << 13;
+/// References per chunk of parallel binning.
+const BINNING_CHUNK: usize = 2048;
 
 /// Order-preserving u32 image of an f32 (−0 taken as +0), as sweep_sah orders centroids.
 #[inline]
@@ -172,15 +174,26 @@ fn sortable_bits(x: f32) -> u32 {
     }
 }
 
-/// Positions of `refs` ordered by centroid on `axis`, then triangle id, then position
-/// (sweep_sah's order for triangle references; the position only orders fragments).
-fn centroid_order(refs: &[Reference], axis: usize) -> Vec<u32> {
-    let mut keys: Vec<(u64, u32)> = refs
-        .iter()
-        .enumerate()
-        .map(|(i, r)| (((sortable_bits(r.bounds.center()[axis]) as u64) << 32) | r.tri as u64, i as u32))
-        .collect();
-    if keys.len() >= PARALLEL_AXES {
+/// The sort key of a reference on `axis`: centroid, then triangle id.
+#[inline]
+fn centroid_key(r: &Reference, axis: usize) -> u64 {
+    ((sortable_bits(r.bounds.center()[axis]) as u64) << 32) | r.tri as u64
+}
+
+/// A node's references and, per axis, their positions in centroid order: by centroid, then
+/// triangle id, then position (sweep_sah's order for triangle references; the position only
+/// orders fragments of one triangle with equal centroids). The orders are sorted once at the
+/// root and kept through the partitions; only references whose box a spatial split changed
+/// are sorted again and merged in.
+struct NodeRefs {
+    refs: Vec<Reference>,
+    orders: [Vec<u32>; 3],
+}
+
+/// `positions` of `refs` sorted by (centroid key on `axis`, position).
+fn sorted_positions(refs: &[Reference], positions: std::ops::Range<usize>, axis: usize) -> Vec<u32> {
+    let mut keys: Vec<(u64, u32)> = positions.map(|i| (centroid_key(&refs[i], axis), i as u32)).collect();
+    if keys.len() >= PARALLEL_BINNING {
         keys.par_sort_unstable();
     } else {
         keys.sort_unstable();
@@ -188,11 +201,86 @@ fn centroid_order(refs: &[Reference], axis: usize) -> Vec<u32> {
     keys.into_iter().map(|(_, i)| i).collect()
 }
 
+impl NodeRefs {
+    fn new(refs: Vec<Reference>) -> NodeRefs {
+        let n = refs.len();
+        let (x, (y, z)) = rayon::join(
+            || sorted_positions(&refs, 0..n, 0),
+            || rayon::join(|| sorted_positions(&refs, 0..n, 1), || sorted_positions(&refs, 0..n, 2)),
+        );
+        NodeRefs { refs, orders: [x, y, z] }
+    }
+
+    fn len(&self) -> usize {
+        self.refs.len()
+    }
+
+    /// The two children when the references at `orders[axis][..k]` go left, each child's
+    /// references in that axis order (as a per-node sort would have them). The other orders
+    /// are filtered stably, then runs of equal keys (fragments of one triangle with equal
+    /// centroids, rare) are put back in position order, so every order stays sorted by
+    /// (key, position).
+    fn object_partition(self, axis: usize, k: usize) -> (NodeRefs, Aabb, NodeRefs, Aabb) {
+        let n = self.len();
+        // per parent position: its position in its child, the top bit set for the left child
+        const LEFT: u32 = 1 << 31;
+        let mut dest = vec![0u32; n];
+        let (mut left, mut right) = (Vec::with_capacity(k), Vec::with_capacity(n - k));
+        let (mut lb, mut rb) = (Aabb::EMPTY, Aabb::EMPTY);
+        for (i, &p) in self.orders[axis].iter().enumerate() {
+            let r = self.refs[p as usize];
+            if i < k {
+                dest[p as usize] = LEFT | left.len() as u32;
+                left.push(r);
+                lb.grow_aabb(&r.bounds);
+            } else {
+                dest[p as usize] = right.len() as u32;
+                right.push(r);
+                rb.grow_aabb(&r.bounds);
+            }
+        }
+        let split_order = |a: usize| {
+            if a == axis {
+                return ((0..k as u32).collect(), (0..(n - k) as u32).collect());
+            }
+            let (mut l, mut r) = (Vec::with_capacity(k), Vec::with_capacity(n - k));
+            for &p in &self.orders[a] {
+                let d = dest[p as usize];
+                if d & LEFT != 0 {
+                    l.push(d & !LEFT);
+                } else {
+                    r.push(d);
+                }
+            }
+            sort_key_ties(&left, &mut l, a);
+            sort_key_ties(&right, &mut r, a);
+            (l, r)
+        };
+        let [(l0, r0), (l1, r1), (l2, r2)] = [0, 1, 2].map(split_order);
+        (NodeRefs { refs: left, orders: [l0, l1, l2] }, lb, NodeRefs { refs: right, orders: [r0, r1, r2] }, rb)
+    }
+}
+
+/// Sorts each run of equal keys in `order` (sorted by key on `axis`) by position.
+fn sort_key_ties(refs: &[Reference], order: &mut [u32], axis: usize) {
+    let mut start = 0;
+    let mut start_key = order.first().map_or(0, |&p| centroid_key(&refs[p as usize], axis));
+    for i in 1..=order.len() {
+        let key = order.get(i).map(|&p| centroid_key(&refs[p as usize], axis));
+        if key != Some(start_key) {
+            if i - start > 1 {
+                order[start..i].sort_unstable();
+            }
+            start = i;
+            start_key = key.unwrap_or(0);
+        }
+    }
+}
+
 /// The cheapest prefix split of `refs` in `order`: (Σ A·N in f32 half areas, k), the left child
-/// taking order[..k]; the lowest k wins ties (sweep_sah's sweep).
-fn sweep_axis(refs: &[Reference], order: &[u32]) -> (f32, usize) {
+/// taking order[..k]; the lowest k wins ties (sweep_sah's sweep). `suffix_area` is scratch.
+fn sweep_axis(refs: &[Reference], order: &[u32], suffix_area: &mut [f32]) -> (f32, usize) {
     let n = order.len();
-    let mut suffix_area = vec![0.0f32; n];
     let mut b = Aabb::EMPTY;
     for k in (1..n).rev() {
         b.grow_aabb(&refs[order[k] as usize].bounds);
@@ -218,120 +306,223 @@ fn union_of(refs: &[Reference], order: &[u32]) -> Aabb {
     b
 }
 
-/// The cheapest spatial split on one axis: (Σ A·N in f32 half areas, plane position).
-fn bin_axis(ctx: &Context, refs: &[Reference], bounds: &Aabb, axis: usize) -> Option<(f32, f32)> {
-    let k_bins = ctx.params.spatial_bins as usize;
-    let (lo, hi) = (bounds.min[axis], bounds.max[axis]);
-    if hi <= lo {
-        return None;
-    }
-    let planes: Vec<f32> = (0..=k_bins)
-        .map(|j| match j {
-            0 => lo,
-            j if j == k_bins => hi,
-            j => (lo as f64 + (hi as f64 - lo as f64) * j as f64 / k_bins as f64) as f32,
-        })
-        .collect();
-    let scale = k_bins as f64 / (hi as f64 - lo as f64);
-    let mut bins = vec![Aabb::EMPTY; k_bins];
-    let mut entries = vec![0u32; k_bins];
-    let mut exits = vec![0u32; k_bins];
-    let mut scratch = Vec::new();
-    for r in refs {
-        let (first, last) = bin_range(&planes, scale, lo, r.bounds.min[axis], r.bounds.max[axis]);
-        entries[first] += 1;
-        exits[last] += 1;
-        if first == last {
-            bins[first].grow_aabb(&r.bounds);
-            continue;
+/// The slab planes of one axis of a node box for spatial binning.
+struct AxisPlanes {
+    /// `spatial_bins + 1` planes, the first and last the box's faces.
+    planes: Vec<f32>,
+    lo: f32,
+    /// Bins per unit length (f64), for the first guess of a coordinate's bin.
+    scale: f64,
+}
+
+impl AxisPlanes {
+    /// `None` when the box is flat on the axis.
+    fn new(bounds: &Aabb, axis: usize, k_bins: usize) -> Option<AxisPlanes> {
+        let (lo, hi) = (bounds.min[axis], bounds.max[axis]);
+        if hi <= lo {
+            return None;
         }
-        // Chopped binning: clip the fragment into the slabs it crosses.
-        let tri = ctx.scene.triangle(r.tri as usize);
-        match Polygon::triangle(&tri).clip_to_box(&r.bounds) {
-            Some(poly) => chop_into_slabs(&poly, axis, &planes, (first, last), &r.bounds, &mut bins, &mut scratch),
-            None => {
-                // polygon capacity overflow (not expected): box-only bounds, still conservative
-                for (j, bin) in bins.iter_mut().enumerate().take(last + 1).skip(first) {
-                    let mut s = r.bounds;
-                    s.min[axis] = s.min[axis].max(planes[j]);
-                    s.max[axis] = s.max[axis].min(planes[j + 1]);
-                    bin.grow_aabb(&s);
+        let planes = (0..=k_bins)
+            .map(|j| match j {
+                0 => lo,
+                j if j == k_bins => hi,
+                j => (lo as f64 + (hi as f64 - lo as f64) * j as f64 / k_bins as f64) as f32,
+            })
+            .collect();
+        Some(AxisPlanes { planes, lo, scale: k_bins as f64 / (hi as f64 - lo as f64) })
+    }
+
+    /// First and last bin of an interval [min, max] over half-open bins [plane_j, plane_j+1):
+    /// the first is the last bin starting at or before `min`, the last the first bin at or
+    /// after it that ends at or after `max`.
+    #[inline]
+    fn bin_range(&self, min: f32, max: f32) -> (usize, usize) {
+        let planes = &self.planes;
+        let k_bins = planes.len() - 1;
+        let guess = |x: f32| (((x as f64 - self.lo as f64) * self.scale).floor().max(0.0) as usize).min(k_bins - 1);
+        let mut first = guess(min);
+        while first + 1 < k_bins && planes[first + 1] <= min {
+            first += 1;
+        }
+        while first > 0 && planes[first] > min {
+            first -= 1;
+        }
+        let mut last = guess(max).max(first);
+        while last > first && planes[last] >= max {
+            last -= 1;
+        }
+        while last + 1 < k_bins && planes[last + 1] < max {
+            last += 1;
+        }
+        (first, last)
+    }
+}
+
+/// Chopped bins of the three axes: per axis and bin, the box of the reference pieces in the
+/// bin (in f64, rounded outward when read) and the counts of references entering (first bin)
+/// and leaving (last bin) there.
+struct SpatialBins {
+    k_bins: usize,
+    boxes: Vec<WideAabb>,
+    entries: Vec<u32>,
+    exits: Vec<u32>,
+}
+
+impl SpatialBins {
+    fn new(k_bins: usize) -> SpatialBins {
+        SpatialBins {
+            k_bins,
+            boxes: vec![WideAabb::EMPTY; 3 * k_bins],
+            entries: vec![0; 3 * k_bins],
+            exits: vec![0; 3 * k_bins],
+        }
+    }
+
+    /// Adds the other bins (box unions and integer counts: exact, in any order).
+    fn merge(mut self, other: SpatialBins) -> SpatialBins {
+        for (a, b) in self.boxes.iter_mut().zip(&other.boxes) {
+            a.grow(b);
+        }
+        for (a, b) in self.entries.iter_mut().zip(&other.entries) {
+            *a += b;
+        }
+        for (a, b) in self.exits.iter_mut().zip(&other.exits) {
+            *a += b;
+        }
+        self
+    }
+
+    /// Bins `refs` on every axis with planes. A reference inside one bin grows it by its box;
+    /// one crossing bins has its fragment (the triangle clipped to its box, once for all axes)
+    /// chopped into the slabs it crosses.
+    fn add(&mut self, scene: &Scene, refs: &[Reference], axes: &[Option<AxisPlanes>; 3]) {
+        let k = self.k_bins;
+        for r in refs {
+            let mut ranges = [(0usize, 0usize); 3];
+            let mut crosses = false;
+            for (a, planes) in axes.iter().enumerate() {
+                let Some(planes) = planes else { continue };
+                let (first, last) = planes.bin_range(r.bounds.min[a], r.bounds.max[a]);
+                self.entries[a * k + first] += 1;
+                self.exits[a * k + last] += 1;
+                if first == last {
+                    self.boxes[a * k + first].grow_aabb(&r.bounds);
+                } else {
+                    crosses = true;
+                }
+                ranges[a] = (first, last);
+            }
+            if !crosses {
+                continue;
+            }
+            let tri = scene.triangle(r.tri as usize);
+            let poly = Polygon::triangle(&tri).clip_to_box(&r.bounds);
+            for (a, planes) in axes.iter().enumerate() {
+                let Some(planes) = planes else { continue };
+                let (first, last) = ranges[a];
+                if first == last {
+                    continue;
+                }
+                let bins = &mut self.boxes[a * k..(a + 1) * k];
+                match &poly {
+                    Some(poly) => chop_into_slabs(poly, a, &planes.planes, (first, last), &r.bounds, bins),
+                    None => {
+                        // polygon capacity overflow (not expected): box-only bounds, still conservative
+                        for (j, bin) in bins.iter_mut().enumerate().take(last + 1).skip(first) {
+                            let mut s = r.bounds;
+                            s.min[a] = s.min[a].max(planes.planes[j]);
+                            s.max[a] = s.max[a].min(planes.planes[j + 1]);
+                            bin.grow_aabb(&s);
+                        }
+                    }
                 }
             }
         }
     }
-    // Sweep the K − 1 inner planes.
-    let mut suffix = vec![(0.0f32, 0u32); k_bins];
-    let (mut b, mut count) = (Aabb::EMPTY, 0u32);
-    for j in (1..k_bins).rev() {
-        b.grow_aabb(&bins[j]);
-        count += exits[j];
-        suffix[j] = (b.half_area(), count);
-    }
-    let (mut b, mut count) = (Aabb::EMPTY, 0u32);
-    let mut best: Option<(f32, f32)> = None;
-    for j in 1..k_bins {
-        b.grow_aabb(&bins[j - 1]);
-        count += entries[j - 1];
-        let (right_area, right_count) = suffix[j];
-        if count == 0 || right_count == 0 {
-            continue;
+
+    /// The cheapest of the K − 1 inner planes of `axis`: (Σ A·N in f32 half areas, plane),
+    /// the lowest plane winning ties; `None` when every plane leaves a side empty.
+    fn best_plane(&self, axis: usize, planes: &AxisPlanes) -> Option<(f32, f32)> {
+        let k = self.k_bins;
+        let bins: Vec<Aabb> = self.boxes[axis * k..][..k].iter().map(WideAabb::to_aabb).collect();
+        let (entries, exits) = (&self.entries[axis * k..][..k], &self.exits[axis * k..][..k]);
+        let mut suffix = vec![(0.0f32, 0u32); k];
+        let (mut b, mut count) = (Aabb::EMPTY, 0u32);
+        for j in (1..k).rev() {
+            b.grow_aabb(&bins[j]);
+            count += exits[j];
+            suffix[j] = (b.half_area(), count);
         }
-        let cost = b.half_area() * count as f32 + right_area * right_count as f32;
-        if best.filter(|&(c, _)| c <= cost).is_none() {
-            best = Some((cost, planes[j]));
+        let (mut b, mut count) = (Aabb::EMPTY, 0u32);
+        let mut best: Option<(f32, f32)> = None;
+        for j in 1..k {
+            b.grow_aabb(&bins[j - 1]);
+            count += entries[j - 1];
+            let (right_area, right_count) = suffix[j];
+            if count == 0 || right_count == 0 {
+                continue;
+            }
+            let cost = b.half_area() * count as f32 + right_area * right_count as f32;
+            if best.filter(|&(c, _)| c <= cost).is_none() {
+                best = Some((cost, planes.planes[j]));
+            }
         }
+        best
     }
-    best
 }
 
-/// First and last bin of an interval [min, max] over half-open bins [plane_j, plane_j+1):
-/// the first is the last bin starting at or before `min`, the last the first bin at or after
-/// it that ends at or after `max`.
-fn bin_range(planes: &[f32], scale: f64, lo: f32, min: f32, max: f32) -> (usize, usize) {
-    let k_bins = planes.len() - 1;
-    let guess = |x: f32| (((x as f64 - lo as f64) * scale).floor().max(0.0) as usize).min(k_bins - 1);
-    let mut first = guess(min);
-    while first + 1 < k_bins && planes[first + 1] <= min {
-        first += 1;
-    }
-    while first > 0 && planes[first] > min {
-        first -= 1;
-    }
-    let mut last = guess(max).max(first);
-    while last > first && planes[last] >= max {
-        last -= 1;
-    }
-    while last + 1 < k_bins && planes[last + 1] < max {
-        last += 1;
-    }
-    (first, last)
+/// The cheapest spatial split of each axis: (Σ A·N in f32 half areas, plane position).
+fn spatial_splits(ctx: &Context, refs: &[Reference], bounds: &Aabb) -> [Option<(f32, f32)>; 3] {
+    let k_bins = ctx.params.spatial_bins as usize;
+    let axes = [0, 1, 2].map(|a| AxisPlanes::new(bounds, a, k_bins));
+    let bins = if refs.len() >= PARALLEL_BINNING {
+        refs.par_chunks(BINNING_CHUNK)
+            .map(|chunk| {
+                let mut bins = SpatialBins::new(k_bins);
+                bins.add(ctx.scene, chunk, &axes);
+                bins
+            })
+            .reduce_with(SpatialBins::merge)
+            .expect("refs not empty")
+    } else {
+        let mut bins = SpatialBins::new(k_bins);
+        bins.add(ctx.scene, refs, &axes);
+        bins
+    };
+    [0, 1, 2].map(|a| axes[a].as_ref().and_then(|planes| bins.best_plane(a, planes)))
 }
 
 /// The two sides of a spatial split at `axis = pos`, with straddlers unsplit or duplicated
 /// (at most `allowance` duplicates), or `None` when a side would be empty.
-/// Returns (left refs, left box, right refs, right box, duplicates made).
-#[allow(clippy::type_complexity)]
+/// Returns (left, left box, right, right box, duplicates made).
 fn spatial_partition(
     ctx: &Context,
-    refs: &[Reference],
+    node: &NodeRefs,
     axis: usize,
     pos: f32,
     allowance: u64,
-) -> Option<(Vec<Reference>, Aabb, Vec<Reference>, Aabb, u64)> {
+) -> Option<(NodeRefs, Aabb, NodeRefs, Aabb, u64)> {
+    let refs = &node.refs;
+    // per parent position: its position in its child (top bit: left), or STRADDLES
+    const LEFT: u32 = 1 << 31;
+    const STRADDLES: u32 = u32::MAX;
+    let mut dest = vec![STRADDLES; refs.len()];
     let (mut left, mut right, mut straddlers) = (Vec::new(), Vec::new(), Vec::new());
     let (mut lb, mut rb) = (Aabb::EMPTY, Aabb::EMPTY);
-    for r in refs {
+    for (r, d) in refs.iter().zip(dest.iter_mut()) {
         if r.bounds.min[axis] >= pos {
+            *d = right.len() as u32;
             right.push(*r);
             rb.grow_aabb(&r.bounds);
         } else if r.bounds.max[axis] <= pos {
+            *d = LEFT | left.len() as u32;
             left.push(*r);
             lb.grow_aabb(&r.bounds);
         } else {
             straddlers.push(*r);
         }
     }
+    let (left_kept, right_kept) = (left.len(), right.len());
     let area = |b: Aabb| b.half_area() as f64;
     let mut duplicates = 0u64;
     for r in straddlers {
@@ -375,7 +566,35 @@ fn spatial_partition(
     if left.is_empty() || right.is_empty() {
         return None;
     }
-    Some((left, lb, right, rb, duplicates))
+    // Child orders: the kept references in the parent's order, merged with the sorted
+    // straddlers (which come after them in position, so they lose key ties).
+    let child_orders = |child: &[Reference], kept: usize, is_left: bool| -> [Vec<u32>; 3] {
+        [0, 1, 2].map(|a| {
+            let kept_order = node.orders[a].iter().filter_map(|&p| {
+                let d = dest[p as usize];
+                (d != STRADDLES && (d & LEFT != 0) == is_left).then_some(d & !LEFT)
+            });
+            merge_orders(child, kept_order, &sorted_positions(child, kept..child.len(), a), a)
+        })
+    };
+    let (lo, ro) = (child_orders(&left, left_kept, true), child_orders(&right, right_kept, false));
+    Some((NodeRefs { refs: left, orders: lo }, lb, NodeRefs { refs: right, orders: ro }, rb, duplicates))
+}
+
+/// Merges two runs of positions of `refs`, each sorted by (key on `axis`, position), where
+/// every position of `kept` is below every position of `added`.
+fn merge_orders(refs: &[Reference], kept: impl Iterator<Item = u32>, added: &[u32], axis: usize) -> Vec<u32> {
+    let mut out = Vec::with_capacity(refs.len());
+    let mut added = added.iter().copied().peekable();
+    for p in kept {
+        let key = centroid_key(&refs[p as usize], axis);
+        while let Some(q) = added.next_if(|&q| centroid_key(&refs[q as usize], axis) < key) {
+            out.push(q);
+        }
+        out.push(p);
+    }
+    out.extend(added);
+    out
 }
 
 /// Shares a duplicate allowance between two children in proportion to their sizes.
@@ -386,33 +605,23 @@ fn share(allowance: u64, nl: usize, nr: usize) -> (u64, u64) {
 
 fn make_leaf(bounds: Aabb, mut refs: Vec<Reference>) -> Tree {
     // sweep_sah's leaf order: x centroid, then triangle id
-    refs.sort_by_key(|r| ((sortable_bits(r.bounds.center().x) as u64) << 32) | r.tri as u64);
+    refs.sort_by_key(|r| centroid_key(r, 0));
     Tree::Leaf(bounds, refs)
 }
 
-fn build_node(ctx: &Context, refs: Vec<Reference>, bounds: Aabb, depth: u32, allowance: u64) -> Tree {
-    let n = refs.len();
+fn build_node(ctx: &Context, node: NodeRefs, bounds: Aabb, depth: u32, allowance: u64) -> Tree {
+    let n = node.len();
     let p = ctx.params;
     if n <= 1 {
-        return make_leaf(bounds, refs);
+        return make_leaf(bounds, node.refs);
     }
     let half_area = bounds.half_area();
     let sweeps = depth < p.max_depth && half_area > 0.0;
-    let orders: [Vec<u32>; 3] = if !sweeps {
-        Default::default()
-    } else if n >= PARALLEL_AXES {
-        let (x, (y, z)) = rayon::join(
-            || centroid_order(&refs, 0),
-            || rayon::join(|| centroid_order(&refs, 1), || centroid_order(&refs, 2)),
-        );
-        [x, y, z]
-    } else {
-        [centroid_order(&refs, 0), centroid_order(&refs, 1), centroid_order(&refs, 2)]
-    };
     let mut best = [(f32::INFINITY, 0usize); 3];
     if sweeps {
-        for a in 0..3 {
-            best[a] = sweep_axis(&refs, &orders[a]);
+        let mut suffix_area = vec![0.0f32; n];
+        for (b, order) in best.iter_mut().zip(&node.orders) {
+            *b = sweep_axis(&node.refs, order, &mut suffix_area);
         }
     }
     let mut axis = 0;
@@ -426,15 +635,10 @@ fn build_node(ctx: &Context, refs: Vec<Reference>, bounds: Aabb, depth: u32, all
     // A spatial split where the object split's children overlap enough.
     let mut spatial: Option<(f32, usize, f32)> = None;
     if sweeps && allowance > 0 && depth < p.max_spatial_depth && object_cost.is_finite() {
-        let k = best[axis].1;
-        let overlap = union_of(&refs, &orders[axis][..k]).intersection(&union_of(&refs, &orders[axis][k..]));
+        let (order, k) = (&node.orders[axis], best[axis].1);
+        let overlap = union_of(&node.refs, &order[..k]).intersection(&union_of(&node.refs, &order[k..]));
         if !overlap.is_empty() && overlap.half_area() >= ctx.overlap_threshold {
-            let per_axis: Vec<Option<(f32, f32)>> = if n >= PARALLEL_AXES {
-                (0..3).into_par_iter().map(|a| bin_axis(ctx, &refs, &bounds, a)).collect()
-            } else {
-                (0..3).map(|a| bin_axis(ctx, &refs, &bounds, a)).collect()
-            };
-            for (a, s) in per_axis.into_iter().enumerate() {
+            for (a, s) in spatial_splits(ctx, &node.refs, &bounds).into_iter().enumerate() {
                 if let Some((cost, pos)) = s {
                     if cost < object_cost && spatial.filter(|&(c, _, _)| c <= cost).is_none() {
                         spatial = Some((cost, a, pos));
@@ -446,35 +650,23 @@ fn build_node(ctx: &Context, refs: Vec<Reference>, bounds: Aabb, depth: u32, all
     let best_cost = spatial.map_or(object_cost, |s| s.0);
     let decision = decide(n, depth, half_area, best_cost, p.max_leaf_size, p.max_depth, p.c_inn, p.c_tri);
 
-    let (left, lb, right, rb, rest) = match decision {
-        Decision::Leaf => return make_leaf(bounds, refs),
-        Decision::Sah | Decision::Median => {
-            let spatial_sides = match (decision, spatial) {
-                (Decision::Sah, Some((_, a, pos))) => spatial_partition(ctx, &refs, a, pos, allowance),
-                _ => None,
-            };
-            match spatial_sides {
-                Some((left, lb, right, rb, dups)) => (left, lb, right, rb, allowance - dups),
-                None => {
-                    let median_order;
-                    let (order, k): (&[u32], usize) = if decision == Decision::Median {
-                        let a = bounds.largest_axis();
-                        median_order = if sweeps { Vec::new() } else { centroid_order(&refs, a) };
-                        (if sweeps { &orders[a] } else { &median_order }, n / 2)
-                    } else {
-                        (&orders[axis], best[axis].1)
-                    };
-                    let left: Vec<Reference> = order[..k].iter().map(|&i| refs[i as usize]).collect();
-                    let right: Vec<Reference> = order[k..].iter().map(|&i| refs[i as usize]).collect();
-                    let lb = left.iter().fold(Aabb::EMPTY, |b, r| b.union(&r.bounds));
-                    let rb = right.iter().fold(Aabb::EMPTY, |b, r| b.union(&r.bounds));
-                    (left, lb, right, rb, allowance)
-                }
-            }
+    let spatial_sides = match (decision, spatial) {
+        (Decision::Leaf, _) => return make_leaf(bounds, node.refs),
+        (Decision::Sah, Some((_, a, pos))) => spatial_partition(ctx, &node, a, pos, allowance),
+        _ => None,
+    };
+    let (left, lb, right, rb, rest) = match spatial_sides {
+        Some((left, lb, right, rb, dups)) => {
+            drop(node); // not held through the recursion
+            (left, lb, right, rb, allowance - dups)
+        }
+        None => {
+            let (a, k) =
+                if decision == Decision::Median { (bounds.largest_axis(), n / 2) } else { (axis, best[axis].1) };
+            let (left, lb, right, rb) = node.object_partition(a, k);
+            (left, lb, right, rb, allowance)
         }
     };
-    drop(refs);
-    drop(orders);
     let (al, ar) = share(rest, left.len(), right.len());
     let (l, r) = if n >= PARALLEL_SUBTREE {
         rayon::join(|| build_node(ctx, left, lb, depth + 1, al), || build_node(ctx, right, rb, depth + 1, ar))
@@ -537,7 +729,150 @@ pub fn sbvh_from_refs(
         0
     };
     let ctx = Context { scene, params, overlap_threshold };
-    let tree = build_node(&ctx, refs, bounds, 0, allowance);
+    let tree = build_node(&ctx, NodeRefs::new(refs), bounds, 0, allowance);
     let (nodes, refs) = flatten(tree);
     Bvh { nodes, refs, info }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::split::clip::clip_triangle_to_box;
+    use bvhq_core::rng::Rng;
+    use bvhq_core::Vec3;
+
+    /// Long thin triangles at random: most cross many bins, some lie inside one.
+    fn slivers(n: usize, seed: u64) -> Scene {
+        let mut r = Rng::new(seed);
+        let mut p = Vec::new();
+        for k in 0..n {
+            let a = Vec3::new(r.f32(), r.f32(), r.f32());
+            let len = if k % 3 == 0 { 0.01 } else { 0.6 };
+            let b = a + (Vec3::new(r.f32(), r.f32(), r.f32()) - 0.5) * len;
+            p.extend([a, b, a + Vec3::new(r.f32(), r.f32(), r.f32()) * 0.01]);
+        }
+        let idx = (0..n as u32).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect();
+        Scene::new("slivers", "test", p, idx).unwrap()
+    }
+
+    fn context<'a>(scene: &'a Scene, params: &'a SbvhParams) -> Context<'a> {
+        Context { scene, params, overlap_threshold: 0.0 }
+    }
+
+    /// Every order of `node` is its references sorted afresh by (key, position).
+    fn assert_orders_sorted(node: &NodeRefs) {
+        let n = node.len();
+        for a in 0..3 {
+            assert_eq!(node.orders[a], sorted_positions(&node.refs, 0..n, a), "axis {a}");
+        }
+    }
+
+    #[test]
+    fn kept_orders_equal_fresh_sorts_through_partitions() {
+        let scene = slivers(400, 3);
+        let params = SbvhParams::default();
+        let ctx = context(&scene, &params);
+        let node = NodeRefs::new(triangle_references(&scene));
+        assert_orders_sorted(&node);
+        let bounds = node.refs.iter().fold(Aabb::EMPTY, |b, r| b.union(&r.bounds));
+        // spatial partitions at planes through the middle of each axis, then object ones
+        let mut spatial_children = Vec::new();
+        for axis in 0..3 {
+            let pos = bounds.center()[axis];
+            let (l, lb, r, rb, dups) = spatial_partition(&ctx, &node, axis, pos, u64::MAX).unwrap();
+            assert!(dups > 0);
+            assert_eq!(l.len() + r.len(), node.len() + dups as usize);
+            assert_eq!(lb, l.refs.iter().fold(Aabb::EMPTY, |b, r| b.union(&r.bounds)));
+            assert_eq!(rb, r.refs.iter().fold(Aabb::EMPTY, |b, r| b.union(&r.bounds)));
+            assert_orders_sorted(&l);
+            assert_orders_sorted(&r);
+            spatial_children.push(l);
+        }
+        for child in spatial_children {
+            for (axis, k) in [(0, 1), (1, child.len() / 2), (2, child.len() - 1)] {
+                let expected_left: Vec<Reference> =
+                    child.orders[axis][..k].iter().map(|&p| child.refs[p as usize]).collect();
+                let (l, lb, r, rb) =
+                    NodeRefs { refs: child.refs.clone(), orders: child.orders.clone() }.object_partition(axis, k);
+                assert_eq!(l.refs, expected_left);
+                assert_eq!((l.len(), r.len()), (k, child.len() - k));
+                assert_eq!(lb, l.refs.iter().fold(Aabb::EMPTY, |b, r| b.union(&r.bounds)));
+                assert_eq!(rb, r.refs.iter().fold(Aabb::EMPTY, |b, r| b.union(&r.bounds)));
+                assert_orders_sorted(&l);
+                assert_orders_sorted(&r);
+            }
+        }
+    }
+
+    #[test]
+    fn chunked_binning_equals_one_pass() {
+        let scene = slivers(3000, 5);
+        let refs = triangle_references(&scene);
+        let bounds = refs.iter().fold(Aabb::EMPTY, |b, r| b.union(&r.bounds));
+        let axes = [0, 1, 2].map(|a| AxisPlanes::new(&bounds, a, 32));
+        let mut one = SpatialBins::new(32);
+        one.add(&scene, &refs, &axes);
+        let chunked = refs
+            .chunks(333)
+            .map(|c| {
+                let mut b = SpatialBins::new(32);
+                b.add(&scene, c, &axes);
+                b
+            })
+            .reduce(SpatialBins::merge)
+            .unwrap();
+        assert_eq!(one.boxes, chunked.boxes);
+        assert_eq!(one.entries, chunked.entries);
+        assert_eq!(one.exits, chunked.exits);
+        assert_eq!(one.entries.iter().sum::<u32>(), 3 * refs.len() as u32);
+    }
+
+    /// The bins (on all three axes at once, references inside one bin taking their box, the
+    /// others chopped) equal, up to rounding, the union over references of the triangle
+    /// clipped to each slab the reference's box reaches.
+    #[test]
+    fn bins_equal_clipping_every_reference_to_every_slab() {
+        let scene = slivers(300, 9);
+        let mut refs = triangle_references(&scene);
+        // some fragments: references cut in half on x
+        for r in refs.iter_mut().step_by(4) {
+            let mid = r.bounds.center().x;
+            if let Some(b) = split_fragment(&scene.triangle(r.tri as usize), &r.bounds, 0, mid).below {
+                r.bounds = b;
+            }
+        }
+        let bounds = refs.iter().fold(Aabb::EMPTY, |b, r| b.union(&r.bounds));
+        let k = 16;
+        let axes = [0, 1, 2].map(|a| AxisPlanes::new(&bounds, a, k));
+        let mut bins = SpatialBins::new(k);
+        bins.add(&scene, &refs, &axes);
+        for (a, planes) in axes.iter().enumerate() {
+            let planes = planes.as_ref().unwrap();
+            let mut expected = vec![Aabb::EMPTY; k];
+            let (mut entries, mut exits) = (vec![0u32; k], vec![0u32; k]);
+            for r in &refs {
+                let (first, last) = planes.bin_range(r.bounds.min[a], r.bounds.max[a]);
+                assert!(planes.planes[first] <= r.bounds.min[a] && r.bounds.max[a] <= planes.planes[last + 1]);
+                entries[first] += 1;
+                exits[last] += 1;
+                for (j, e) in expected.iter_mut().enumerate().take(last + 1).skip(first) {
+                    let mut slab = r.bounds;
+                    slab.min[a] = slab.min[a].max(planes.planes[j]);
+                    slab.max[a] = slab.max[a].min(planes.planes[j + 1]);
+                    e.grow_aabb(&clip_triangle_to_box(&scene.triangle(r.tri as usize), &slab));
+                }
+            }
+            assert_eq!(&bins.entries[a * k..][..k], &entries[..]);
+            assert_eq!(&bins.exits[a * k..][..k], &exits[..]);
+            for (j, &want) in expected.iter().enumerate() {
+                let got = bins.boxes[a * k + j].to_aabb();
+                if want.is_empty() {
+                    assert!(got.is_empty(), "axis {a} bin {j}: {got:?}");
+                    continue;
+                }
+                let d = (got.min - want.min).abs().max_element().max((got.max - want.max).abs().max_element());
+                assert!(d <= 1e-6, "axis {a} bin {j}: {got:?} vs {want:?}");
+            }
+        }
+    }
 }

@@ -77,14 +77,22 @@ impl Polygon {
     }
 
     /// The part inside the closed box `b` (six half-space clips).
+    /// Half-spaces that hold every vertex are skipped without copying, so clipping a
+    /// triangle to a box that contains it costs 18 comparisons.
     pub fn clip_to_box(&self, b: &Aabb) -> Option<Polygon> {
         let mut poly = *self;
         for axis in 0..3 {
-            if poly.is_empty() {
-                break;
+            for (pos, keep_below) in [(b.min[axis] as f64, false), (b.max[axis] as f64, true)] {
+                let pts = poly.points();
+                if pts.is_empty() {
+                    return Some(poly);
+                }
+                let all_inside =
+                    if keep_below { pts.iter().all(|p| p[axis] <= pos) } else { pts.iter().all(|p| p[axis] >= pos) };
+                if !all_inside {
+                    poly = poly.clip_half_space(axis, pos, keep_below)?;
+                }
             }
-            poly = poly.clip_half_space(axis, b.min[axis] as f64, false)?;
-            poly = poly.clip_half_space(axis, b.max[axis] as f64, true)?;
         }
         Some(poly)
     }
@@ -137,36 +145,73 @@ impl Polygon {
     }
 }
 
+/// A box in f64: chopped bins accumulate the exact f64 points of the polygon pieces and are
+/// rounded outward to f32 once, when read ([`WideAabb::to_aabb`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WideAabb {
+    pub min: DVec3,
+    pub max: DVec3,
+}
+
+impl WideAabb {
+    pub const EMPTY: WideAabb = WideAabb { min: DVec3::splat(f64::INFINITY), max: DVec3::splat(f64::NEG_INFINITY) };
+
+    #[inline]
+    pub fn grow_point(&mut self, p: DVec3) {
+        self.min = self.min.min(p);
+        self.max = self.max.max(p);
+    }
+
+    #[inline]
+    pub fn grow_aabb(&mut self, b: &Aabb) {
+        self.min = self.min.min(b.min.as_dvec3());
+        self.max = self.max.max(b.max.as_dvec3());
+    }
+
+    #[inline]
+    pub fn grow(&mut self, b: &WideAabb) {
+        self.min = self.min.min(b.min);
+        self.max = self.max.max(b.max);
+    }
+
+    /// The smallest f32 box holding this one (`Aabb::EMPTY` when empty).
+    pub fn to_aabb(&self) -> Aabb {
+        if self.min.x > self.max.x || self.min.y > self.max.y || self.min.z > self.max.z {
+            return Aabb::EMPTY;
+        }
+        Aabb::new(
+            Vec3::new(round_down(self.min.x), round_down(self.min.y), round_down(self.min.z)),
+            Vec3::new(round_up(self.max.x), round_up(self.max.y), round_up(self.max.z)),
+        )
+    }
+}
+
 /// Chopped binning of one polygon (SBVH): for every slab j in `first..=last` between
-/// `planes[j]` and `planes[j + 1]` on `axis`, grows `bins[j]` by the conservative bounds of the
-/// polygon's part in that closed slab, intersected with `within`. The polygon must lie within
-/// `planes[first]..=planes[last + 1]`. Each part's bounds are those of the polygon's vertices in
-/// the slab and of its edges' crossings with the two slab planes, so one pass over the edges
-/// serves every slab. `scratch` is reused between calls.
+/// `planes[j]` and `planes[j + 1]` on `axis`, grows `bins[j]` by the polygon's part in that
+/// closed slab, clamped to `within`. The polygon must lie within `planes[first]..=planes[last
+/// + 1]` (up to rounding). Each part is given by the polygon's vertices in the slab and its
+/// edges' crossings with the two slab planes, so one pass over the edges serves every slab;
+/// the points are clamped to `within` and grow the f64 bins directly (rounded outward once,
+/// when the bins are read: the same f32 box as rounding every part, since outward rounding
+/// is monotone and `within` is f32).
 pub fn chop_into_slabs(
     poly: &Polygon,
     axis: usize,
     planes: &[f32],
     (first, last): (usize, usize),
     within: &Aabb,
-    bins: &mut [Aabb],
-    scratch: &mut Vec<(DVec3, DVec3)>,
+    bins: &mut [WideAabb],
 ) {
-    let m = last - first + 1;
-    scratch.clear();
-    scratch.resize(m, (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)));
+    let (lo, hi) = (within.min.as_dvec3(), within.max.as_dvec3());
     let inner = &planes[first + 1..=last];
-    let mut grow = |s: usize, p: DVec3| {
-        let e = &mut scratch[s];
-        e.0 = e.0.min(p);
-        e.1 = e.1.max(p);
-    };
+    let bins = &mut bins[first..=last];
     let pts = poly.points();
     for &v in pts {
         let s = inner.partition_point(|&q| q as f64 <= v[axis]);
-        grow(s, v);
+        let c = v.max(lo).min(hi);
+        bins[s].grow_point(c);
         if s > 0 && v[axis] == inner[s - 1] as f64 {
-            grow(s - 1, v); // on the plane: in both slabs
+            bins[s - 1].grow_point(c); // on the plane: in both slabs
         }
     }
     for i in 0..pts.len() {
@@ -177,41 +222,36 @@ pub fn chop_into_slabs(
         if a[axis] == b[axis] {
             continue;
         }
+        let d = b - a;
         let mut j = inner.partition_point(|&q| q as f64 <= a[axis]);
         while j < inner.len() && (inner[j] as f64) < b[axis] {
             let q = inner[j] as f64;
-            let mut x = a + (b - a) * ((q - a[axis]) / (b[axis] - a[axis]));
+            let mut x = a + d * ((q - a[axis]) / d[axis]);
             x[axis] = q;
-            grow(j, x);
-            grow(j + 1, x);
+            let c = x.max(lo).min(hi);
+            bins[j].grow_point(c);
+            bins[j + 1].grow_point(c);
             j += 1;
-        }
-    }
-    for (s, &(lo, hi)) in scratch.iter().enumerate() {
-        if lo.x > hi.x {
-            continue;
-        }
-        let j = first + s;
-        let mut slab = *within;
-        slab.min[axis] = slab.min[axis].max(planes[j]);
-        slab.max[axis] = slab.max[axis].min(planes[j + 1]);
-        let b = Aabb::new(
-            Vec3::new(round_down(lo.x), round_down(lo.y), round_down(lo.z)),
-            Vec3::new(round_up(hi.x), round_up(hi.y), round_up(hi.z)),
-        )
-        .intersection(&slab);
-        if !b.is_empty() {
-            bins[j].grow_aabb(&b);
         }
     }
 }
 
-/// The largest f32 ≤ `x`.
+/// The largest f32 ≤ `x`. Branch-free (the nearest f32 is above `x` about half the time, a
+/// badly predicted branch in the chopping loop).
 #[inline]
 pub fn round_down(x: f64) -> f32 {
     let f = x as f32;
+    let bits = f.to_bits();
+    // the next f32 toward −∞ of a finite or infinite f (−0 and +0 step to the −tiny)
+    let stepped = if f > 0.0 {
+        bits - 1
+    } else if f < 0.0 {
+        bits + 1
+    } else {
+        0x8000_0001
+    };
     if f as f64 > x {
-        next_toward_neg_inf(f)
+        f32::from_bits(stepped)
     } else {
         f
     }
@@ -221,17 +261,6 @@ pub fn round_down(x: f64) -> f32 {
 #[inline]
 pub fn round_up(x: f64) -> f32 {
     -round_down(-x)
-}
-
-fn next_toward_neg_inf(f: f32) -> f32 {
-    if f.is_nan() || f == f32::NEG_INFINITY {
-        return f;
-    }
-    if f == 0.0 {
-        return -f32::from_bits(1);
-    }
-    let bits = f.to_bits();
-    f32::from_bits(if f > 0.0 { bits - 1 } else { bits + 1 })
 }
 
 /// The tight (conservative) box of `tri ∩ b`, or `Aabb::EMPTY` when they do not meet.
@@ -311,6 +340,31 @@ mod tests {
         assert_eq!(round_up(2.0), 2.0);
     }
 
+    /// The next f32 toward +∞ (reference for the rounding test).
+    fn next_up(f: f32) -> f32 {
+        if f == 0.0 {
+            return f32::from_bits(1);
+        }
+        let b = f.to_bits();
+        f32::from_bits(if f > 0.0 { b + 1 } else { b - 1 })
+    }
+
+    #[test]
+    fn rounding_gives_the_nearest_f32_on_the_outer_side() {
+        let mut r = bvhq_core::rng::Rng::new(17);
+        let mut xs = vec![0.0, -0.0, 1e-46, -1e-46, 1e-300, -1e-300, f32::MAX as f64, -(f32::MAX as f64), 1e39, -1e39];
+        for _ in 0..20_000 {
+            let m = (r.f32() as f64 - 0.5) * 2.0 + (r.f32() as f64) * 1e-9;
+            xs.push(m * 10f64.powi((r.f32() * 80.0) as i32 - 40));
+        }
+        for x in xs {
+            let d = round_down(x);
+            assert!(d as f64 <= x && next_up(d) as f64 > x, "round_down({x:e}) = {d:e}");
+            let u = round_up(x);
+            assert!(u as f64 >= x && (-next_up(-u) as f64) < x, "round_up({x:e}) = {u:e}");
+        }
+    }
+
     #[test]
     fn halves_partition_area_and_boxes_are_tight() {
         let t = tri();
@@ -361,8 +415,9 @@ mod tests {
         let planes = [0.0f32, 1.0, 2.0, 3.0, 4.0];
         let tb = Aabb::from_points(&t);
         let poly = Polygon::triangle(&t);
-        let mut bins = [Aabb::EMPTY; 4];
-        chop_into_slabs(&poly, 0, &planes, (0, 3), &tb, &mut bins, &mut Vec::new());
+        let mut wide = [WideAabb::EMPTY; 4];
+        chop_into_slabs(&poly, 0, &planes, (0, 3), &tb, &mut wide);
+        let bins = wide.map(|b| b.to_aabb());
         for j in 0..4 {
             let mut slab = tb;
             slab.min.x = slab.min.x.max(planes[j]);
