@@ -198,7 +198,7 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
     } else if a.full {
         ((512, 384), 16, 7, 2)
     } else {
-        ((64, 48), 3, 5, 1)
+        ((96, 72), 4, 5, 1)
     };
     let res = match &a.res {
         Some(r) => parse_res(r)?,

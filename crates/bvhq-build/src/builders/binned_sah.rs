@@ -161,11 +161,17 @@ struct Scratch {
     bins: Vec<Bin>,
     right_area: Vec<f32>,
     right_count: Vec<u32>,
+    nonempty: Vec<usize>,
 }
 
 impl Scratch {
     fn new(k: usize) -> Scratch {
-        Scratch { bins: vec![EMPTY_BIN; 3 * k], right_area: vec![0.0; 3 * k], right_count: vec![0; 3 * k] }
+        Scratch {
+            bins: vec![EMPTY_BIN; 3 * k],
+            right_area: vec![0.0; 3 * k],
+            right_count: vec![0; 3 * k],
+            nonempty: Vec::with_capacity(k),
+        }
     }
 }
 
@@ -251,6 +257,58 @@ fn best_bin_split(
     out
 }
 
+/// [`best_bin_split`] over the non-empty bins only, for small nodes where most bins are empty.
+/// Gives the identical result: growing a box or a count by an empty bin changes nothing, so
+/// every boundary inside a run of empty bins prices the same partition at bit-identical cost,
+/// and the full sweep's tie rule picks the first of them — the boundary right after the last
+/// non-empty bin on the left, which is the one reported here.
+fn best_bin_split_sparse(
+    bins: &[Bin],
+    binning: &Binning,
+    right_area: &mut [f32],
+    nonempty: &mut Vec<usize>,
+) -> (f32, usize, usize) {
+    let k = binning.bins;
+    let mut out = (f32::INFINITY, 0usize, 0usize);
+    for a in 0..3 {
+        if binning.scale[a] == 0.0 {
+            continue;
+        }
+        let axis = &bins[a * k..(a + 1) * k];
+        nonempty.clear();
+        nonempty.extend((0..k).filter(|&i| axis[i].count > 0));
+        let m = nonempty.len();
+        if m < 2 {
+            continue;
+        }
+        // Right to left over the non-empty bins: right_area[j] is the half area of bins
+        // nonempty[j..]; the total count gives the right counts by subtraction (integers).
+        let mut acc = EMPTY_BIN;
+        for j in (1..m).rev() {
+            let bin = &axis[nonempty[j]];
+            acc.grow(bin.min, bin.max);
+            acc.count += bin.count;
+            right_area[j] = half_area(acc.min, acc.max);
+        }
+        let total = acc.count + axis[nonempty[0]].count;
+        let mut best = (f32::INFINITY, 0usize);
+        let mut left = EMPTY_BIN;
+        for j in 1..m {
+            let bin = &axis[nonempty[j - 1]];
+            left.grow(bin.min, bin.max);
+            left.count += bin.count;
+            let cost = half_area(left.min, left.max) * left.count as f32 + right_area[j] * (total - left.count) as f32;
+            if cost < best.0 {
+                best = (cost, nonempty[j - 1] + 1);
+            }
+        }
+        if best.0 < out.0 {
+            out = (best.0, a, best.1);
+        }
+    }
+    out
+}
+
 /// Partitions `items` in place so that those with `goes_left` come first; returns the
 /// count on the left and the (box, doubled-centroid box) of both sides.
 fn partition(items: &mut [Item], goes_left: impl Fn(&Item) -> bool) -> (usize, [Aabb; 2], [Aabb; 2]) {
@@ -319,14 +377,18 @@ fn build_node(
         return;
     }
     if depth < p.max_depth && bounds.half_area() > 0.0 && binning.scale != Vec3::ZERO {
-        let Scratch { bins, right_area, right_count } = scratch;
+        let Scratch { bins, right_area, right_count, nonempty } = scratch;
         if ctx.parallel && n >= PARALLEL_BINNING {
             *bins = items.par_chunks(BINNING_CHUNK).map(|c| bin_items(c, &binning)).reduce_with(merge_bins).unwrap();
         } else {
             bins.fill(EMPTY_BIN);
             bin_items_into(items, &binning, bins);
         }
-        best = best_bin_split(bins, &binning, right_area, right_count);
+        best = if n < 2 * k {
+            best_bin_split_sparse(bins, &binning, right_area, nonempty)
+        } else {
+            best_bin_split(bins, &binning, right_area, right_count)
+        };
     }
     let decision = decide(n, depth, bounds.half_area(), best.0, p.max_leaf_size, p.max_depth, p.c_inn, p.c_tri);
     let (split, boxes, centroids) = match decision {
@@ -413,4 +475,45 @@ pub fn binned_sah_from_refs(
     build_node(&ctx, &mut scratch, &mut items, 0, bounds, centroid2_bounds, 0, &mut nodes);
     let out_refs = items.par_iter().map(|it| refs[it.id as usize]).collect();
     Bvh { nodes, refs: out_refs, info }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bvhq_core::rng::Rng;
+
+    /// The sparse sweep picks the same (cost, axis, boundary) as the full sweep, bit for bit,
+    /// on random bin contents with many empty bins and many ties.
+    #[test]
+    fn sparse_sweep_equals_full_sweep() {
+        let mut rng = Rng::new(7);
+        for case in 0..2000 {
+            let k = [2usize, 3, 8, 16, 32][case % 5];
+            let c2 = Aabb::new(Vec3::ZERO, Vec3::new(1.0, if case % 7 == 0 { 0.0 } else { 2.0 }, 3.0));
+            let binning = Binning::new(&c2, k);
+            let mut bins = vec![EMPTY_BIN; 3 * k];
+            let items = 1 + (rng.next_u64() % 12) as usize;
+            for _ in 0..items {
+                for a in 0..3 {
+                    let i = (rng.next_u64() % k as u64) as usize;
+                    // Coarse coordinates so that equal boxes and equal costs occur.
+                    let p = Vec3A::new(
+                        (rng.next_u64() % 4) as f32,
+                        (rng.next_u64() % 4) as f32,
+                        (rng.next_u64() % 4) as f32,
+                    );
+                    let bin = &mut bins[a * k + i];
+                    bin.grow(p, p + Vec3A::ONE);
+                    bin.count += 1;
+                }
+            }
+            let (mut ra, mut rc) = (vec![0.0; 3 * k], vec![0; 3 * k]);
+            let full = best_bin_split(&bins, &binning, &mut ra, &mut rc);
+            let sparse = best_bin_split_sparse(&bins, &binning, &mut ra, &mut Vec::new());
+            assert_eq!(full.0.to_bits(), sparse.0.to_bits(), "case {case}: {full:?} vs {sparse:?}");
+            if full.0.is_finite() {
+                assert_eq!((full.1, full.2), (sparse.1, sparse.2), "case {case}");
+            }
+        }
+    }
 }
