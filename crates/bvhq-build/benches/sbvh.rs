@@ -10,26 +10,12 @@
 //! specs (default `zoo:hair:20000:1 zoo:city:100000:1`).
 
 use bvhq_build::make_builder;
-use bvhq_core::{treefile, Bvh, NodeKind};
+use bvhq_core::{treefile, Bvh};
 use std::time::Instant;
 
-/// SAH with C_inn 1.2, C_tri 1.0, distinct triangles per leaf.
-fn sah(bvh: &Bvh) -> f64 {
-    let mut total = 0.0;
-    for n in &bvh.nodes {
-        let a = n.bounds.surface_area_f64();
-        match n.kind {
-            NodeKind::Inner { .. } => total += 1.2 * a,
-            NodeKind::Leaf { .. } => {
-                let mut ids: Vec<u32> = bvh.leaf_refs(n).iter().map(|r| r.tri).collect();
-                ids.sort_unstable();
-                ids.dedup();
-                total += a * ids.len() as f64;
-            }
-        }
-    }
-    total / bvh.root().bounds.surface_area_f64()
-}
+#[path = "common/mod.rs"]
+mod common;
+use common::sah;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);

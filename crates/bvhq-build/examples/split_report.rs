@@ -5,7 +5,7 @@
 //! edge 0.02), `diag` (N parallel diagonal slivers) or a path to a binary PLY as in
 //! shared/scenes (N is then ignored).
 use bvhq_build::make_builder;
-use bvhq_core::{rng::Rng, Bvh, NodeKind, Scene, Vec3};
+use bvhq_core::{rng::Rng, Scene, Vec3};
 use std::time::Instant;
 
 fn slivers(n: usize, seed: u64) -> Scene {
@@ -46,23 +46,9 @@ fn read_ply(path: &str) -> Scene {
     Scene::new(name, path, positions.collect(), indices.collect()).unwrap()
 }
 
-/// SAH with C_inn 1.2, C_tri 1.0, distinct triangles per leaf.
-fn sah(bvh: &Bvh) -> f64 {
-    let mut total = 0.0;
-    for n in &bvh.nodes {
-        let a = n.bounds.surface_area_f64();
-        match n.kind {
-            NodeKind::Inner { .. } => total += 1.2 * a,
-            NodeKind::Leaf { .. } => {
-                let mut ids: Vec<u32> = bvh.leaf_refs(n).iter().map(|r| r.tri).collect();
-                ids.sort_unstable();
-                ids.dedup();
-                total += a * ids.len() as f64;
-            }
-        }
-    }
-    total / bvh.root().bounds.surface_area_f64()
-}
+#[path = "../benches/common/mod.rs"]
+mod common;
+use common::sah;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();

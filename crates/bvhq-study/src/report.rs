@@ -122,7 +122,7 @@ pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str) -> String {
             );
         }
         let _ =
-            writeln!(out, "\nPaper: SIMD time +168% on average, SAH +10–50%, EPO +290%, composite prediction +165%.\n");
+            writeln!(out, "\nEPO ratios leave out scenes whose original EPO is below {} (a ratio to nearly zero says nothing). Paper: SIMD time +168% on average, SAH +10–50%, EPO +290%, composite prediction +165%.\n", crate::summary::MIN_EPO_FOR_RATIO);
     }
     let _ = writeln!(out, "## Top-down builders (§5), means over scenes\n");
     let _ = writeln!(

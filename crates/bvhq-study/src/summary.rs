@@ -190,6 +190,9 @@ fn index(rows: &[ResultRow]) -> BTreeMap<(String, u64, String, String), &ResultR
         .collect()
 }
 
+/// Original EPO below which a scene is left out of the mean rotated ÷ original EPO ratio.
+pub const MIN_EPO_FOR_RATIO: f64 = 1e-3;
+
 /// Rotated ÷ original: (ns/ray, SAH, EPO, composite prediction).
 type Ratios = (f64, f64, f64, f64);
 
@@ -213,7 +216,9 @@ fn rotation(rows: &[ResultRow], fits: &[SceneFit]) -> Vec<RotationRow> {
             per_builder.entry(builder.clone()).or_default().push((
                 r.ns_per_ray / base.ns_per_ray,
                 r.sah / base.sah,
-                r.epo / base.epo.max(1e-300),
+                // A ratio to an EPO of (nearly) zero says nothing (e.g. `sizes`, whose ground
+                // leaves hold no foreign geometry): such scenes are left out of the EPO mean.
+                if base.epo >= MIN_EPO_FOR_RATIO { r.epo / base.epo } else { f64::NAN },
                 pred(r) / pred(base),
             ));
         }
@@ -227,7 +232,7 @@ fn rotation(rows: &[ResultRow], fits: &[SceneFit]) -> Vec<RotationRow> {
             scenes: v.len(),
             ns_ratio: mean(&v.iter().map(|x| x.0).collect::<Vec<_>>()).unwrap_or(f64::NAN),
             sah_ratio: mean(&v.iter().map(|x| x.1).collect::<Vec<_>>()).unwrap_or(f64::NAN),
-            epo_ratio: mean(&v.iter().map(|x| x.2).collect::<Vec<_>>()).unwrap_or(f64::NAN),
+            epo_ratio: mean(&v.iter().map(|x| x.2).filter(|r| r.is_finite()).collect::<Vec<_>>()).unwrap_or(f64::NAN),
             predicted_ratio: mean(&v.iter().map(|x| x.3).collect::<Vec<_>>()).unwrap_or(f64::NAN),
         })
         .collect()
