@@ -7,6 +7,8 @@ use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+/// `repr(C)`: min then max, six consecutive f32s (the binned builder loads them as SIMD lanes).
+#[repr(C)]
 pub struct Aabb {
     pub min: Vec3,
     pub max: Vec3,

@@ -9,20 +9,24 @@
 //! whose centroids all coincide) are those of the sweep builder, so large K approaches the
 //! sweep result.
 //!
-//! Speed: references are partitioned in place (child boxes and centroid bounds gathered in
-//! the same pass); the three axes' bin sweeps run in the same loops (independent dependency
-//! chains); nodes are appended in depth-first pre-order as they are made (no slot array to
-//! fill and compact). With more than one thread in the pool, subtrees above a size threshold
-//! are built in parallel (rayon::join, a right subtree built into its own array and appended
-//! after the left one) and large nodes bin in parallel chunks merged by exact unions and
-//! integer sums, so the tree does not depend on thread timing; with one thread none of that
-//! machinery runs. Bin indices are computed in SIMD lanes (one truncating conversion), the
-//! partition compares the same scaled centroid as a float instead of re-binning it, swaps
-//! only misplaced pairs (Hoare) and grows the children's boxes in SIMD lanes; the non-empty
-//! bins of small nodes are listed without a branch per bin. (Tried and dropped: 32-byte SIMD
-//! items with a separate id array and two alternating bin sets; a branch-free Lomuto
-//! partition; no faster here.) Same topology and boxes as the earlier versions; the order of
-//! references inside a leaf follows the partition.
+//! Speed: the three axes' bin sweeps run in the same loops (independent dependency chains);
+//! nodes are appended in depth-first pre-order as they are made (no slot array to fill and
+//! compact). With more than one thread in the pool, subtrees above a size threshold are built
+//! in parallel (rayon::join, a right subtree built into its own array and appended after the
+//! left one) and large nodes bin in parallel chunks merged by exact unions and integer sums,
+//! so the tree does not depend on thread timing; with one thread none of that machinery runs.
+//! Per item: the box is read with two unaligned SIMD loads, the bin indices come from one
+//! truncating conversion, and nodes of 256 or more items bin into two alternating bin sets
+//! (consecutive items often share a bin, and one set makes each update wait for the last).
+//! Small nodes (fewer than 2·K items) keep a mask of their non-empty bins: the sweep visits
+//! only those, by bit scans, and clears only those. The children's boxes and counts are
+//! unions of the chosen axis's bins (exact); the partition is out of place into a second
+//! array, stable and branch-free (a conditional move of the destination, the left count
+//! known from the bins), so the children's items alternate between the two arrays and each
+//! leaf writes its references out when it is made. (Tried and dropped: 32-byte SIMD items
+//! with a separate id array; Hoare's in-place partition, with a branch per item or with bit
+//! scans — more instructions or more mispredicted branches.) The same topology and boxes as
+//! the first version; inside a leaf made by SAH splits the references are in input order.
 
 use super::sweep_sah::{append_subtree, check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
@@ -91,12 +95,39 @@ impl Builder for BinnedSah {
 
 /// A reference as the builder moves it: its box and its index in the input array.
 #[derive(Clone, Copy, Debug)]
+#[repr(C)]
 struct Item {
     bounds: Aabb,
     id: u32,
 }
 
 impl Item {
+    /// The box corners in SIMD lanes, from two unaligned 16-byte loads and one shuffle (glam's
+    /// `Vec3 → Vec3A` takes four instructions per corner). The fourth lanes hold other
+    /// coordinates of the same box (finite floats) and are never read.
+    #[inline(always)]
+    fn corners(&self) -> (Vec3A, Vec3A) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_mm_loadu_ps, _mm_shuffle_ps};
+            let p = self as *const Item as *const f32;
+            // SAFETY: `Item` is `repr(C)` with `Aabb` (`repr(C)`, two `Vec3`s of three f32)
+            // first: floats 0..3 are min.xyz and max.x, floats 2..6 are min.z and max.xyz, all
+            // inside the item. SSE is part of the x86-64 baseline.
+            unsafe {
+                let min = _mm_loadu_ps(p);
+                let zmax = _mm_loadu_ps(p.add(2));
+                // (min.z, max.x, max.y, max.z) → (max.x, max.y, max.z, min.z)
+                let max = _mm_shuffle_ps::<0b00_11_10_01>(zmax, zmax);
+                (Vec3A::from(min), Vec3A::from(max))
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            (Vec3A::from(self.bounds.min), Vec3A::from(self.bounds.max))
+        }
+    }
+
     /// Twice the box centre (the factor cancels in the binning and saves a multiply).
     #[inline]
     fn centroid2(&self) -> Vec3 {
@@ -181,12 +212,15 @@ impl Binning {
 fn truncate_lanes(q: Vec3A) -> [usize; 3] {
     #[cfg(target_arch = "x86_64")]
     {
-        use std::arch::x86_64::{__m128, __m128i, _mm_cvttps_epi32, _mm_storeu_si128};
+        use std::arch::x86_64::{__m128, _mm_cvtsi128_si32, _mm_cvtsi128_si64, _mm_cvttps_epi32, _mm_unpackhi_epi64};
         let v: __m128 = q.into();
-        let mut out = [0i32; 4];
-        // SAFETY: SSE2 is part of the x86-64 baseline; `out` has room for the 16 bytes stored.
-        unsafe { _mm_storeu_si128(out.as_mut_ptr() as *mut __m128i, _mm_cvttps_epi32(v)) };
-        [out[0] as usize, out[1] as usize, out[2] as usize]
+        // SAFETY: SSE2 is part of the x86-64 baseline. The lanes go to integer registers
+        // directly (lanes 0 and 1 as one 64-bit move) rather than through a stack copy.
+        let (lo, hi) = unsafe {
+            let i = _mm_cvttps_epi32(v);
+            (_mm_cvtsi128_si64(i) as u64, _mm_cvtsi128_si32(_mm_unpackhi_epi64(i, i)) as u32)
+        };
+        [lo as u32 as usize, (lo >> 32) as usize, hi as usize]
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -195,9 +229,12 @@ fn truncate_lanes(q: Vec3A) -> [usize; 3] {
     }
 }
 
-/// Per-thread working memory of the bin sweep, reused from node to node.
+/// Per-thread working memory of the bin sweep and the partition, reused from node to node.
+/// `bins` are all empty between nodes: a node clears the bins it filled once its split is
+/// chosen (small nodes only the few they touched), so no node pays for clearing all 3·K.
 struct Scratch {
     bins: Vec<Bin>,
+    odd: Vec<Bin>,
     right_area: Vec<f32>,
     right_count: Vec<u32>,
     nonempty: Vec<usize>,
@@ -207,12 +244,16 @@ impl Scratch {
     fn new(k: usize) -> Scratch {
         Scratch {
             bins: vec![EMPTY_BIN; 3 * k],
+            odd: vec![EMPTY_BIN; 3 * k],
             right_area: vec![0.0; 3 * k],
             right_count: vec![0; 3 * k],
             nonempty: Vec::with_capacity(k),
         }
     }
 }
+
+/// Bin sets of at most this many bins per axis track their non-empty bins in a `u64` mask.
+const MASKED_BINS: usize = 64;
 
 /// Bins of one chunk of items: `bins` per axis, axis-major.
 fn bin_items(items: &[Item], binning: &Binning) -> Vec<Bin> {
@@ -221,13 +262,15 @@ fn bin_items(items: &[Item], binning: &Binning) -> Vec<Bin> {
     bins
 }
 
-/// Adds items to `bins` (`binning.bins` per axis, axis-major).
-fn bin_items_into(items: &[Item], binning: &Binning, bins: &mut [Bin]) {
+/// Adds items to `bins` (`binning.bins` per axis, axis-major). Returns per axis the mask of
+/// the bins it touched (bit i for bin i; meaningful when K ≤ [`MASKED_BINS`]).
+fn bin_items_into(items: &[Item], binning: &Binning, bins: &mut [Bin]) -> [u64; 3] {
     let k = binning.bins;
     let (origin, scale) = (Vec3A::from(binning.origin), Vec3A::from(binning.scale));
     let last = Vec3A::splat((k - 1) as f32);
+    let mut masks = [0u64; 3];
     for it in items {
-        let (min, max) = (Vec3A::from(it.bounds.min), Vec3A::from(it.bounds.max));
+        let (min, max) = it.corners();
         let b = binning.bin_a(min + max, origin, scale, last);
         debug_assert_eq!(b, binning.bin(it.centroid2()));
         for (axis, &i) in b.iter().enumerate() {
@@ -236,10 +279,50 @@ fn bin_items_into(items: &[Item], binning: &Binning, bins: &mut [Bin]) {
             let bin = unsafe { bins.get_unchecked_mut(axis * k + i) };
             bin.grow(min, max);
             bin.count += 1;
+            masks[axis] |= 1u64 << (i & 63);
         }
     }
+    masks
 }
 
+/// [`bin_items_into`] with even items in `bins` and odd ones in `odd`, merged into `bins`
+/// at the end (`odd` left empty): the read-modify-write of consecutive items that fall in
+/// the same bin no longer waits on the previous store.
+fn bin_items_two_sets(items: &[Item], binning: &Binning, bins: &mut [Bin], odd: &mut [Bin]) -> [u64; 3] {
+    let k = binning.bins;
+    let (origin, scale) = (Vec3A::from(binning.origin), Vec3A::from(binning.scale));
+    let last = Vec3A::splat((k - 1) as f32);
+    let mut masks = [0u64; 3];
+    let mut add = |set: &mut [Bin], it: &Item| {
+        let (min, max) = it.corners();
+        let b = binning.bin_a(min + max, origin, scale, last);
+        for (axis, &i) in b.iter().enumerate() {
+            debug_assert!(i < k && set.len() >= 3 * k);
+            // SAFETY: `bin_a` clamps every index to k − 1 and the set holds 3·k bins.
+            let bin = unsafe { set.get_unchecked_mut(axis * k + i) };
+            bin.grow(min, max);
+            bin.count += 1;
+            masks[axis] |= 1u64 << (i & 63);
+        }
+    };
+    let mut pairs = items.chunks_exact(2);
+    for pair in &mut pairs {
+        add(bins, &pair[0]);
+        add(odd, &pair[1]);
+    }
+    for it in pairs.remainder() {
+        add(bins, it);
+    }
+    for (x, y) in bins.iter_mut().zip(odd.iter_mut()) {
+        x.grow(y.min, y.max);
+        x.count += y.count;
+        *y = EMPTY_BIN;
+    }
+    masks
+}
+
+/// Nodes of at least this many items bin into two alternating bin sets.
+const TWO_BIN_SETS: usize = 256;
 /// Items at or above this count bin in parallel chunks.
 const PARALLEL_BINNING: usize = 1 << 16;
 const BINNING_CHUNK: usize = 1 << 14;
@@ -357,56 +440,157 @@ fn best_bin_split_sparse(
     out
 }
 
-/// Partitions `items` in place so that those with `goes_left` come first; returns the
-/// count on the left and the (box, doubled-centroid box) of both sides. Hoare's scheme: scan
-/// from both ends and swap only misplaced pairs, so each item is read once and at most half
-/// of them move.
-fn partition(items: &mut [Item], goes_left: impl Fn(&Item) -> bool) -> (usize, [Aabb; 2], [Aabb; 2]) {
-    // Per side: box min, box max, centroid min, centroid max, in SIMD lanes.
-    let mut acc = [[Vec3A::INFINITY, Vec3A::NEG_INFINITY, Vec3A::INFINITY, Vec3A::NEG_INFINITY]; 2];
-    let mut grow = |side: usize, it: &Item| {
-        let (min, max) = (Vec3A::from(it.bounds.min), Vec3A::from(it.bounds.max));
-        let c2 = min + max;
-        let a = &mut acc[side];
-        a[0] = a[0].min(min);
-        a[1] = a[1].max(max);
-        a[2] = a[2].min(c2);
-        a[3] = a[3].max(c2);
-    };
-    let (mut i, mut j) = (0usize, items.len());
-    loop {
-        while i < j && goes_left(&items[i]) {
-            grow(0, &items[i]);
-            i += 1;
+/// [`best_bin_split_sparse`] with the non-empty bins given as one mask per axis (K ≤
+/// [`MASKED_BINS`]), visited by bit scans: the same bins in the same order, so the same
+/// floating-point operations and the identical result, without a pass over every bin. `n` is
+/// the node's item count (each item is in one bin per axis).
+fn best_bin_split_masked(
+    bins: &[Bin],
+    binning: &Binning,
+    masks: [u64; 3],
+    n: u32,
+    right_area: &mut [f32],
+) -> (f32, usize, usize) {
+    let k = binning.bins;
+    debug_assert!(k <= MASKED_BINS && right_area.len() >= k);
+    let mut out = (f32::INFINITY, 0usize, 0usize);
+    for (a, &mask) in masks.iter().enumerate() {
+        let axis = &bins[a * k..(a + 1) * k];
+        let m = mask.count_ones() as usize;
+        if binning.scale[a] != 0.0 && m >= 2 {
+            // Right to left over all but the lowest non-empty bin: right_area[j] is the half
+            // area of the non-empty bins from the j-th (in increasing order) on.
+            let mut rest = mask;
+            let mut acc = EMPTY_BIN;
+            for j in (1..m).rev() {
+                let i = 63 - rest.leading_zeros() as usize;
+                rest ^= 1 << i;
+                let bin = &axis[i];
+                acc.grow(bin.min, bin.max);
+                right_area[j] = half_area(acc.min, acc.max);
+            }
+            // Left to right over all but the highest: the boundary after each.
+            let mut rest = mask ^ (1 << (63 - mask.leading_zeros()));
+            let mut best = (f32::INFINITY, 0usize);
+            let mut left = EMPTY_BIN;
+            for &area_right in &right_area[1..m] {
+                let i = rest.trailing_zeros() as usize;
+                rest &= rest - 1;
+                let bin = &axis[i];
+                left.grow(bin.min, bin.max);
+                left.count += bin.count;
+                let cost = half_area(left.min, left.max) * left.count as f32 + area_right * (n - left.count) as f32;
+                if cost < best.0 {
+                    best = (cost, i + 1);
+                }
+            }
+            if best.0 < out.0 {
+                out = (best.0, a, best.1);
+            }
         }
-        while i < j && !goes_left(&items[j - 1]) {
-            grow(1, &items[j - 1]);
-            j -= 1;
-        }
-        if i >= j {
-            break;
-        }
-        // items[i] goes right and items[j - 1] goes left.
-        items.swap(i, j - 1);
-        grow(0, &items[i]);
-        grow(1, &items[j - 1]);
-        i += 1;
-        j -= 1;
     }
-    let aabb = |lo: Vec3A, hi: Vec3A| Aabb::new(lo.into(), hi.into());
-    let [l, r] = acc;
-    (i, [aabb(l[0], l[1]), aabb(r[0], r[1])], [aabb(l[2], l[3]), aabb(r[2], r[3])])
+    out
+}
+
+/// Empties the bins named by `masks` (one per axis, K ≤ [`MASKED_BINS`]).
+fn clear_masked(bins: &mut [Bin], k: usize, masks: [u64; 3]) {
+    for (a, &mask) in masks.iter().enumerate() {
+        let mut rest = mask;
+        while rest != 0 {
+            bins[a * k + rest.trailing_zeros() as usize] = EMPTY_BIN;
+            rest &= rest - 1;
+        }
+    }
+}
+
+/// The boxes and the item count of both sides of the bin boundary before `first_right` on
+/// `axis`: unions of the bins' boxes, which are unions of the items' boxes, so exactly the
+/// boxes of the items on each side (min and max are exact).
+fn sides_from_bins(bins: &[Bin], k: usize, axis: usize, first_right: usize) -> ([Aabb; 2], usize) {
+    let (left, right) = bins[axis * k..(axis + 1) * k].split_at(first_right);
+    let union = |bins: &[Bin]| {
+        let mut acc = EMPTY_BIN;
+        for bin in bins {
+            acc.grow(bin.min, bin.max);
+            acc.count += bin.count;
+        }
+        acc
+    };
+    let (l, r) = (union(left), union(right));
+    ([Aabb::new(l.min.into(), l.max.into()), Aabb::new(r.min.into(), r.max.into())], l.count as usize)
+}
+
+/// Writes the items of `src` to `dst`, the `s` that go left first and then the others, each
+/// side in the order of `src` (a stable partition, out of place: no swaps and no branch on
+/// the side, which is a conditional move of the destination). An item goes left when its
+/// bin on `axis` is below `first_right`. Returns the doubled-centroid boxes of both sides;
+/// their boxes come from the bins.
+fn partition_into(
+    src: &[Item],
+    dst: &mut [Item],
+    s: usize,
+    binning: &Binning,
+    axis: usize,
+    first_right: usize,
+) -> [Aabb; 2] {
+    match axis {
+        0 => partition_on::<0>(src, dst, s, binning, first_right),
+        1 => partition_on::<1>(src, dst, s, binning, first_right),
+        _ => partition_on::<2>(src, dst, s, binning, first_right),
+    }
+}
+
+/// [`partition_into`] on one axis, a constant so that the loop reads the coordinates directly.
+fn partition_on<const AXIS: usize>(
+    src: &[Item],
+    dst: &mut [Item],
+    s: usize,
+    binning: &Binning,
+    first_right: usize,
+) -> [Aabb; 2] {
+    debug_assert_eq!(src.len(), dst.len());
+    // bin_on(c) < first_right, compared as floats: for q ≥ 0 the truncated, clamped bin is
+    // below an integer f ≥ 1 exactly when q < f, and a NaN q (bin 0) goes left; `!(q >= f)`
+    // is that in one compare. The same q as in the binning, so the same sides.
+    let (origin, scale, f) = (binning.origin[AXIS], binning.scale[AXIS], first_right as f32);
+    let (mut l, mut r) = (0usize, s);
+    for it in src {
+        let q = (it.bounds.min[AXIS] + it.bounds.max[AXIS] - origin) * scale;
+        #[allow(clippy::neg_cmp_op_on_partial_ord)] // deliberate: a NaN q must go left
+        let left = !(q >= f);
+        debug_assert_eq!(left, binning.bin_on(it.centroid2(), AXIS) < first_right);
+        dst[if left { l } else { r }] = *it;
+        l += left as usize;
+        r += !left as usize;
+    }
+    debug_assert!(l == s && r == src.len(), "the bins' count of the left side is exact");
+    [centroid2_bounds(&dst[..s]), centroid2_bounds(&dst[s..])]
+}
+
+/// The box of the items' doubled centroids.
+fn centroid2_bounds(items: &[Item]) -> Aabb {
+    let (mut lo, mut hi) = (Vec3A::INFINITY, Vec3A::NEG_INFINITY);
+    for it in items {
+        let (min, max) = it.corners();
+        let c2 = min + max;
+        lo = lo.min(c2);
+        hi = hi.max(c2);
+    }
+    Aabb::new(lo.into(), hi.into())
 }
 
 /// Bounds of items (box, doubled-centroid box).
 fn item_bounds(items: &[Item]) -> (Aabb, Aabb) {
-    let mut b = Aabb::EMPTY;
-    let mut c = Aabb::EMPTY;
+    let mut acc = [Vec3A::INFINITY, Vec3A::NEG_INFINITY, Vec3A::INFINITY, Vec3A::NEG_INFINITY];
     for it in items {
-        b.grow_aabb(&it.bounds);
-        c.grow(it.centroid2());
+        let (min, max) = it.corners();
+        let c2 = min + max;
+        acc[0] = acc[0].min(min);
+        acc[1] = acc[1].max(max);
+        acc[2] = acc[2].min(c2);
+        acc[3] = acc[3].max(c2);
     }
-    (b, c)
+    (Aabb::new(acc[0].into(), acc[1].into()), Aabb::new(acc[2].into(), acc[3].into()))
 }
 
 /// True when a leaf is no dearer than any split could be: every child box holds its
@@ -418,63 +602,98 @@ fn surely_leaf(items: &[Item], bounds: &Aabb, p: &BinnedSahParams) -> bool {
     a > 0.0 && p.c_tri * items.len() as f64 * a <= p.c_inn * a + p.c_tri * sum
 }
 
+/// The node's items and where they go: `items` holds them, `spare` (as long) is where a
+/// split writes them for the children, `ids` receives the leaves' triangle references.
+struct Span<'a> {
+    items: &'a mut [Item],
+    spare: &'a mut [Item],
+    ids: &'a mut [u32],
+}
+
+impl<'a> Span<'a> {
+    fn leaf(self, out: &mut Vec<Node>, bounds: Aabb, ref_base: u32) {
+        for (id, it) in self.ids.iter_mut().zip(self.items.iter()) {
+            *id = it.id;
+        }
+        out.push(Node::leaf(bounds, ref_base, self.items.len() as u32));
+    }
+
+    /// The two children's spans at `at`; `moved`: the children's items are in `spare`.
+    fn split(self, at: usize, moved: bool) -> (Span<'a>, Span<'a>) {
+        let (items, spare) = if moved { (self.spare, self.items) } else { (self.items, self.spare) };
+        let (li, ri) = items.split_at_mut(at);
+        let (ls, rs) = spare.split_at_mut(at);
+        let (lid, rid) = self.ids.split_at_mut(at);
+        (Span { items: li, spare: ls, ids: lid }, Span { items: ri, spare: rs, ids: rid })
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 fn build_node(
     ctx: &Context,
     scratch: &mut Scratch,
-    items: &mut [Item],
+    span: Span,
     ref_base: u32,
     bounds: Aabb,
     centroid2_bounds: Aabb,
     depth: u32,
     out: &mut Vec<Node>,
 ) {
-    let n = items.len();
+    let n = span.items.len();
     let p = ctx.params;
     let me = out.len();
     if n <= 1 {
-        out.push(Node::leaf(bounds, ref_base, n as u32));
-        return;
+        return span.leaf(out, bounds, ref_base);
     }
     let k = p.bins as usize;
     let binning = Binning::new(&centroid2_bounds, k);
-    let mut best = (f32::INFINITY, 0usize, 0usize);
-    if n <= p.max_leaf_size as usize && depth < p.max_depth && surely_leaf(items, &bounds, p) {
-        out.push(Node::leaf(bounds, ref_base, n as u32));
-        return;
+    if n <= p.max_leaf_size as usize && depth < p.max_depth && surely_leaf(span.items, &bounds, p) {
+        return span.leaf(out, bounds, ref_base);
     }
-    if depth < p.max_depth && bounds.half_area() > 0.0 && binning.scale != Vec3::ZERO {
-        let Scratch { bins, right_area, right_count, nonempty } = scratch;
+    let mut best = (f32::INFINITY, 0usize, 0usize);
+    // The bins stay filled until the split is chosen: the children's boxes come from them.
+    let binned = depth < p.max_depth && bounds.half_area() > 0.0 && binning.scale != Vec3::ZERO;
+    let mut masks = None;
+    if binned {
+        let Scratch { bins, odd, right_area, right_count, nonempty } = scratch;
+        let items = &*span.items;
         if ctx.parallel && n >= PARALLEL_BINNING {
             *bins = items.par_chunks(BINNING_CHUNK).map(|c| bin_items(c, &binning)).reduce_with(merge_bins).unwrap();
+            best = best_bin_split(bins, &binning, right_area, right_count);
         } else {
-            bins.fill(EMPTY_BIN);
-            bin_items_into(items, &binning, bins);
+            let touched = if n >= TWO_BIN_SETS {
+                bin_items_two_sets(items, &binning, bins, odd)
+            } else {
+                bin_items_into(items, &binning, bins)
+            };
+            if n < 2 * k && k <= MASKED_BINS {
+                best = best_bin_split_masked(bins, &binning, touched, n as u32, right_area);
+                masks = Some(touched);
+            } else if n < 2 * k {
+                best = best_bin_split_sparse(bins, &binning, right_area, nonempty);
+            } else {
+                best = best_bin_split(bins, &binning, right_area, right_count);
+            }
         }
-        best = if n < 2 * k {
-            best_bin_split_sparse(bins, &binning, right_area, nonempty)
-        } else {
-            best_bin_split(bins, &binning, right_area, right_count)
-        };
     }
     let decision = decide(n, depth, bounds.half_area(), best.0, p.max_leaf_size, p.max_depth, p.c_inn, p.c_tri);
-    let (split, boxes, centroids) = match decision {
-        Decision::Leaf => {
-            out.push(Node::leaf(bounds, ref_base, n as u32));
-            return;
+    let sah_sides = match decision {
+        Decision::Sah => Some(sides_from_bins(&scratch.bins, k, best.1, best.2)),
+        _ => None,
+    };
+    if binned {
+        match masks {
+            Some(masks) => clear_masked(&mut scratch.bins, k, masks),
+            None => scratch.bins.fill(EMPTY_BIN),
         }
+    }
+    let (split, moved, boxes, centroids) = match decision {
+        Decision::Leaf => return span.leaf(out, bounds, ref_base),
         Decision::Sah => {
             let (_, axis, first_right) = best;
-            // bin_on(c) < first_right, compared as floats: for q ≥ 0 the truncated, clamped
-            // bin is below an integer f ≥ 1 exactly when q < f, and a NaN q (bin 0) goes
-            // left. The same q as in the binning, so the same sides.
-            let (origin, scale, f) = (binning.origin[axis], binning.scale[axis], first_right as f32);
-            partition(items, |it| {
-                let q = (it.centroid2()[axis] - origin) * scale;
-                let left = q.is_nan() || q < f;
-                debug_assert_eq!(left, binning.bin_on(it.centroid2(), axis) < first_right);
-                left
-            })
+            let (boxes, s) = sah_sides.expect("sides of an SAH split");
+            let centroids = partition_into(span.items, span.spare, s, &binning, axis, first_right);
+            (s, true, boxes, centroids)
         }
         Decision::Median => {
             // Object median on the largest axis of the centroid bounds, ties by id.
@@ -484,16 +703,17 @@ fn build_node(
                 centroid2_bounds.largest_axis()
             };
             let key = |it: &Item| (it.centroid2()[axis], it.id);
+            let items = &mut *span.items;
             items.select_nth_unstable_by(n / 2, |a, b| key(a).partial_cmp(&key(b)).expect("finite centroids"));
             let (l, r) = items.split_at(n / 2);
             let (lb, lc) = item_bounds(l);
             let (rb, rc) = item_bounds(r);
-            (n / 2, [lb, rb], [lc, rc])
+            (n / 2, false, [lb, rb], [lc, rc])
         }
     };
     debug_assert!(split > 0 && split < n);
     out.push(Node::inner(bounds, me as u32 + 1, 0));
-    let (left_items, right_items) = items.split_at_mut(split);
+    let (left, right) = span.split(split, moved);
     let right_ref_base = ref_base + split as u32;
     let [left_box, right_box] = boxes;
     let [left_centroids, right_centroids] = centroids;
@@ -502,17 +722,17 @@ fn build_node(
         // the left one: the same pre-order as a sequential build.
         let mut right_nodes = Vec::new();
         rayon::join(
-            || build_node(ctx, scratch, left_items, ref_base, left_box, left_centroids, depth + 1, out),
+            || build_node(ctx, scratch, left, ref_base, left_box, left_centroids, depth + 1, out),
             || {
                 let (scratch, out) = (&mut Scratch::new(k), &mut right_nodes);
-                build_node(ctx, scratch, right_items, right_ref_base, right_box, right_centroids, depth + 1, out)
+                build_node(ctx, scratch, right, right_ref_base, right_box, right_centroids, depth + 1, out)
             },
         );
         append_subtree(out, right_nodes)
     } else {
-        build_node(ctx, scratch, left_items, ref_base, left_box, left_centroids, depth + 1, out);
+        build_node(ctx, scratch, left, ref_base, left_box, left_centroids, depth + 1, out);
         let right_index = out.len() as u32;
-        build_node(ctx, scratch, right_items, right_ref_base, right_box, right_centroids, depth + 1, out);
+        build_node(ctx, scratch, right, right_ref_base, right_box, right_centroids, depth + 1, out);
         right_index
     };
     out[me].kind = NodeKind::Inner { left: me as u32 + 1, right: right_index };
@@ -541,6 +761,8 @@ pub fn binned_sah_from_refs(
     let n = refs.len();
     let mut items: Vec<Item> =
         refs.par_iter().enumerate().map(|(i, r)| Item { bounds: r.bounds, id: i as u32 }).collect();
+    let mut spare = items.clone();
+    let mut ids = vec![0u32; n];
     let (bounds, centroid2_bounds) = items
         .par_chunks(BINNING_CHUNK)
         .map(item_bounds)
@@ -548,8 +770,9 @@ pub fn binned_sah_from_refs(
     let ctx = Context { params, parallel: rayon::current_num_threads() > 1 };
     let mut nodes = Vec::with_capacity(2 * n - 1);
     let mut scratch = Scratch::new(params.bins as usize);
-    build_node(&ctx, &mut scratch, &mut items, 0, bounds, centroid2_bounds, 0, &mut nodes);
-    let out_refs = items.par_iter().map(|it| refs[it.id as usize]).collect();
+    let span = Span { items: &mut items, spare: &mut spare, ids: &mut ids };
+    build_node(&ctx, &mut scratch, span, 0, bounds, centroid2_bounds, 0, &mut nodes);
+    let out_refs = ids.par_iter().map(|&id| refs[id as usize]).collect();
     Bvh { nodes, refs: out_refs, info }
 }
 
@@ -558,10 +781,11 @@ mod tests {
     use super::*;
     use bvhq_core::rng::Rng;
 
-    /// The sparse sweep picks the same (cost, axis, boundary) as the full sweep, bit for bit,
-    /// on random bin contents with many empty bins and many ties.
+    /// The sparse and the masked sweeps pick the same (cost, axis, boundary) as the full
+    /// sweep, bit for bit, on random bin contents with many empty bins and many ties; the
+    /// masked clear empties every bin.
     #[test]
-    fn sparse_sweep_equals_full_sweep() {
+    fn sparse_and_masked_sweeps_equal_full_sweep() {
         let mut rng = Rng::new(7);
         for case in 0..2000 {
             let k = [2usize, 3, 8, 16, 32][case % 5];
@@ -586,9 +810,105 @@ mod tests {
             let (mut ra, mut rc) = (vec![0.0; 3 * k], vec![0; 3 * k]);
             let full = best_bin_split(&bins, &binning, &mut ra, &mut rc);
             let sparse = best_bin_split_sparse(&bins, &binning, &mut ra, &mut Vec::new());
-            assert_eq!(full.0.to_bits(), sparse.0.to_bits(), "case {case}: {full:?} vs {sparse:?}");
-            if full.0.is_finite() {
-                assert_eq!((full.1, full.2), (sparse.1, sparse.2), "case {case}");
+            let mut masks = [0u64; 3];
+            for (a, mask) in masks.iter_mut().enumerate() {
+                for i in 0..k {
+                    *mask |= ((bins[a * k + i].count > 0) as u64) << i;
+                }
+            }
+            let masked = best_bin_split_masked(&bins, &binning, masks, items as u32, &mut ra);
+            for other in [sparse, masked] {
+                assert_eq!(full.0.to_bits(), other.0.to_bits(), "case {case}: {full:?} vs {other:?}");
+                if full.0.is_finite() {
+                    assert_eq!((full.1, full.2), (other.1, other.2), "case {case}");
+                }
+            }
+            clear_masked(&mut bins, k, masks);
+            assert!(bins.iter().all(|b| b.count == 0 && b.min == Vec3A::INFINITY), "case {case}: cleared");
+        }
+    }
+
+    /// Random items with coarse coordinates (equal centroids and boxes occur), and a few
+    /// degenerate ones (zero extent).
+    fn random_items(rng: &mut Rng, n: usize) -> Vec<Item> {
+        (0..n)
+            .map(|id| {
+                let mut c = || (rng.next_u64() % 9) as f32 - 4.0;
+                let min = Vec3::new(c(), c(), c());
+                let e = if id % 5 == 0 { Vec3::ZERO } else { Vec3::new(c().abs(), c().abs(), c().abs()) };
+                Item { bounds: Aabb::new(min, min + e), id: id as u32 }
+            })
+            .collect()
+    }
+
+    fn bits(bins: &[Bin]) -> Vec<(Vec3, Vec3, u32)> {
+        bins.iter().map(|b| (Vec3::from(b.min), Vec3::from(b.max), b.count)).collect()
+    }
+
+    #[test]
+    fn corners_are_the_box() {
+        let mut rng = Rng::new(3);
+        for it in random_items(&mut rng, 500) {
+            let (min, max) = it.corners();
+            assert_eq!((Vec3::from(min), Vec3::from(max)), (it.bounds.min, it.bounds.max));
+        }
+    }
+
+    /// Binning into two alternating sets gives bit for bit the bins and masks of one set, and
+    /// leaves the second set empty.
+    #[test]
+    fn two_bin_sets_equal_one() {
+        let mut rng = Rng::new(11);
+        for case in 0..200 {
+            let k = [2usize, 3, 16, 64, 100][case % 5];
+            let items = random_items(&mut rng, 1 + case * 3);
+            let (_, c2) = item_bounds(&items);
+            let binning = Binning::new(&c2, k);
+            let mut one = vec![EMPTY_BIN; 3 * k];
+            let masks_one = bin_items_into(&items, &binning, &mut one);
+            let (mut two, mut odd) = (vec![EMPTY_BIN; 3 * k], vec![EMPTY_BIN; 3 * k]);
+            let masks_two = bin_items_two_sets(&items, &binning, &mut two, &mut odd);
+            assert_eq!(bits(&one), bits(&two), "case {case}");
+            assert_eq!(masks_one, masks_two, "case {case}");
+            assert_eq!(bits(&odd), bits(&vec![EMPTY_BIN; 3 * k]), "case {case}: odd set emptied");
+            if k <= MASKED_BINS {
+                for a in 0..3 {
+                    for i in 0..k {
+                        assert_eq!(masks_one[a] >> i & 1 == 1, one[a * k + i].count > 0, "case {case}");
+                    }
+                }
+            }
+        }
+    }
+
+    /// The out-of-place partition equals filtering the items by their bin, in input order on
+    /// each side, with the left count and both sides' boxes taken from the bins and the
+    /// doubled-centroid boxes equal to the items'.
+    #[test]
+    fn partition_into_is_the_stable_partition_by_bin() {
+        let mut rng = Rng::new(5);
+        for case in 0..300 {
+            let k = [2usize, 4, 16, 33][case % 4];
+            let items = random_items(&mut rng, 2 + case);
+            let (_, c2) = item_bounds(&items);
+            let binning = Binning::new(&c2, k);
+            let mut bins = vec![EMPTY_BIN; 3 * k];
+            bin_items_into(&items, &binning, &mut bins);
+            let axis = case % 3;
+            let first_right = 1 + case % (k - 1);
+            let goes_left = |it: &Item| binning.bin(it.centroid2())[axis] < first_right;
+            let left: Vec<u32> = items.iter().filter(|it| goes_left(it)).map(|it| it.id).collect();
+            let right: Vec<u32> = items.iter().filter(|it| !goes_left(it)).map(|it| it.id).collect();
+            let (boxes, s) = sides_from_bins(&bins, k, axis, first_right);
+            assert_eq!(s, left.len(), "case {case}");
+            let mut dst = items.clone();
+            let centroids = partition_into(&items, &mut dst, s, &binning, axis, first_right);
+            let ids: Vec<u32> = dst.iter().map(|it| it.id).collect();
+            assert_eq!(ids, [left, right].concat(), "case {case}");
+            for (side, part) in [&dst[..s], &dst[s..]].into_iter().enumerate() {
+                let (b, c) = item_bounds(part);
+                assert_eq!(centroids[side], c, "case {case} side {side}");
+                assert_eq!(boxes[side], b, "case {case} side {side}");
             }
         }
     }
