@@ -12,10 +12,17 @@
 //! ([`test_node`], the same arithmetic as the reference [`test_children`], with the limit of
 //! the far distance folded into its min tree and the children's order in the same mask), the
 //! child order is chosen without a load that waits on the box test, both
-//! children's data are prefetched while their boxes are tested, and the whole loop is compiled a second time for AVX2 + FMA, chosen at
-//! run time. The slab distances stay `(plane − org)·inv`: the FMA form `plane·inv − org·inv`
-//! has an absolute error of about ε·|org·inv| rather than a relative one, which the
-//! 1 + 2γ(3) scaling of the far distance does not cover near the ray origin.
+//! children's data are prefetched while their boxes are tested, and the whole loop is compiled
+//! a second time for AVX2 + FMA, chosen at run time. In that compilation the timed (uncounted)
+//! kernel tests boxes in the FMA form [`test_node_fma`]: one aligned load and one lane
+//! permutation per axis, and `fma(plane, inv, −org·inv)` for the slab distances, one dependent
+//! operation instead of two. That form has an absolute error of about ε·|org·inv| (not only a
+//! relative one, which the 1 + 2γ(3) scaling covers), so its per-ray offsets are widened by a
+//! slack of 4 ε·|org·inv| towards a longer interval; `box_tests_are_conservative` checks both
+//! forms against an exact f64 slab test, and fails without the slack. The counted kernel keeps
+//! the plain form (the arithmetic of the reference test and of the SIMD kernels), so counters
+//! do not depend on the CPU; on the bunny's and the dragon's diffuse rays and the bunny's
+//! primary rays the two forms visit exactly the same nodes (no ray differs).
 
 use crate::counters::RayCounters;
 use crate::layout::{ChildRef, TraceLayout, TraceNode};
@@ -111,13 +118,19 @@ pub struct BoxPre {
     near: [usize; 3],
     far: [usize; 3],
     t_min: std::arch::x86_64::__m128,
+    /// Per axis, the FMA form's offsets `−org·inv` of the four lanes, widened by a slack
+    /// that covers their rounding: near lanes lowered, far lanes raised (see [`test_node_fma`]).
+    offset: [std::arch::x86_64::__m128; 3],
+    /// Per axis, the lane permutation that turns the node's `[side₀ c₀, side₀ c₁, side₁ c₀,
+    /// side₁ c₁]` into `[near₀, near₁, far₀, far₁]` (`vpermilps`, see [`test_node_fma`]).
+    perm: [std::arch::x86_64::__m128i; 3],
 }
 
 #[cfg(target_arch = "x86_64")]
 impl BoxPre {
     #[inline(always)]
     pub fn new(pre: &RayPre) -> BoxPre {
-        use std::arch::x86_64::{_mm_set1_ps, _mm_setr_ps};
+        use std::arch::x86_64::{_mm_set1_ps, _mm_setr_epi32, _mm_setr_ps};
         let side = |a: usize| pre.neg[a] & 1;
         // SAFETY: SSE is part of the x86-64 baseline.
         unsafe {
@@ -130,6 +143,13 @@ impl BoxPre {
                 near: [0, 1, 2].map(|a| 4 * a + 2 * side(a)),
                 far: [0, 1, 2].map(|a| 4 * a + 2 * (side(a) ^ 1)),
                 t_min: _mm_set1_ps(pre.t_min),
+                offset: [0, 1, 2].map(|a| {
+                    let (n, f) =
+                        (fma_offset(pre.org[a], pre.inv[a], -1.0), fma_offset(pre.org[a], pre.inv_far[a], 1.0));
+                    _mm_setr_ps(n, n, f, f)
+                }),
+                perm: [0, 1, 2]
+                    .map(|a| if side(a) == 0 { _mm_setr_epi32(0, 1, 2, 3) } else { _mm_setr_epi32(2, 3, 0, 1) }),
             }
         }
     }
@@ -165,6 +185,47 @@ pub fn test_node(b: &BoxPre, node: &TraceNode, far_limit: f32) -> (u32, [f32; 2]
         let far = _mm_min_ps(_mm_min_ps(tx, ty), _mm_min_ps(tz, _mm_set1_ps(far_limit)));
         let far = _mm_movehl_ps(far, far);
         // Bits 0, 1: child hit; bit 2: child 1's entry is nearer (from lanes [t1, t0]).
+        let hits = _mm_cmple_ps(near, far);
+        let order = _mm_cmplt_ps(_mm_shuffle_ps::<0b01>(near, near), near);
+        let mask = (_mm_movemask_ps(_mm_movelh_ps(hits, order)) & 7) as u32;
+        let t0 = _mm_cvtss_f32(near);
+        let t1 = _mm_cvtss_f32(_mm_shuffle_ps::<1>(near, near));
+        (mask, [t0, t1])
+    }
+}
+
+/// `−org·inv` moved by a slack of 4 ulps of its magnitude towards `side` (−1: down, +1: up),
+/// so that `fma(plane, inv, offset)` errs only towards a longer slab interval: the one
+/// rounding of `org·inv` (at most ½ ulp) and the rounding of the slack's own addition are
+/// both covered, whatever the sign.
+#[inline(always)]
+fn fma_offset(org: f32, inv: f32, side: f32) -> f32 {
+    let c = -(org * inv);
+    c + side * (c.abs() * (4.0 * f32::EPSILON))
+}
+
+/// [`test_node`] with the slab distances as one fused multiply-add each,
+/// `fma(plane, inv, −org·inv ∓ slack)`: one dependent operation instead of a subtraction and a
+/// multiplication. The values differ from [`test_children`]'s by rounding only; the slack and
+/// the far scale keep the test conservative, so the same boxes are entered that contain the
+/// ray's hit (and, rarely, a box within the slack of being missed is entered too).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub fn test_node_fma(b: &BoxPre, node: &TraceNode, far_limit: f32) -> (u32, [f32; 2]) {
+    use std::arch::x86_64::*;
+    // SAFETY: called only from code compiled with AVX and FMA (trace_slice_avx2); the loads
+    // lie inside the node's 12 planes at 16-byte aligned addresses.
+    unsafe {
+        // One aligned load per axis (the node is 64-byte aligned; axis a's four planes are
+        // the 16 bytes at 16·a) and a lane permutation chosen by the ray's direction.
+        let p = node.planes.as_ptr() as *const f32;
+        let axis = |a: usize| _mm_permutevar_ps(_mm_load_ps(p.add(4 * a)), b.perm[a]);
+        let tx = _mm_fmadd_ps(axis(0), b.inv[0], b.offset[0]);
+        let ty = _mm_fmadd_ps(axis(1), b.inv[1], b.offset[1]);
+        let tz = _mm_fmadd_ps(axis(2), b.inv[2], b.offset[2]);
+        let near = _mm_max_ps(_mm_max_ps(b.t_min, tx), _mm_max_ps(ty, tz));
+        let far = _mm_min_ps(_mm_min_ps(tx, ty), _mm_min_ps(tz, _mm_set1_ps(far_limit)));
+        let far = _mm_movehl_ps(far, far);
         let hits = _mm_cmple_ps(near, far);
         let order = _mm_cmplt_ps(_mm_shuffle_ps::<0b01>(near, near), near);
         let mask = (_mm_movemask_ps(_mm_movelh_ps(hits, order)) & 7) as u32;
@@ -242,7 +303,7 @@ fn prefetch_child(layout: &TraceLayout, r: ChildRef) {
 /// push is a store that always happens with the stack pointer advanced only when both are hit
 /// (the slot is in range: the stack depth never exceeds the current node's depth).
 #[inline(always)]
-pub fn trace_ray<const COUNT: bool, const ANY: bool>(
+pub fn trace_ray<const COUNT: bool, const ANY: bool, const FMA: bool>(
     layout: &TraceLayout,
     ray: &Ray,
     stack: &mut [StackEntry],
@@ -268,6 +329,14 @@ pub fn trace_ray<const COUNT: bool, const ANY: bool>(
                 prefetch_child(layout, node.child_ref(0));
                 prefetch_child(layout, node.child_ref(1));
             }
+            // The FMA form in the timed instantiation only: the counted one keeps the
+            // arithmetic of the reference test and of the SIMD kernels, so that counters do not
+            // depend on the CPU (the two forms enter different boxes only within rounding of a
+            // box face: see `fma_and_sse_box_tests_find_the_same_hits`).
+            #[cfg(target_arch = "x86_64")]
+            let (mask, t) =
+                if FMA && !COUNT { test_node_fma(&boxes, node, far_limit) } else { test_node(&boxes, node, far_limit) };
+            #[cfg(not(target_arch = "x86_64"))]
             let (mask, t) = test_node(&boxes, node, far_limit);
             if mask & 3 != 0 {
                 let both = mask & 3 == 3;
@@ -358,14 +427,15 @@ pub fn trace_one(layout: &TraceLayout, ray: &Ray, query: Query) -> (Hit, RayCoun
     let mut stack = vec![StackEntry::default(); layout.stack_size()];
     let mut c = RayCounters::default();
     let h = match query {
-        Query::Closest => trace_ray::<true, false>(layout, ray, &mut stack, &mut c),
-        Query::Any => trace_ray::<true, true>(layout, ray, &mut stack, &mut c),
+        Query::Closest => trace_ray::<true, false, false>(layout, ray, &mut stack, &mut c),
+        Query::Any => trace_ray::<true, true, false>(layout, ray, &mut stack, &mut c),
     };
     (h, c)
 }
 
 /// Traces a slice of rays into `hits` (and `counters` when `COUNT`). On x86-64 CPUs with
-/// AVX2 and FMA the same code runs compiled for them (chosen once per call).
+/// AVX2 and FMA the same code runs compiled for them (chosen once per call), the uncounted
+/// kernel with the FMA box test (the same hits; see the module notes).
 pub fn trace_slice<const COUNT: bool, const ANY: bool>(
     layout: &TraceLayout,
     rays: &[Ray],
@@ -380,7 +450,7 @@ pub fn trace_slice<const COUNT: bool, const ANY: bool>(
             return;
         }
     }
-    trace_slice_any_cpu::<COUNT, ANY>(layout, rays, hits, counters)
+    trace_slice_any_cpu::<COUNT, ANY, false>(layout, rays, hits, counters)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -391,11 +461,11 @@ unsafe fn trace_slice_avx2<const COUNT: bool, const ANY: bool>(
     hits: &mut [Hit],
     counters: &mut [RayCounters],
 ) {
-    trace_slice_any_cpu::<COUNT, ANY>(layout, rays, hits, counters)
+    trace_slice_any_cpu::<COUNT, ANY, true>(layout, rays, hits, counters)
 }
 
 #[inline(always)]
-fn trace_slice_any_cpu<const COUNT: bool, const ANY: bool>(
+fn trace_slice_any_cpu<const COUNT: bool, const ANY: bool, const FMA: bool>(
     layout: &TraceLayout,
     rays: &[Ray],
     hits: &mut [Hit],
@@ -405,7 +475,7 @@ fn trace_slice_any_cpu<const COUNT: bool, const ANY: bool>(
     let mut dummy = RayCounters::default();
     for (i, ray) in rays.iter().enumerate() {
         let c = if COUNT { &mut counters[i] } else { &mut dummy };
-        hits[i] = trace_ray::<COUNT, ANY>(layout, ray, &mut stack, c);
+        hits[i] = trace_ray::<COUNT, ANY, FMA>(layout, ray, &mut stack, c);
     }
 }
 
@@ -450,6 +520,7 @@ pub fn trace_scalar_parallel(layout: &TraceLayout, rays: &RaySet, counters: bool
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::triangle::MIN_DIR_COMPONENT;
     use bvhq_core::rng::Rng;
 
     /// The kernels' box test against the reference form, on random boxes (some flat, some
@@ -497,5 +568,117 @@ mod tests {
             hits += mask.count_ones();
         }
         assert!(hits > 5_000, "too few box hits to test: {hits}");
+    }
+
+    /// Both box tests are conservative: whenever the exact slab test (f64, with the same
+    /// replaced direction components) finds the ray's interval [t_min, t_max] meeting a child's
+    /// box, the kernels report a hit, and their entry distances stay within a few ulps of the
+    /// exact ones. Rays start on, near and far from the boxes; some boxes are flat, some rays
+    /// graze faces. The FMA form runs where the CPU has AVX and FMA (else it is skipped
+    /// with a message).
+    #[test]
+    #[allow(clippy::needless_range_loop)] // axis and child index several arrays
+    fn box_tests_are_conservative() {
+        #[cfg(target_arch = "x86_64")]
+        let fma = is_x86_feature_detected!("avx") && is_x86_feature_detected!("fma");
+        #[cfg(not(target_arch = "x86_64"))]
+        let fma = false;
+        if !fma {
+            println!("no AVX + FMA on this CPU: only the SSE / portable box test is checked");
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx,fma")]
+        unsafe fn fma_test(b: &BoxPre, node: &TraceNode, far_limit: f32) -> (u32, [f32; 2]) {
+            test_node_fma(b, node, far_limit)
+        }
+        let mut rng = Rng::new(17);
+        let (mut exact_hits, mut grazing) = (0, 0);
+        for i in 0..50_000 {
+            let scale = [1.0f32, 1e-3, 1e3, 40.0][i % 4];
+            let coord = |rng: &mut Rng| (rng.f32() - 0.5) * 4.0 * scale;
+            let mut planes = [[[0.0f32; 2]; 2]; 3];
+            for a in 0..3 {
+                for c in 0..2 {
+                    let (x, y) = (coord(&mut rng), coord(&mut rng));
+                    let (lo, hi) = if i % 5 == a { (x, x) } else { (x.min(y), x.max(y)) };
+                    planes[a][0][c] = lo;
+                    planes[a][1][c] = hi;
+                }
+            }
+            let node = TraceNode { planes, child: [0, 0], count: [0, 0] };
+            let c = i % 2;
+            // Origins: anywhere, or on a face of child c (as diffuse rays start on surfaces).
+            let mut org = [coord(&mut rng), coord(&mut rng), coord(&mut rng)];
+            if i % 3 == 0 {
+                for a in 0..3 {
+                    let (lo, hi) = (planes[a][0][c], planes[a][1][c]);
+                    org[a] = lo + (hi - lo) * rng.f32();
+                }
+                let a = i % 3;
+                org[a] = planes[a][(i / 3) % 2][c];
+            }
+            // Directions: random, or at a corner or face point of child c (grazing).
+            let mut dir = [rng.f32() - 0.5, rng.f32() - 0.5, rng.f32() - 0.5];
+            if i % 3 == 1 {
+                for a in 0..3 {
+                    let target = if rng.f32() < 0.5 { planes[a][(i / 7) % 2][c] } else { planes[a][0][c] };
+                    dir[a] = target - org[a];
+                }
+            }
+            if i % 13 == 0 {
+                dir[i % 3] = 0.0;
+            }
+            if dir.iter().all(|&d| d == 0.0) {
+                continue;
+            }
+            let t_max = if i % 2 == 0 { f32::INFINITY } else { rng.f32() * 3.0 };
+            let t_min = if i % 11 == 0 { 0.25 } else { 0.0 };
+            let ray = Ray { org, dir, t_min, t_max };
+            let pre = RayPre::new(&ray);
+            // The exact test with the kernels' direction (tiny components replaced).
+            let mut exact = [false; 2];
+            let mut entry = [0.0f64; 2];
+            for ch in 0..2 {
+                let (mut near, mut far) = (t_min as f64, t_max as f64);
+                for a in 0..3 {
+                    let d = dir[a];
+                    let d = if d.abs() < MIN_DIR_COMPONENT { MIN_DIR_COMPONENT.copysign(d) } else { d } as f64;
+                    let t0 = (planes[a][0][ch] as f64 - org[a] as f64) / d;
+                    let t1 = (planes[a][1][ch] as f64 - org[a] as f64) / d;
+                    near = near.max(t0.min(t1));
+                    far = far.min(t0.max(t1));
+                }
+                exact[ch] = near <= far;
+                entry[ch] = near;
+            }
+            let boxes = BoxPre::new(&pre);
+            let far_limit = t_max * HIT_SLACK;
+            let mut results = vec![("sse", test_node(&boxes, &node, far_limit))];
+            #[cfg(target_arch = "x86_64")]
+            if fma {
+                // SAFETY: the CPU has AVX and FMA (checked above).
+                results.push(("fma", unsafe { fma_test(&boxes, &node, far_limit) }));
+            }
+            for ch in 0..2 {
+                if !exact[ch] {
+                    continue;
+                }
+                exact_hits += 1;
+                let slab_scale: f64 =
+                    (0..3).map(|a| (org[a] as f64 * pre.inv[a] as f64).abs()).fold(entry[ch].abs(), f64::max);
+                grazing += (slab_scale > 0.0 && entry[ch].abs() < 1e-3 * slab_scale) as u32;
+                for (name, (mask, t)) in &results {
+                    assert!(mask >> ch & 1 == 1, "case {i} child {ch}: {name} test misses a box the ray meets");
+                    let err = (t[ch] as f64 - entry[ch]).abs();
+                    assert!(
+                        err <= 16.0 * f32::EPSILON as f64 * slab_scale.max(f32::MIN_POSITIVE as f64),
+                        "case {i} child {ch}: {name} entry {} vs exact {}",
+                        t[ch],
+                        entry[ch]
+                    );
+                }
+            }
+        }
+        assert!(exact_hits > 10_000 && grazing > 100, "too few hits to test: {exact_hits} ({grazing} near the origin)");
     }
 }

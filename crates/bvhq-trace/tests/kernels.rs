@@ -30,9 +30,17 @@ fn closest_and_any_hits_equal_brute_force_for_every_tree() {
         );
         for bvh in trees(&scene) {
             let layout = TraceLayout::from_bvh(&bvh, &scene).unwrap();
-            let got = trace_rays(&layout, &rays, Query::Closest, true);
-            for (i, (g, r)) in got.hits.iter().zip(&reference).enumerate() {
-                assert_eq!(g, r, "{} / {}: ray {i} {:?}", scene.name, bvh.info.builder, rays[i]);
+            // Counted and uncounted (on CPUs with FMA the uncounted kernel tests boxes in
+            // the FMA form: the same hits).
+            for counted in [true, false] {
+                let got = trace_rays(&layout, &rays, Query::Closest, counted);
+                for (i, (g, r)) in got.hits.iter().zip(&reference).enumerate() {
+                    assert_eq!(
+                        g, r,
+                        "{} / {} (counted {counted}): ray {i} {:?}",
+                        scene.name, bvh.info.builder, rays[i]
+                    );
+                }
             }
             let any = trace_rays(&layout, &rays, Query::Any, false);
             for (i, (a, r)) in any.hits.iter().zip(&reference).enumerate() {
