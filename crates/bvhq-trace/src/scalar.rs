@@ -179,6 +179,19 @@ pub fn test_node(b: &BoxPre, node: &TraceNode, far_limit: f32) -> (u32, [f32; 2]
         let tx = _mm_mul_ps(_mm_sub_ps(pair(b.near[0], b.far[0]), b.org[0]), b.inv[0]);
         let ty = _mm_mul_ps(_mm_sub_ps(pair(b.near[1], b.far[1]), b.org[1]), b.inv[1]);
         let tz = _mm_mul_ps(_mm_sub_ps(pair(b.near[2], b.far[2]), b.org[2]), b.inv[2]);
+        slab_result(b, [tx, ty, tz], far_limit)
+    }
+}
+
+/// The entry / exit distances, hit mask and order of [`test_node`] from the three axes' slab
+/// distances `[near₀, near₁, far₀, far₁]`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn slab_result(b: &BoxPre, t: [std::arch::x86_64::__m128; 3], far_limit: f32) -> (u32, [f32; 2]) {
+    use std::arch::x86_64::*;
+    let [tx, ty, tz] = t;
+    // SAFETY: SSE is part of the x86-64 baseline.
+    unsafe {
         // Lanes 0, 1: entry distances; lanes 2, 3: exit distances (min with the limit folded
         // into the same two-level tree; the near lanes of `far` are not used).
         let near = _mm_max_ps(_mm_max_ps(b.t_min, tx), _mm_max_ps(ty, tz));
@@ -223,15 +236,7 @@ pub fn test_node_fma(b: &BoxPre, node: &TraceNode, far_limit: f32) -> (u32, [f32
         let tx = _mm_fmadd_ps(axis(0), b.inv[0], b.offset[0]);
         let ty = _mm_fmadd_ps(axis(1), b.inv[1], b.offset[1]);
         let tz = _mm_fmadd_ps(axis(2), b.inv[2], b.offset[2]);
-        let near = _mm_max_ps(_mm_max_ps(b.t_min, tx), _mm_max_ps(ty, tz));
-        let far = _mm_min_ps(_mm_min_ps(tx, ty), _mm_min_ps(tz, _mm_set1_ps(far_limit)));
-        let far = _mm_movehl_ps(far, far);
-        let hits = _mm_cmple_ps(near, far);
-        let order = _mm_cmplt_ps(_mm_shuffle_ps::<0b01>(near, near), near);
-        let mask = (_mm_movemask_ps(_mm_movelh_ps(hits, order)) & 7) as u32;
-        let t0 = _mm_cvtss_f32(near);
-        let t1 = _mm_cvtss_f32(_mm_shuffle_ps::<1>(near, near));
-        (mask, [t0, t1])
+        slab_result(b, [tx, ty, tz], far_limit)
     }
 }
 
@@ -521,6 +526,21 @@ pub fn trace_scalar_parallel(layout: &TraceLayout, rays: &RaySet, counters: bool
 mod tests {
     use super::*;
     use crate::triangle::MIN_DIR_COMPONENT;
+
+    /// Two random child boxes in [−2, 2]³·scale, child boxes flat on axis i mod 5 (when < 3).
+    #[allow(clippy::needless_range_loop)] // axis and child index the planes
+    fn random_planes(rng: &mut Rng, i: usize, scale: f32) -> [[[f32; 2]; 2]; 3] {
+        let mut planes = [[[0.0f32; 2]; 2]; 3];
+        for a in 0..3 {
+            for c in 0..2 {
+                let (x, y) = ((rng.f32() - 0.5) * 4.0 * scale, (rng.f32() - 0.5) * 4.0 * scale);
+                let (lo, hi) = if i % 5 == a { (x, x) } else { (x.min(y), x.max(y)) };
+                planes[a][0][c] = lo;
+                planes[a][1][c] = hi;
+            }
+        }
+        planes
+    }
     use bvhq_core::rng::Rng;
 
     /// The kernels' box test against the reference form, on random boxes (some flat, some
@@ -532,15 +552,7 @@ mod tests {
         let coord = |rng: &mut Rng| (rng.f32() - 0.5) * 4.0;
         let mut hits = 0;
         for i in 0..20_000 {
-            let mut planes = [[[0.0f32; 2]; 2]; 3];
-            for a in 0..3 {
-                for c in 0..2 {
-                    let (x, y) = (coord(&mut rng), coord(&mut rng));
-                    let (lo, hi) = if i % 5 == a { (x, x) } else { (x.min(y), x.max(y)) };
-                    planes[a][0][c] = lo;
-                    planes[a][1][c] = hi;
-                }
-            }
+            let mut planes = random_planes(&mut rng, i, 1.0);
             if i % 3 == 0 {
                 planes[0][0][1] = planes[0][1][0]; // the children touch
             }
@@ -596,15 +608,7 @@ mod tests {
         for i in 0..50_000 {
             let scale = [1.0f32, 1e-3, 1e3, 40.0][i % 4];
             let coord = |rng: &mut Rng| (rng.f32() - 0.5) * 4.0 * scale;
-            let mut planes = [[[0.0f32; 2]; 2]; 3];
-            for a in 0..3 {
-                for c in 0..2 {
-                    let (x, y) = (coord(&mut rng), coord(&mut rng));
-                    let (lo, hi) = if i % 5 == a { (x, x) } else { (x.min(y), x.max(y)) };
-                    planes[a][0][c] = lo;
-                    planes[a][1][c] = hi;
-                }
-            }
+            let planes = random_planes(&mut rng, i, scale);
             let node = TraceNode { planes, child: [0, 0], count: [0, 0] };
             let c = i % 2;
             // Origins: anywhere, or on a face of child c (as diffuse rays start on surfaces).

@@ -262,25 +262,47 @@ fn bin_items(items: &[Item], binning: &Binning) -> Vec<Bin> {
     bins
 }
 
-/// Adds items to `bins` (`binning.bins` per axis, axis-major). Returns per axis the mask of
-/// the bins it touched (bit i for bin i; meaningful when K ≤ [`MASKED_BINS`]).
-fn bin_items_into(items: &[Item], binning: &Binning, bins: &mut [Bin]) -> [u64; 3] {
-    let k = binning.bins;
-    let (origin, scale) = (Vec3A::from(binning.origin), Vec3A::from(binning.scale));
-    let last = Vec3A::splat((k - 1) as f32);
-    let mut masks = [0u64; 3];
-    for it in items {
+/// Adds one item to a bin set (`k` bins per axis, axis-major) and marks its bins in `masks`.
+struct BinAdder {
+    origin: Vec3A,
+    scale: Vec3A,
+    last: Vec3A,
+    k: usize,
+}
+
+impl BinAdder {
+    fn new(binning: &Binning) -> BinAdder {
+        BinAdder {
+            origin: Vec3A::from(binning.origin),
+            scale: Vec3A::from(binning.scale),
+            last: Vec3A::splat((binning.bins - 1) as f32),
+            k: binning.bins,
+        }
+    }
+
+    #[inline(always)]
+    fn add(&self, binning: &Binning, set: &mut [Bin], it: &Item, masks: &mut [u64; 3]) {
         let (min, max) = it.corners();
-        let b = binning.bin_a(min + max, origin, scale, last);
+        let b = binning.bin_a(min + max, self.origin, self.scale, self.last);
         debug_assert_eq!(b, binning.bin(it.centroid2()));
         for (axis, &i) in b.iter().enumerate() {
-            debug_assert!(i < k && bins.len() >= 3 * k);
-            // SAFETY: `bin_a` clamps every index to k − 1 and `bins` holds 3·k bins.
-            let bin = unsafe { bins.get_unchecked_mut(axis * k + i) };
+            debug_assert!(i < self.k && set.len() >= 3 * self.k);
+            // SAFETY: `bin_a` clamps every index to k − 1 and the set holds 3·k bins.
+            let bin = unsafe { set.get_unchecked_mut(axis * self.k + i) };
             bin.grow(min, max);
             bin.count += 1;
             masks[axis] |= 1u64 << (i & 63);
         }
+    }
+}
+
+/// Adds items to `bins` (`binning.bins` per axis, axis-major). Returns per axis the mask of
+/// the bins it touched (bit i for bin i; meaningful when K ≤ [`MASKED_BINS`]).
+fn bin_items_into(items: &[Item], binning: &Binning, bins: &mut [Bin]) -> [u64; 3] {
+    let adder = BinAdder::new(binning);
+    let mut masks = [0u64; 3];
+    for it in items {
+        adder.add(binning, bins, it, &mut masks);
     }
     masks
 }
@@ -289,22 +311,9 @@ fn bin_items_into(items: &[Item], binning: &Binning, bins: &mut [Bin]) -> [u64; 
 /// at the end (`odd` left empty): the read-modify-write of consecutive items that fall in
 /// the same bin no longer waits on the previous store.
 fn bin_items_two_sets(items: &[Item], binning: &Binning, bins: &mut [Bin], odd: &mut [Bin]) -> [u64; 3] {
-    let k = binning.bins;
-    let (origin, scale) = (Vec3A::from(binning.origin), Vec3A::from(binning.scale));
-    let last = Vec3A::splat((k - 1) as f32);
+    let adder = BinAdder::new(binning);
     let mut masks = [0u64; 3];
-    let mut add = |set: &mut [Bin], it: &Item| {
-        let (min, max) = it.corners();
-        let b = binning.bin_a(min + max, origin, scale, last);
-        for (axis, &i) in b.iter().enumerate() {
-            debug_assert!(i < k && set.len() >= 3 * k);
-            // SAFETY: `bin_a` clamps every index to k − 1 and the set holds 3·k bins.
-            let bin = unsafe { set.get_unchecked_mut(axis * k + i) };
-            bin.grow(min, max);
-            bin.count += 1;
-            masks[axis] |= 1u64 << (i & 63);
-        }
-    };
+    let mut add = |set: &mut [Bin], it: &Item| adder.add(binning, set, it, &mut masks);
     let mut pairs = items.chunks_exact(2);
     for pair in &mut pairs {
         add(bins, &pair[0]);
