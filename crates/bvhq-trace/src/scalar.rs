@@ -207,7 +207,7 @@ fn slab_result(b: &BoxPre, t: [std::arch::x86_64::__m128; 3], far_limit: f32) ->
     }
 }
 
-/// `−org·inv` moved by a slack of 4 ulps of its magnitude towards `side` (−1: down, +1: up),
+/// `−org·inv` moved by a slack of 4ε times its magnitude towards `side` (−1: down, +1: up),
 /// so that `fma(plane, inv, offset)` errs only towards a longer slab interval: the one
 /// rounding of `org·inv` (at most ½ ulp) and the rounding of the slack's own addition are
 /// both covered, whatever the sign.
@@ -337,7 +337,7 @@ pub fn trace_ray<const COUNT: bool, const ANY: bool, const FMA: bool>(
             // The FMA form in the timed instantiation only: the counted one keeps the
             // arithmetic of the reference test and of the SIMD kernels, so that counters do not
             // depend on the CPU (the two forms enter different boxes only within rounding of a
-            // box face: see `fma_and_sse_box_tests_find_the_same_hits`).
+            // box face: see `box_tests_are_conservative` and the module notes).
             #[cfg(target_arch = "x86_64")]
             let (mask, t) =
                 if FMA && !COUNT { test_node_fma(&boxes, node, far_limit) } else { test_node(&boxes, node, far_limit) };
@@ -526,6 +526,7 @@ pub fn trace_scalar_parallel(layout: &TraceLayout, rays: &RaySet, counters: bool
 mod tests {
     use super::*;
     use crate::triangle::MIN_DIR_COMPONENT;
+    use bvhq_core::rng::Rng;
 
     /// Two random child boxes in [−2, 2]³·scale, child boxes flat on axis i mod 5 (when < 3).
     #[allow(clippy::needless_range_loop)] // axis and child index the planes
@@ -541,7 +542,6 @@ mod tests {
         }
         planes
     }
-    use bvhq_core::rng::Rng;
 
     /// The kernels' box test against the reference form, on random boxes (some flat, some
     /// shared faces) and random rays (some with zero direction components).

@@ -262,33 +262,35 @@ fn bin_items(items: &[Item], binning: &Binning) -> Vec<Bin> {
     bins
 }
 
-/// Adds one item to a bin set (`k` bins per axis, axis-major) and marks its bins in `masks`.
-struct BinAdder {
+/// Adds one item to a bin set (`k` bins per axis, axis-major) and marks its bins in `masks`;
+/// holds the binning's constants as SIMD lanes.
+struct BinAdder<'a> {
+    binning: &'a Binning,
     origin: Vec3A,
     scale: Vec3A,
     last: Vec3A,
-    k: usize,
 }
 
-impl BinAdder {
-    fn new(binning: &Binning) -> BinAdder {
+impl<'a> BinAdder<'a> {
+    fn new(binning: &'a Binning) -> BinAdder<'a> {
         BinAdder {
+            binning,
             origin: Vec3A::from(binning.origin),
             scale: Vec3A::from(binning.scale),
             last: Vec3A::splat((binning.bins - 1) as f32),
-            k: binning.bins,
         }
     }
 
     #[inline(always)]
-    fn add(&self, binning: &Binning, set: &mut [Bin], it: &Item, masks: &mut [u64; 3]) {
+    fn add(&self, set: &mut [Bin], it: &Item, masks: &mut [u64; 3]) {
+        let k = self.binning.bins;
         let (min, max) = it.corners();
-        let b = binning.bin_a(min + max, self.origin, self.scale, self.last);
-        debug_assert_eq!(b, binning.bin(it.centroid2()));
+        let b = self.binning.bin_a(min + max, self.origin, self.scale, self.last);
+        debug_assert_eq!(b, self.binning.bin(it.centroid2()));
         for (axis, &i) in b.iter().enumerate() {
-            debug_assert!(i < self.k && set.len() >= 3 * self.k);
+            debug_assert!(i < k && set.len() >= 3 * k);
             // SAFETY: `bin_a` clamps every index to k − 1 and the set holds 3·k bins.
-            let bin = unsafe { set.get_unchecked_mut(axis * self.k + i) };
+            let bin = unsafe { set.get_unchecked_mut(axis * k + i) };
             bin.grow(min, max);
             bin.count += 1;
             masks[axis] |= 1u64 << (i & 63);
@@ -302,7 +304,7 @@ fn bin_items_into(items: &[Item], binning: &Binning, bins: &mut [Bin]) -> [u64; 
     let adder = BinAdder::new(binning);
     let mut masks = [0u64; 3];
     for it in items {
-        adder.add(binning, bins, it, &mut masks);
+        adder.add(bins, it, &mut masks);
     }
     masks
 }
@@ -313,7 +315,7 @@ fn bin_items_into(items: &[Item], binning: &Binning, bins: &mut [Bin]) -> [u64; 
 fn bin_items_two_sets(items: &[Item], binning: &Binning, bins: &mut [Bin], odd: &mut [Bin]) -> [u64; 3] {
     let adder = BinAdder::new(binning);
     let mut masks = [0u64; 3];
-    let mut add = |set: &mut [Bin], it: &Item| adder.add(binning, set, it, &mut masks);
+    let mut add = |set: &mut [Bin], it: &Item| adder.add(set, it, &mut masks);
     let mut pairs = items.chunks_exact(2);
     for pair in &mut pairs {
         add(bins, &pair[0]);
