@@ -2,10 +2,27 @@
 //! metadata. Constructing a [`Scene`] checks the input once (non-empty, finite coordinates,
 //! indices in range), so every later stage may assume a well-formed mesh. Degenerate
 //! (zero-area) triangles are counted and kept.
+//!
+//! Data from outside (scene files, importers, bindings) goes through [`Scene::try_new`], which
+//! also bounds every coordinate by [`MAX_COORDINATE`], so that the whole scene's box areas,
+//! SAH sums and ray–triangle products stay finite in f32.
 
 use crate::{Aabb, InputError};
 use glam::{DVec3, Quat, Vec3};
 use serde::{Deserialize, Serialize};
+
+/// The largest coordinate magnitude [`Scene::try_new`] (and so every scene loader) accepts.
+///
+/// Why 1e12: with every coordinate in [-M, M] a box edge is at most 2M, and after the paper's
+/// rotation test (any rotation about the centre of the bounds) at most 2√3·M ≈ 3.5M, so a box
+/// surface area is at most 6·(3.5M)² ≈ 72M² = 7.2e25. The SAH sums the builders and metrics
+/// form in f32 are at most (C_inn + C_tri)·area·references ≤ 2.2 · 7.2e25 · 2³² ≈ 7e35, and a
+/// ray–triangle test's triple product of edge and origin vectors (the eye of a generated view
+/// is within about 6M of the scene) is at most about (7M)·(3.5M)² ≈ 9e37: all below f32::MAX
+/// (3.4e38). A bound of 1e13 would already overflow the triple product, and 1e18 the SAH sum
+/// of any scene with more than a handful of triangles. 1e12 is far beyond real scenes (the
+/// Earth is 1.3e10 mm across).
+pub const MAX_COORDINATE: f32 = 1e12;
 
 /// A pinhole camera: at `eye`, looking at `target`, `up` roughly orthogonal to the view
 /// direction, `fov_y_deg` the full vertical field of view.
@@ -63,6 +80,22 @@ impl Viewpoint {
     }
 }
 
+/// The message for a finite point with a coordinate beyond ±[`MAX_COORDINATE`], shared by the
+/// loaders so that every reader says the same.
+pub fn coordinate_too_large(p: Vec3) -> String {
+    format!(
+        "coordinate {:?} is beyond ±{MAX_COORDINATE:e} (bvhq's bound that keeps box areas and SAH sums finite in \
+         f32)",
+        p.to_array()
+    )
+}
+
+/// True when `p` is finite and within ±[`MAX_COORDINATE`].
+#[inline]
+pub fn coordinate_in_range(p: Vec3) -> bool {
+    p.is_finite() && p.abs().max_element() <= MAX_COORDINATE
+}
+
 /// Metadata of a scene, as printed by `bvhq scenes info` and written into results.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SceneInfo {
@@ -112,8 +145,26 @@ pub struct Scene {
 }
 
 impl Scene {
-    /// Checks the mesh and makes a scene with viewpoints generated around its bounds.
-    /// Errors name `source` and the first bad vertex or triangle.
+    /// The checked constructor for data from outside (files, importers, bindings): as
+    /// [`Scene::new`] (non-empty, finite coordinates, indices in range), and every coordinate
+    /// within ±[`MAX_COORDINATE`]. Errors name `source` and the first bad vertex or triangle.
+    pub fn try_new(
+        name: impl Into<String>,
+        source: impl Into<String>,
+        positions: Vec<Vec3>,
+        indices: Vec<[u32; 3]>,
+    ) -> Result<Scene, InputError> {
+        let source = source.into();
+        if let Some(i) = positions.iter().position(|p| p.is_finite() && p.abs().max_element() > MAX_COORDINATE) {
+            return Err(InputError::at(&source, format!("vertex {i}"), coordinate_too_large(positions[i])));
+        }
+        Scene::new(name, source, positions, indices)
+    }
+
+    /// Checks the mesh (non-empty, finite coordinates, indices in range) and makes a scene with
+    /// viewpoints generated around its bounds. Errors name `source` and the first bad vertex or
+    /// triangle. It does not bound the coordinates: generated and transformed scenes (and
+    /// tests of numerical robustness) use it; data from outside goes through [`Scene::try_new`].
     pub fn new(
         name: impl Into<String>,
         source: impl Into<String>,
@@ -286,6 +337,41 @@ mod tests {
         assert_eq!(e.place.as_deref(), Some("vertex 1"));
         let e = Scene::new("x", "f.ply", vec![Vec3::ZERO, Vec3::Y, Vec3::X], vec![[0, 1, 2], [0, 1, 3]]).unwrap_err();
         assert_eq!(e.place.as_deref(), Some("triangle 1"));
+    }
+
+    #[test]
+    fn try_new_bounds_coordinates() {
+        let tri = |x: f32| vec![Vec3::ZERO, Vec3::new(x, 0.0, 0.0), Vec3::new(0.0, -x, x)];
+        for x in [3e38f32, -3e38, 1e30, MAX_COORDINATE * 1.0001] {
+            let e = Scene::try_new("x", "f.obj", tri(x), vec![[0, 1, 2]]).unwrap_err();
+            assert_eq!((e.file.as_str(), e.place.as_deref()), ("f.obj", Some("vertex 1")), "{e}");
+            assert!(e.message.contains("beyond"), "{e}");
+            // Scene::new keeps accepting finite values (for generated and transformed scenes).
+            assert!(Scene::new("x", "f.obj", tri(x), vec![[0, 1, 2]]).is_ok());
+        }
+        let s = Scene::try_new("x", "f.obj", tri(MAX_COORDINATE), vec![[0, 1, 2]]).unwrap();
+        assert!(s.total_area().is_finite() && s.bounds().surface_area().is_finite());
+        let s = Scene::try_new("x", "f.obj", tri(-MAX_COORDINATE), vec![[0, 1, 2]]).unwrap();
+        assert!(s.bounds().surface_area().is_finite());
+        // The checks of Scene::new apply too.
+        let e = Scene::try_new("x", "f.ply", vec![Vec3::ZERO, Vec3::NAN, Vec3::X], vec![[0, 1, 2]]).unwrap_err();
+        assert_eq!(e.place.as_deref(), Some("vertex 1"));
+        let e = Scene::try_new("x", "f.ply", tri(1.0), vec![[0, 1, 3]]).unwrap_err();
+        assert_eq!(e.place.as_deref(), Some("triangle 0"));
+        assert!(Scene::try_new("x", "f.ply", tri(1.0), vec![]).unwrap_err().message.contains("no triangles"));
+    }
+
+    /// The reasoning behind MAX_COORDINATE, checked in f32: the largest rotated box's surface
+    /// area times 2^32 references times the cost constants, and the triple product of a
+    /// ray–triangle test, stay finite.
+    #[test]
+    fn max_coordinate_keeps_f32_sums_finite() {
+        let edge = 2.0 * 3f32.sqrt() * MAX_COORDINATE;
+        let area = Aabb::new(Vec3::ZERO, Vec3::splat(edge)).surface_area();
+        let sah_sum = (crate::C_INN + crate::C_TRI) as f32 * area * 4_294_967_296.0;
+        assert!(sah_sum.is_finite() && sah_sum < f32::MAX / 100.0, "{sah_sum}");
+        let triple = Vec3::splat(7.0 * MAX_COORDINATE).x * edge * edge;
+        assert!(triple.is_finite(), "{triple}");
     }
 
     #[test]
