@@ -14,6 +14,7 @@ pub mod aabb;
 pub mod bvh;
 pub mod error;
 pub mod hash;
+pub mod output;
 pub mod rng;
 pub mod scene;
 pub mod testing;

@@ -183,16 +183,10 @@ pub fn read(path: &Path) -> Result<(Bvh, serde_json::Value), InputError> {
 }
 
 /// Writes `bytes` to `path` through a temporary file and a rename, so that readers never see
-/// a half-written file.
+/// a half-written file; follows symbolic links and writes devices and FIFOs directly
+/// ([`crate::output::write_file`]). The error names the path.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let fname = path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = dir.join(format!(".{fname}.tmp{}", std::process::id()));
-    let result = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+    crate::output::write_file(path, bytes)
 }
 
 #[cfg(test)]
@@ -259,5 +253,19 @@ mod tests {
         write(&p, &b, serde_json::Value::Null).unwrap();
         assert_eq!(read(&p).unwrap().0, b);
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn atomic_write_goes_through_a_symlink() {
+        let (_, b) = tree();
+        let dir = tempfile::tempdir().unwrap();
+        let real = dir.path().join("real.bvhq");
+        std::fs::write(&real, b"old").unwrap();
+        let link = dir.path().join("link.bvhq");
+        std::os::unix::fs::symlink(&real, &link).unwrap();
+        write(&link, &b, serde_json::Value::Null).unwrap();
+        assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink(), "the link was replaced");
+        assert_eq!(read(&real).unwrap().0, b);
     }
 }
