@@ -153,20 +153,9 @@ pub fn from_bytes(bytes: &[u8], file: &str) -> Result<(Bvh, serde_json::Value), 
         refs.push(Reference { tri, bounds: Aabb::new(min, max) });
     }
     let bvh = Bvh { nodes, refs, info: header.info };
-    // Structural sanity that does not need the scene: indices in range.
-    let n = bvh.nodes.len() as u64;
-    for (i, node) in bvh.nodes.iter().enumerate() {
-        let bad = match node.kind {
-            NodeKind::Inner { left, right } => left as u64 >= n || right as u64 >= n,
-            NodeKind::Leaf { first, count } => first as u64 + count as u64 > bvh.refs.len() as u64,
-        };
-        if bad {
-            return Err(InputError::at(file, format!("node {i}"), "index out of range"));
-        }
-    }
-    if bvh.nodes.is_empty() {
-        return Err(InputError::new(file, "tree has no nodes"));
-    }
+    // The structure (no cycles, no shared or unreachable nodes, indices and triangle ids in
+    // range, finite boxes) is checked on every read, so that no command walks a corrupt tree.
+    bvh.validate_structure().map_err(|e| InputError::new(file, format!("not a valid tree: {e}")))?;
     Ok((bvh, header.extra))
 }
 
@@ -243,6 +232,96 @@ mod tests {
         let mut v2 = bytes.clone();
         v2[8] = 2;
         assert!(from_bytes(&v2, "t.bvhq").unwrap_err().message.contains("version 2"));
+    }
+
+    /// Serialises `bvh` with a correct checksum (the crafted files reach the structural check).
+    fn err_of(bvh: &Bvh) -> String {
+        from_bytes(&to_bytes(bvh, serde_json::Value::Null), "c.bvhq").unwrap_err().to_string()
+    }
+
+    #[test]
+    fn crafted_structures_are_refused_on_read() {
+        let (_, good) = tree();
+        // a 5-node tree whose node 1 is inner so that it can point at itself
+        let mut t = good.clone();
+        t.nodes[1] = Node::inner(t.nodes[1].bounds, 1, 2);
+        let e = err_of(&t);
+        assert!(e.starts_with("c.bvhq: ") && e.contains("node 1") && e.contains("more than once"), "{e}");
+        // a DAG: both children of the root are node 1
+        let mut t = good.clone();
+        t.nodes[0] = Node::inner(t.nodes[0].bounds, 1, 1);
+        let e = err_of(&t);
+        assert!(e.contains("node 1") && e.contains("more than once"), "{e}");
+        // the root is its own child
+        let mut t = good.clone();
+        t.nodes[0] = Node::inner(t.nodes[0].bounds, 0, 1);
+        assert!(err_of(&t).contains("node 0"));
+        // a triangle id past the scene's triangles
+        let mut t = good.clone();
+        t.refs[1].tri = 7;
+        let e = err_of(&t);
+        assert!(e.contains("reference 1") && e.contains("triangle id 7"), "{e}");
+        // an unreachable node, an empty leaf, a NaN box, a child index out of range
+        let mut t = good.clone();
+        t.nodes.push(t.nodes[2]);
+        assert!(err_of(&t).contains("node 3"));
+        let mut t = good.clone();
+        t.nodes[2] = Node::leaf(t.nodes[2].bounds, 1, 0);
+        assert!(err_of(&t).contains("leaf 2"));
+        let mut t = good.clone();
+        t.nodes[2].bounds.min.y = f32::NAN;
+        assert!(err_of(&t).contains("node 2"));
+        let mut t = good.clone();
+        t.nodes[0] = Node::inner(t.nodes[0].bounds, 1, 99);
+        assert!(err_of(&t).contains("child index 99"));
+        // a leaf range past the references, a reference in two leaves
+        let mut t = good.clone();
+        t.nodes[2] = Node::leaf(t.nodes[2].bounds, 1, u32::MAX >> 1);
+        assert!(err_of(&t).contains("leaf 2"));
+        let mut t = good.clone();
+        t.nodes[2] = Node::leaf(t.nodes[2].bounds, 0, 1);
+        assert!(err_of(&t).contains("reference 0"));
+        // a reference box that is NaN
+        let mut t = good.clone();
+        t.refs[0].bounds.max.z = f32::NAN;
+        assert!(err_of(&t).contains("reference 0"));
+        // no nodes at all
+        let mut t = good.clone();
+        t.nodes.clear();
+        t.refs.clear();
+        assert!(err_of(&t).contains("no nodes"));
+    }
+
+    /// Rewrites the JSON header of a tree file (the checksum recomputed).
+    fn with_header(bytes: &[u8], edit: impl Fn(&mut serde_json::Value)) -> Vec<u8> {
+        let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        let mut h: serde_json::Value = serde_json::from_slice(&bytes[16..16 + hlen]).unwrap();
+        edit(&mut h);
+        let hj = serde_json::to_vec(&h).unwrap();
+        let mut out = bytes[..12].to_vec();
+        out.extend_from_slice(&(hj.len() as u32).to_le_bytes());
+        out.extend_from_slice(&hj);
+        out.extend_from_slice(&bytes[16 + hlen..bytes.len() - 16]);
+        let check = blake3::hash(&out);
+        out.extend_from_slice(&check.as_bytes()[..16]);
+        out
+    }
+
+    #[test]
+    fn header_counts_are_checked_against_the_file_length_before_allocating() {
+        let (_, b) = tree();
+        let bytes = to_bytes(&b, serde_json::Value::Null);
+        for (nodes, refs) in [(u64::MAX, 2), (3, u64::MAX), (1 << 40, 1 << 40), (u64::MAX / 32, 0), (4, 2), (2, 2)] {
+            let crafted = with_header(&bytes, |h| {
+                h["nodes"] = nodes.into();
+                h["refs"] = refs.into();
+            });
+            let e = from_bytes(&crafted, "c.bvhq").unwrap_err().to_string();
+            assert!(e.contains("c.bvhq: byte") && e.contains("header promises"), "{e}");
+        }
+        // a tree recorded for fewer triangles than its references name
+        let crafted = with_header(&bytes, |h| h["info"]["scene_triangles"] = 1.into());
+        assert!(from_bytes(&crafted, "c.bvhq").unwrap_err().to_string().contains("triangle id 1"));
     }
 
     #[test]

@@ -1,5 +1,10 @@
 //! `Bvh::validate`: every structural invariant of a tree against its scene, reporting the
-//! first one broken.
+//! first one broken; `Bvh::validate_structure`: the invariants that need no scene, which the
+//! tree file reader checks on every read.
+//!
+//! Both walk the tree from the root with an explicit stack and a visited flag per node, so a
+//! corrupt file (a node that is its own child, a node shared by two parents) is reported
+//! instead of sending later passes round a cycle, and memory stays O(nodes + references).
 
 use crate::{Bvh, NodeKind, Scene};
 use std::fmt;
@@ -9,6 +14,7 @@ use std::fmt;
 pub enum ValidationError {
     Empty,
     SceneMismatch { tree: String, scene: String },
+    SceneTriangles { tree: u32, scene: usize },
     ChildOutOfRange { node: usize, child: u32 },
     ReachedTwice { node: usize },
     Unreachable { node: usize },
@@ -33,6 +39,9 @@ impl fmt::Display for ValidationError {
         match self {
             Empty => write!(f, "the tree has no nodes"),
             SceneMismatch { tree, scene } => write!(f, "tree was built for scene {tree}, not {scene}"),
+            SceneTriangles { tree, scene } => {
+                write!(f, "tree records {tree} scene triangles, but the scene has {scene}")
+            }
             ChildOutOfRange { node, child } => write!(f, "node {node}: child index {child} out of range"),
             ReachedTwice { node } => write!(f, "node {node} is reached more than once from the root"),
             Unreachable { node } => write!(f, "node {node} is not reachable from the root"),
@@ -64,15 +73,82 @@ impl fmt::Display for ValidationError {
 impl std::error::Error for ValidationError {}
 
 impl Bvh {
+    /// Checks the invariants that need no scene: at least one node; from the root, every
+    /// child index in range and every node reached exactly once (no cycles, no shared
+    /// subtrees, no unreachable nodes); every node box finite; leaves non-empty with their
+    /// reference range inside the array; every reference in exactly one leaf, with a finite,
+    /// non-empty box and a triangle id below `info.scene_triangles`. After this, walks from
+    /// the root terminate and every index is safe to use.
+    pub fn validate_structure(&self) -> Result<(), ValidationError> {
+        use ValidationError::*;
+        let n = self.nodes.len();
+        if n == 0 {
+            return Err(Empty);
+        }
+        let mut seen = vec![false; n];
+        let mut ref_seen = vec![false; self.refs.len()];
+        let mut stack = vec![0usize];
+        seen[0] = true;
+        while let Some(i) = stack.pop() {
+            let node = &self.nodes[i];
+            if !node.bounds.is_finite() {
+                return Err(NonFiniteBounds { node: i });
+            }
+            match node.kind {
+                NodeKind::Inner { left, right } => {
+                    for c in [left, right] {
+                        let ci = c as usize;
+                        if ci >= n {
+                            return Err(ChildOutOfRange { node: i, child: c });
+                        }
+                        if seen[ci] {
+                            return Err(ReachedTwice { node: ci });
+                        }
+                        seen[ci] = true;
+                        stack.push(ci);
+                    }
+                }
+                NodeKind::Leaf { first, count } => {
+                    if count == 0 {
+                        return Err(EmptyLeaf { node: i });
+                    }
+                    if first as u64 + count as u64 > self.refs.len() as u64 {
+                        return Err(LeafRangeOutOfBounds { node: i });
+                    }
+                    for r in first as usize..first as usize + count as usize {
+                        if ref_seen[r] {
+                            return Err(RefCoverage { reference: r, times: 2 });
+                        }
+                        ref_seen[r] = true;
+                    }
+                }
+            }
+        }
+        if let Some(i) = seen.iter().position(|&s| !s) {
+            return Err(Unreachable { node: i });
+        }
+        if let Some(r) = ref_seen.iter().position(|&s| !s) {
+            return Err(RefCoverage { reference: r, times: 0 });
+        }
+        for (ri, r) in self.refs.iter().enumerate() {
+            if r.tri >= self.info.scene_triangles {
+                return Err(BadTriangleId { reference: ri, tri: r.tri });
+            }
+            if r.bounds.is_empty() || !r.bounds.is_finite() {
+                return Err(RefBoundsBad { reference: ri });
+            }
+        }
+        Ok(())
+    }
+
     /// Checks every invariant against `scene`; limits come from `self.info`
     /// (`max_leaf_size`, `splits_references`).
     ///
-    /// Checks: child boxes inside the parent's; every node reachable exactly once; leaves
-    /// non-empty, within the reference array and the leaf size limit (in distinct triangles),
-    /// containing their
-    /// references' boxes; every reference in exactly one leaf; each reference box non-empty,
-    /// finite and inside its triangle's box; every triangle referenced (exactly once unless
-    /// the builder splits references); node count = 2·leaves − 1.
+    /// Checks: the tree was built for this scene (content hash and triangle count); the
+    /// structure ([`Bvh::validate_structure`]); child boxes inside the parent's; leaves within
+    /// the leaf size limit (in distinct triangles) and containing their references' boxes;
+    /// each reference box inside its triangle's box; every triangle referenced (exactly once
+    /// unless the builder splits references); node count = 2·leaves − 1.
     pub fn validate(&self, scene: &Scene) -> Result<(), ValidationError> {
         use ValidationError::*;
         if self.nodes.is_empty() {
@@ -81,6 +157,10 @@ impl Bvh {
         if self.info.scene_hash != scene.hash() {
             return Err(SceneMismatch { tree: self.info.scene_hash.clone(), scene: scene.hash().to_string() });
         }
+        if self.info.scene_triangles as usize != scene.triangle_count() {
+            return Err(SceneTriangles { tree: self.info.scene_triangles, scene: scene.triangle_count() });
+        }
+        self.validate_structure()?;
         let n = self.nodes.len();
         let mut seen = vec![false; n];
         let mut ref_times = vec![0u32; self.refs.len()];
@@ -242,6 +322,15 @@ mod tests {
         let mut t = b.clone();
         t.nodes.push(Node::leaf(t.nodes[1].bounds, 0, 1));
         assert!(matches!(t.validate(&s), Err(ValidationError::Unreachable { node: 3 })));
+
+        let mut t = b.clone();
+        t.info.scene_triangles = 3;
+        assert!(matches!(t.validate(&s), Err(ValidationError::SceneTriangles { tree: 3, scene: 2 })));
+
+        let mut t = b.clone();
+        t.nodes[1] = Node::inner(t.nodes[1].bounds, 1, 2);
+        assert!(matches!(t.validate_structure(), Err(ValidationError::ReachedTwice { node: 1 })));
+        assert!(matches!(t.validate(&s), Err(ValidationError::ReachedTwice { node: 1 })));
 
         let mut t = b.clone();
         t.refs[0].bounds.max.x = 3.0;
