@@ -115,11 +115,12 @@ impl Bvh {
                     if first as u64 + count as u64 > self.refs.len() as u64 {
                         return Err(LeafRangeOutOfBounds { node: i });
                     }
-                    for r in first as usize..first as usize + count as usize {
-                        if ref_seen[r] {
-                            return Err(RefCoverage { reference: r, times: 2 });
+                    let range = first as usize..first as usize + count as usize;
+                    for (r, s) in ref_seen[range.clone()].iter_mut().enumerate() {
+                        if *s {
+                            return Err(RefCoverage { reference: range.start + r, times: 2 });
                         }
-                        ref_seen[r] = true;
+                        *s = true;
                     }
                 }
             }
