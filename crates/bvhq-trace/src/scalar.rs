@@ -63,8 +63,10 @@ pub struct StackEntry {
     pub t: f32,
 }
 
-/// max without NaN handling (no NaN reaches the slab test: see `MIN_DIR_COMPONENT`); one
-/// instruction, identical in the scalar and SIMD kernels.
+/// `a > b ? a : b`: one instruction (`maxss` / `maxps` have exactly this rule), identical in the
+/// scalar and SIMD kernels. A NaN `a` gives `b`: the box tests pass the slab distance as `a`
+/// and the running bound as `b`, so the NaN of a ray lying in a slab plane (0·∞, see
+/// [`RayPre::inv`]) is ignored.
 #[inline(always)]
 pub fn fmax(a: f32, b: f32) -> f32 {
     if a > b {
@@ -73,6 +75,7 @@ pub fn fmax(a: f32, b: f32) -> f32 {
         b
     }
 }
+/// `a < b ? a : b` (`minss` / `minps`); a NaN `a` gives `b`, as for [`fmax`].
 #[inline(always)]
 pub fn fmin(a: f32, b: f32) -> f32 {
     if a < b {
@@ -95,8 +98,8 @@ pub fn test_children(pre: &RayPre, node: &TraceNode, t_best: f32) -> ([f32; 2], 
             let s = pre.neg[a] & 1;
             let tn = (node.planes[a][s][c] - pre.org[a]) * pre.inv[a];
             let tf = (node.planes[a][s ^ 1][c] - pre.org[a]) * pre.inv_far[a];
-            near = fmax(near, tn);
-            far = fmin(far, tf);
+            near = fmax(tn, near);
+            far = fmin(tf, far);
         }
         // See HIT_SLACK: a box entered within rounding of the best hit is still visited.
         let far = fmin(far, t_best * HIT_SLACK);
@@ -192,10 +195,11 @@ fn slab_result(b: &BoxPre, t: [std::arch::x86_64::__m128; 3], far_limit: f32) ->
     let [tx, ty, tz] = t;
     // SAFETY: SSE is part of the x86-64 baseline.
     unsafe {
-        // Lanes 0, 1: entry distances; lanes 2, 3: exit distances (min with the limit folded
-        // into the same two-level tree; the near lanes of `far` are not used).
-        let near = _mm_max_ps(_mm_max_ps(b.t_min, tx), _mm_max_ps(ty, tz));
-        let far = _mm_min_ps(_mm_min_ps(tx, ty), _mm_min_ps(tz, _mm_set1_ps(far_limit)));
+        // Lanes 0, 1: entry distances; lanes 2, 3: exit distances (the near lanes of `far` are
+        // not used). Each slab distance is the first operand, so its NaN (a ray in a slab
+        // plane) loses: the same chain as `test_children`.
+        let near = _mm_max_ps(tz, _mm_max_ps(ty, _mm_max_ps(tx, b.t_min)));
+        let far = _mm_min_ps(tz, _mm_min_ps(ty, _mm_min_ps(tx, _mm_set1_ps(far_limit))));
         let far = _mm_movehl_ps(far, far);
         // Bits 0, 1: child hit; bit 2: child 1's entry is nearer (from lanes [t1, t0]).
         let hits = _mm_cmple_ps(near, far);
@@ -222,12 +226,16 @@ fn fma_offset(org: f32, inv: f32, side: f32) -> f32 {
 /// multiplication. The values differ from [`test_children`]'s by rounding only; the slack and
 /// the far scale keep the test conservative, so the same boxes are entered that contain the
 /// ray's hit (and, rarely, a box within the slack of being missed is entered too).
+///
+/// # Safety
+/// The CPU must have AVX and FMA; call it only from code compiled for them (an inlined
+/// caller inside a `#[target_feature(enable = "avx,fma")]` function).
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-pub fn test_node_fma(b: &BoxPre, node: &TraceNode, far_limit: f32) -> (u32, [f32; 2]) {
+pub unsafe fn test_node_fma(b: &BoxPre, node: &TraceNode, far_limit: f32) -> (u32, [f32; 2]) {
     use std::arch::x86_64::*;
-    // SAFETY: called only from code compiled with AVX and FMA (trace_slice_avx2); the loads
-    // lie inside the node's 12 planes at 16-byte aligned addresses.
+    // SAFETY: AVX and FMA as the caller guarantees; the loads lie inside the node's 12 planes
+    // at 16-byte aligned addresses.
     unsafe {
         // One aligned load per axis (the node is 64-byte aligned; axis a's four planes are
         // the 16 bytes at 16·a) and a lane permutation chosen by the ray's direction.
@@ -265,8 +273,8 @@ pub fn test_node(b: &BoxPre, node: &TraceNode, far_limit: f32) -> (u32, [f32; 2]
         let mut far = f32::INFINITY;
         for a in 0..3 {
             let s = pre.neg[a] & 1;
-            near = fmax(near, (node.planes[a][s][c] - pre.org[a]) * pre.inv[a]);
-            far = fmin(far, (node.planes[a][s ^ 1][c] - pre.org[a]) * pre.inv_far[a]);
+            near = fmax((node.planes[a][s][c] - pre.org[a]) * pre.inv[a], near);
+            far = fmin((node.planes[a][s ^ 1][c] - pre.org[a]) * pre.inv_far[a], far);
         }
         t_enter[c] = near;
         mask |= ((near <= fmin(far, far_limit)) as u32) << c;
@@ -308,7 +316,22 @@ fn prefetch_child(layout: &TraceLayout, r: ChildRef) {
 /// push is a store that always happens with the stack pointer advanced only when both are hit
 /// (the slot is in range: the stack depth never exceeds the current node's depth).
 #[inline(always)]
-pub fn trace_ray<const COUNT: bool, const ANY: bool, const FMA: bool>(
+pub fn trace_ray<const COUNT: bool, const ANY: bool>(
+    layout: &TraceLayout,
+    ray: &Ray,
+    stack: &mut [StackEntry],
+    counters: &mut RayCounters,
+) -> Hit {
+    // SAFETY: without FMA the kernel uses baseline instructions only.
+    unsafe { trace_ray_impl::<COUNT, ANY, false>(layout, ray, stack, counters) }
+}
+
+/// [`trace_ray`], with the FMA box test in the uncounted instantiation when `FMA`.
+///
+/// # Safety
+/// With `FMA` the CPU must have AVX and FMA (the caller is compiled for them).
+#[inline(always)]
+unsafe fn trace_ray_impl<const COUNT: bool, const ANY: bool, const FMA: bool>(
     layout: &TraceLayout,
     ray: &Ray,
     stack: &mut [StackEntry],
@@ -339,8 +362,12 @@ pub fn trace_ray<const COUNT: bool, const ANY: bool, const FMA: bool>(
             // depend on the CPU (the two forms enter different boxes only within rounding of a
             // box face: see `box_tests_are_conservative` and the module notes).
             #[cfg(target_arch = "x86_64")]
-            let (mask, t) =
-                if FMA && !COUNT { test_node_fma(&boxes, node, far_limit) } else { test_node(&boxes, node, far_limit) };
+            let (mask, t) = if FMA && !COUNT {
+                // SAFETY: with FMA the caller guarantees AVX and FMA.
+                unsafe { test_node_fma(&boxes, node, far_limit) }
+            } else {
+                test_node(&boxes, node, far_limit)
+            };
             #[cfg(not(target_arch = "x86_64"))]
             let (mask, t) = test_node(&boxes, node, far_limit);
             if mask & 3 != 0 {
@@ -432,8 +459,8 @@ pub fn trace_one(layout: &TraceLayout, ray: &Ray, query: Query) -> (Hit, RayCoun
     let mut stack = vec![StackEntry::default(); layout.stack_size()];
     let mut c = RayCounters::default();
     let h = match query {
-        Query::Closest => trace_ray::<true, false, false>(layout, ray, &mut stack, &mut c),
-        Query::Any => trace_ray::<true, true, false>(layout, ray, &mut stack, &mut c),
+        Query::Closest => trace_ray::<true, false>(layout, ray, &mut stack, &mut c),
+        Query::Any => trace_ray::<true, true>(layout, ray, &mut stack, &mut c),
     };
     (h, c)
 }
@@ -449,28 +476,36 @@ pub fn trace_slice<const COUNT: bool, const ANY: bool>(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU has the features `trace_slice_avx2` is compiled for.
+        if crate::simd::Isa::Avx2.supported() {
+            // SAFETY: the CPU has every feature `trace_slice_avx2` is compiled for.
             unsafe { trace_slice_avx2::<COUNT, ANY>(layout, rays, hits, counters) };
             return;
         }
     }
-    trace_slice_any_cpu::<COUNT, ANY, false>(layout, rays, hits, counters)
+    // SAFETY: without FMA the kernel uses baseline instructions only.
+    unsafe { trace_slice_any_cpu::<COUNT, ANY, false>(layout, rays, hits, counters) }
 }
 
+/// [`trace_slice_any_cpu`] compiled for AVX2 + FMA, with the FMA box test.
+///
+/// # Safety
+/// The CPU must have every feature of [`crate::simd::AVX2_FEATURES`] (the list below).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma,bmi1,bmi2,popcnt")]
+#[target_feature(enable = "avx,avx2,fma,bmi1,bmi2,popcnt")]
 unsafe fn trace_slice_avx2<const COUNT: bool, const ANY: bool>(
     layout: &TraceLayout,
     rays: &[Ray],
     hits: &mut [Hit],
     counters: &mut [RayCounters],
 ) {
-    trace_slice_any_cpu::<COUNT, ANY, true>(layout, rays, hits, counters)
+    // SAFETY: the caller guarantees the FMA features.
+    unsafe { trace_slice_any_cpu::<COUNT, ANY, true>(layout, rays, hits, counters) }
 }
 
+/// # Safety
+/// With `FMA` the CPU must have AVX and FMA (see [`trace_ray_impl`]).
 #[inline(always)]
-fn trace_slice_any_cpu<const COUNT: bool, const ANY: bool, const FMA: bool>(
+unsafe fn trace_slice_any_cpu<const COUNT: bool, const ANY: bool, const FMA: bool>(
     layout: &TraceLayout,
     rays: &[Ray],
     hits: &mut [Hit],
@@ -480,7 +515,8 @@ fn trace_slice_any_cpu<const COUNT: bool, const ANY: bool, const FMA: bool>(
     let mut dummy = RayCounters::default();
     for (i, ray) in rays.iter().enumerate() {
         let c = if COUNT { &mut counters[i] } else { &mut dummy };
-        hits[i] = trace_ray::<COUNT, ANY, FMA>(layout, ray, &mut stack, c);
+        // SAFETY: as this function's.
+        hits[i] = unsafe { trace_ray_impl::<COUNT, ANY, FMA>(layout, ray, &mut stack, c) };
     }
 }
 
@@ -525,7 +561,6 @@ pub fn trace_scalar_parallel(layout: &TraceLayout, rays: &RaySet, counters: bool
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::triangle::MIN_DIR_COMPONENT;
     use bvhq_core::rng::Rng;
 
     /// Two random child boxes in [−2, 2]³·scale, child boxes flat on axis i mod 5 (when < 3).
@@ -582,8 +617,84 @@ mod tests {
         assert!(hits > 5_000, "too few box hits to test: {hits}");
     }
 
-    /// Both box tests are conservative: whenever the exact slab test (f64, with the same
-    /// replaced direction components) finds the ray's interval [t_min, t_max] meeting a child's
+    /// The exact slab test in f64, written without the kernels' reciprocals: per axis, a zero
+    /// direction component keeps the ray in the closed slab when the origin lies in it (faces
+    /// included) and misses otherwise; other components give the two plane distances exactly
+    /// (up to one f64 rounding). Returns per child whether [t_min, t_max] meets the box, and
+    /// the entry distance.
+    fn exact_slab_test(ray: &Ray, planes: &[[[f32; 2]; 2]; 3]) -> ([bool; 2], [f64; 2]) {
+        let mut exact = [false; 2];
+        let mut entry = [0.0f64; 2];
+        for ch in 0..2 {
+            let (mut near, mut far) = (ray.t_min as f64, ray.t_max as f64);
+            for a in 0..3 {
+                let (lo, hi, o) = (planes[a][0][ch] as f64, planes[a][1][ch] as f64, ray.org[a] as f64);
+                let d = ray.dir[a] as f64;
+                if d == 0.0 {
+                    if o < lo || o > hi {
+                        near = f64::INFINITY;
+                    }
+                    continue;
+                }
+                let (t0, t1) = ((lo - o) / d, (hi - o) / d);
+                near = near.max(t0.min(t1));
+                far = far.min(t0.max(t1));
+            }
+            exact[ch] = near <= far;
+            entry[ch] = near;
+        }
+        (exact, entry)
+    }
+
+    /// A ray with a zero direction component whose origin lies exactly in a face plane of a
+    /// box (the closed slab's boundary) touches the box: every form of the box test reports
+    /// the hit, on the min face and the max face, for +0 and −0, as the exact test does; an
+    /// origin one ulp outside the slab misses.
+    #[test]
+    fn rays_in_a_face_plane_touch_the_box() {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx,fma")]
+        unsafe fn fma_test(b: &BoxPre, node: &TraceNode, far_limit: f32) -> (u32, [f32; 2]) {
+            test_node_fma(b, node, far_limit)
+        }
+        #[cfg(target_arch = "x86_64")]
+        let fma = crate::simd::cpu_has_all(&["avx", "fma"]);
+        // Child 0: [1, 2] × [−1, 1] × [3, 4]; child 1 far away.
+        let planes = [[[1.0, 10.0], [2.0, 11.0]], [[-1.0, 10.0], [1.0, 11.0]], [[3.0, 10.0], [4.0, 11.0]]];
+        let node = TraceNode { planes, child: [0, 0], count: [0, 0] };
+        let mut checked = 0;
+        for face_x in [1.0f32, 2.0, 1.0 - 1e-7, 2.0 + 2.4e-7, 1.5] {
+            for zero in [0.0f32, -0.0] {
+                // x on a face (or just outside / inside) of [1, 2]; y likewise on [−1, 1].
+                let face_y = 2.0 * face_x - 3.0;
+                for (org, dir) in [
+                    ([face_x, 0.0, 0.0], [zero, 0.0, 1.0]),
+                    ([face_x, 0.5, 0.0], [zero, 0.1, 1.0]),
+                    ([1.5, face_y, 0.0], [0.1, zero, 1.0]),
+                ] {
+                    let ray = Ray { org, dir, t_min: 0.0, t_max: f32::INFINITY };
+                    let (exact, _) = exact_slab_test(&ray, &planes);
+                    let pre = RayPre::new(&ray);
+                    let (_, hit) = test_children(&pre, &node, f32::INFINITY);
+                    assert_eq!(hit[0], exact[0], "reference test, org {org:?} dir {dir:?}");
+                    let (mask, _) = test_node(&BoxPre::new(&pre), &node, f32::INFINITY);
+                    assert_eq!(mask & 1 == 1, exact[0], "test_node, org {org:?} dir {dir:?}");
+                    #[cfg(target_arch = "x86_64")]
+                    if fma {
+                        // SAFETY: the CPU has AVX and FMA (checked above).
+                        let (mask, _) = unsafe { fma_test(&BoxPre::new(&pre), &node, f32::INFINITY) };
+                        // The FMA form is conservative for zero components (it may enter more).
+                        assert!(mask & 1 == 1 || !exact[0], "FMA test misses, org {org:?} dir {dir:?}");
+                    }
+                    checked += exact[0] as u32;
+                }
+            }
+        }
+        assert!(checked >= 12, "too few touching cases: {checked}");
+    }
+
+    /// Both box tests are conservative: whenever the exact slab test ([`exact_slab_test`])
+    /// finds the ray's interval [t_min, t_max] meeting a child's
     /// box, the kernels report a hit, and their entry distances stay within a few ulps of the
     /// exact ones. Rays start on, near and far from the boxes; some boxes are flat, some rays
     /// graze faces. The FMA form runs where the CPU has AVX and FMA (else it is skipped
@@ -639,22 +750,7 @@ mod tests {
             let t_min = if i % 11 == 0 { 0.25 } else { 0.0 };
             let ray = Ray { org, dir, t_min, t_max };
             let pre = RayPre::new(&ray);
-            // The exact test with the kernels' direction (tiny components replaced).
-            let mut exact = [false; 2];
-            let mut entry = [0.0f64; 2];
-            for ch in 0..2 {
-                let (mut near, mut far) = (t_min as f64, t_max as f64);
-                for a in 0..3 {
-                    let d = dir[a];
-                    let d = if d.abs() < MIN_DIR_COMPONENT { MIN_DIR_COMPONENT.copysign(d) } else { d } as f64;
-                    let t0 = (planes[a][0][ch] as f64 - org[a] as f64) / d;
-                    let t1 = (planes[a][1][ch] as f64 - org[a] as f64) / d;
-                    near = near.max(t0.min(t1));
-                    far = far.min(t0.max(t1));
-                }
-                exact[ch] = near <= far;
-                entry[ch] = near;
-            }
+            let (exact, entry) = exact_slab_test(&ray, &planes);
             let boxes = BoxPre::new(&pre);
             let far_limit = t_max * HIT_SLACK;
             let mut results = vec![("sse", test_node(&boxes, &node, far_limit))];
@@ -668,8 +764,10 @@ mod tests {
                     continue;
                 }
                 exact_hits += 1;
-                let slab_scale: f64 =
-                    (0..3).map(|a| (org[a] as f64 * pre.inv[a] as f64).abs()).fold(entry[ch].abs(), f64::max);
+                let slab_scale: f64 = (0..3)
+                    .filter(|&a| pre.inv[a].is_finite())
+                    .map(|a| (org[a] as f64 * pre.inv[a] as f64).abs())
+                    .fold(entry[ch].abs(), f64::max);
                 grazing += (slab_scale > 0.0 && entry[ch].abs() < 1e-3 * slab_scale) as u32;
                 for (name, (mask, t)) in &results {
                     assert!(mask >> ch & 1 == 1, "case {i} child {ch}: {name} test misses a box the ray meets");

@@ -64,17 +64,16 @@ pub enum Isa {
 impl Isa {
     /// Every ISA this CPU runs, best last.
     pub fn available() -> Vec<Isa> {
-        let mut v = vec![Isa::Portable];
-        #[cfg(target_arch = "x86_64")]
-        {
-            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-                v.push(Isa::Avx2);
-            }
-            if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bw") {
-                v.push(Isa::Avx512);
-            }
+        [Isa::Portable, Isa::Avx2, Isa::Avx512].into_iter().filter(|i| i.supported()).collect()
+    }
+    /// Whether this CPU has every feature the ISA's compiled paths enable
+    /// ([`AVX2_FEATURES`], [`AVX512_FEATURES`]).
+    pub fn supported(&self) -> bool {
+        match self {
+            Isa::Portable => true,
+            Isa::Avx2 => cpu_has_all(AVX2_FEATURES),
+            Isa::Avx512 => cpu_has_all(AVX512_FEATURES),
         }
-        v
     }
     pub fn best() -> Isa {
         *Isa::available().last().unwrap()
@@ -85,6 +84,37 @@ impl Isa {
             Isa::Avx2 => "avx2",
             Isa::Avx512 => "avx512",
         }
+    }
+}
+
+/// The features the AVX2 paths (these lane loops and the scalar kernel's AVX2 + FMA
+/// compilation) are compiled with: `#[target_feature]` lists the same names.
+pub const AVX2_FEATURES: &[&str] = &["avx", "avx2", "fma", "bmi1", "bmi2", "popcnt"];
+/// The features the AVX-512 lane loops are compiled with.
+pub const AVX512_FEATURES: &[&str] = &["avx", "avx2", "fma", "bmi1", "bmi2", "popcnt", "avx512f", "avx512bw", "avx512vl"];
+
+/// True when the CPU reports every one of `features` (names as in `is_x86_feature_detected!`);
+/// always false off x86-64.
+pub fn cpu_has_all(features: &[&str]) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        features.iter().all(|f| match *f {
+            "avx" => is_x86_feature_detected!("avx"),
+            "avx2" => is_x86_feature_detected!("avx2"),
+            "fma" => is_x86_feature_detected!("fma"),
+            "bmi1" => is_x86_feature_detected!("bmi1"),
+            "bmi2" => is_x86_feature_detected!("bmi2"),
+            "popcnt" => is_x86_feature_detected!("popcnt"),
+            "avx512f" => is_x86_feature_detected!("avx512f"),
+            "avx512bw" => is_x86_feature_detected!("avx512bw"),
+            "avx512vl" => is_x86_feature_detected!("avx512vl"),
+            _ => false,
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = features;
+        false
     }
 }
 
@@ -293,8 +323,8 @@ impl<'a, const W: usize> Packet<'a, W> {
             for a in 0..3 {
                 for l in 0..W {
                     let o = self.lanes.org[a][l];
-                    tn[l] = fmax(tn[l], (near[a][c][l] - o) * self.lanes.inv[a][l]);
-                    tf[l] = fmin(tf[l], (far[a][c][l] - o) * self.lanes.inv_far[a][l]);
+                    tn[l] = fmax((near[a][c][l] - o) * self.lanes.inv[a][l], tn[l]);
+                    tf[l] = fmin((far[a][c][l] - o) * self.lanes.inv_far[a][l], tf[l]);
                 }
             }
             for l in 0..W {
@@ -531,6 +561,11 @@ type PacketFn = fn(&TraceLayout, &[Ray], bool, bool, bool, &mut [Hit], &mut [Ray
 
 macro_rules! isa_entry {
     ($name:ident, $w:expr, $feat:literal) => {
+        /// The lane loops compiled for one ISA and width.
+        ///
+        /// # Safety
+        /// The CPU must have every feature in the `target_feature` list (checked by
+        /// [`Isa::supported`]).
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $feat)]
         unsafe fn $name(
@@ -547,12 +582,12 @@ macro_rules! isa_entry {
     };
 }
 
-isa_entry!(avx512_8, 8, "avx512f,avx512bw,avx512vl,avx2,fma,bmi1,bmi2,popcnt");
-isa_entry!(avx512_16, 16, "avx512f,avx512bw,avx512vl,avx2,fma,bmi1,bmi2,popcnt");
-isa_entry!(avx512_32, 32, "avx512f,avx512bw,avx512vl,avx2,fma,bmi1,bmi2,popcnt");
-isa_entry!(avx2_8, 8, "avx2,fma,bmi1,bmi2,popcnt");
-isa_entry!(avx2_16, 16, "avx2,fma,bmi1,bmi2,popcnt");
-isa_entry!(avx2_32, 32, "avx2,fma,bmi1,bmi2,popcnt");
+isa_entry!(avx512_8, 8, "avx,avx2,fma,bmi1,bmi2,popcnt,avx512f,avx512bw,avx512vl");
+isa_entry!(avx512_16, 16, "avx,avx2,fma,bmi1,bmi2,popcnt,avx512f,avx512bw,avx512vl");
+isa_entry!(avx512_32, 32, "avx,avx2,fma,bmi1,bmi2,popcnt,avx512f,avx512bw,avx512vl");
+isa_entry!(avx2_8, 8, "avx,avx2,fma,bmi1,bmi2,popcnt");
+isa_entry!(avx2_16, 16, "avx,avx2,fma,bmi1,bmi2,popcnt");
+isa_entry!(avx2_32, 32, "avx,avx2,fma,bmi1,bmi2,popcnt");
 
 fn portable<const W: usize>(
     layout: &TraceLayout,

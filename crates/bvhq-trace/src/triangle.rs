@@ -22,10 +22,6 @@ pub struct TraceTri {
     pub id: u32,
 }
 
-/// Smallest |direction component| used to form the reciprocal: a zero (or tiny) component is
-/// replaced by this value with its sign, so the slab test never computes 0·∞ = NaN.
-pub const MIN_DIR_COMPONENT: f32 = 1e-30;
-
 /// γ(3) of Pharr, Jakob & Humphreys (PBRT 3, §3.9): the far slab distance is scaled by
 /// 1 + 2γ(3) so that the box test is conservative under f32 rounding (Ize 2013). The kernels
 /// fold the scale into the reciprocal ([`RayPre::inv_far`]): `(plane − org)·fl(inv·FAR_SCALE)`
@@ -47,7 +43,11 @@ pub const HIT_SLACK: f32 = 1.0 + 64.0 * f32::EPSILON;
 #[derive(Clone, Copy, Debug)]
 pub struct RayPre {
     pub org: [f32; 3],
-    /// Reciprocal direction (zero components replaced, see [`MIN_DIR_COMPONENT`]).
+    /// Reciprocal direction in IEEE arithmetic: ±∞ for a zero component (the sign of the
+    /// zero). A slab distance `(plane − org)·∞` is then ±∞ (the ray never crosses that plane)
+    /// or, for a ray lying in the plane, 0·∞ = NaN; the box tests take max / min with the
+    /// slab distance as the first operand, so a NaN loses and the ray counts as inside the
+    /// closed slab: a ray in a box's face plane touches the box.
     pub inv: [f32; 3],
     /// `inv · FAR_SCALE`: the reciprocal the far slab distances are computed with.
     pub inv_far: [f32; 3],
@@ -70,8 +70,7 @@ impl RayPre {
         let mut inv = [0.0f32; 3];
         let mut neg = [0usize; 3];
         for a in 0..3 {
-            let c = if d[a].abs() < MIN_DIR_COMPONENT { MIN_DIR_COMPONENT.copysign(d[a]) } else { d[a] };
-            inv[a] = 1.0 / c;
+            inv[a] = 1.0 / d[a];
             neg[a] = (inv[a] < 0.0) as usize;
         }
         let ad = [d[0].abs(), d[1].abs(), d[2].abs()];

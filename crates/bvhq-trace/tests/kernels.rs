@@ -266,3 +266,45 @@ fn rays_through_shared_edges_and_vertices_of_a_grid_never_leak() {
         assert!(hits.iter().all(|h| h.is_hit()), "{name}: a ray leaks through the grid");
     }
 }
+
+/// Rays with a zero direction component that lie exactly in a face plane of the boxes they
+/// must enter: triangles whose edge lies in the plane x = k (left of it for even k, right of
+/// it for odd k), so single-triangle leaves have a face on x = k, and rays in that plane
+/// (x-direction +0 and −0) falling onto the edge. Every kernel must find the brute-force hit.
+#[test]
+fn rays_lying_in_box_face_planes_find_their_hits() {
+    let mut p = Vec::new();
+    let mut idx = Vec::new();
+    for k in 0..8u32 {
+        let x = k as f32;
+        let side = if k % 2 == 0 { -0.5 } else { 0.5 };
+        let base = p.len() as u32;
+        p.extend([Vec3::new(x + side, 0.0, 0.0), Vec3::new(x, 0.0, 1.0), Vec3::new(x, 1.0, 1.0)]);
+        idx.push([base, base + 1, base + 2]);
+    }
+    let scene = Scene::new("edges-in-planes", "<test>", p, idx).unwrap();
+    let mut rays = Vec::new();
+    for k in 0..8 {
+        for zero in [0.0f32, -0.0] {
+            for (y, dy) in [(0.5f32, 0.0f32), (0.25, 0.1), (0.75, -0.1)] {
+                let org = [k as f32, y, 5.0];
+                rays.push(Ray { org, dir: [zero, dy, -1.0], t_min: 0.0, t_max: f32::INFINITY });
+            }
+        }
+    }
+    let tris = scene_tris(&scene);
+    let reference: Vec<_> = rays.iter().map(|r| brute_force(&tris, r, Query::Closest)).collect();
+    assert!(reference.iter().all(|h| h.is_hit()), "every ray must hit its edge: {reference:?}");
+    for bvh in [median_tree(&scene, 1), median_tree(&scene, 2), random_tree(&scene, 1, 4)] {
+        let layout = TraceLayout::from_bvh(&bvh, &scene).unwrap();
+        let mut runs = all_kernels(&layout, &rays);
+        runs.push(("scalar counted".into(), trace_rays(&layout, &rays, Query::Closest, true).hits));
+        for (name, hits) in runs {
+            for (i, (h, r)) in hits.iter().zip(&reference).enumerate() {
+                assert_eq!(h, r, "{name} {}: ray {i} {:?}", bvh.info.builder, rays[i]);
+            }
+        }
+        let any = trace_rays(&layout, &rays, Query::Any, false);
+        assert!(any.hits.iter().all(|h| h.is_hit()), "{}: any-hit misses", bvh.info.builder);
+    }
+}
