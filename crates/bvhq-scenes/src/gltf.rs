@@ -4,6 +4,10 @@
 //! world space through the node hierarchy. Modes `TRIANGLES`, `TRIANGLE_STRIP` and
 //! `TRIANGLE_FAN` (strips and fans converted as the glTF spec numbers them), indexed and not;
 //! points and lines carry no triangles and are skipped. Sparse accessors are applied.
+//! `asset.version` must be 2.x. POSITION data is FLOAT, or with `KHR_mesh_quantization` also
+//! (normalised) BYTE / UNSIGNED_BYTE / SHORT / UNSIGNED_SHORT; world-space coordinates must be
+//! finite and within ±[`bvhq_core::scene::MAX_COORDINATE`]. Other required extensions are
+//! refused.
 //!
 //! The `gltf` crate parses and validates the JSON; the GLB container, buffers and accessors are
 //! read here with every offset bounds-checked, so that a bad file is an error that names the
@@ -11,6 +15,7 @@
 //! `accessor N`, `mesh M primitive P`), never a panic or an allocation of a claimed size.
 
 use crate::Mesh;
+use bvhq_core::scene::{coordinate_in_range, coordinate_too_large};
 use bvhq_core::InputError;
 use glam::{DMat4, DVec3};
 use gltf::accessor::{DataType, Dimensions};
@@ -28,14 +33,20 @@ pub fn load(path: &Path) -> Result<Mesh, InputError> {
 /// resolved against `base_dir` (an error when it is `None`).
 pub fn parse(bytes: &[u8], file: &str, base_dir: Option<&Path>) -> Result<Mesh, InputError> {
     let (json, blob) = if bytes.starts_with(b"glTF") { split_glb(bytes, file)? } else { (bytes, None) };
-    let root = gltf::json::Root::from_slice(json).map_err(|e| json_error(file, gltf::Error::Deserialize(e)))?;
+    let mut root = gltf::json::Root::from_slice(json).map_err(|e| json_error(file, gltf::Error::Deserialize(e)))?;
+    check_version(&root.asset, file)?;
     check_position_accessors(&root, file)?;
+    // KHR_mesh_quantization (integer POSITION data) is decoded here, not by the gltf crate,
+    // whose validation refuses it as a required extension; every other required extension
+    // stays for that validation to refuse, since the geometry may depend on it.
+    let quantization = root.extensions_used.iter().chain(&root.extensions_required).any(|e| e == QUANTIZATION);
+    root.extensions_required.retain(|e| e != QUANTIZATION);
     let document = gltf::Document::from_json(root).map_err(|e| json_error(file, e))?;
     let buffers = load_buffers(&document, blob, file, base_dir)?;
     // Accessors without a buffer view hold zeros that no data backs: allow no more elements than
     // the input has bytes, so that a claimed count cannot make us allocate without limit.
     let max_unbacked = bytes.len() + buffers.iter().map(|b| b.len()).sum::<usize>();
-    let data = Data { buffers, file, max_unbacked };
+    let data = Data { buffers, file, max_unbacked, quantization };
     let mut mesh = Mesh::default();
     for (node, world) in placed_nodes(&document, file)? {
         if let Some(m) = node.mesh() {
@@ -48,6 +59,39 @@ pub fn parse(bytes: &[u8], file: &str, base_dir: Option<&Path>) -> Result<Mesh, 
         return Err(InputError::new(file, "the scene has no triangles"));
     }
     Ok(mesh)
+}
+
+const QUANTIZATION: &str = "KHR_mesh_quantization";
+
+/// Only glTF 2.x is glTF 2.0 (the spec: a reader must refuse another major version, and a
+/// `minVersion` above what it implements).
+fn check_version(asset: &gltf::json::Asset, file: &str) -> Result<(), InputError> {
+    let is_2x = |v: &str| {
+        v.split_once('.').is_some_and(|(major, minor)| {
+            major == "2" && !minor.is_empty() && minor.bytes().all(|b| b.is_ascii_digit())
+        })
+    };
+    if !is_2x(&asset.version) {
+        return Err(InputError::at(
+            file,
+            "asset.version",
+            format!("version '{}' is not glTF 2.0 (bvhq reads glTF 2.x files)", shorten(&asset.version)),
+        ));
+    }
+    if let Some(min) = &asset.min_version {
+        if min != "2.0" {
+            return Err(InputError::at(
+                file,
+                "asset.minVersion",
+                format!("the file needs a glTF {} reader (bvhq implements glTF 2.0)", shorten(min)),
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn shorten(s: &str) -> String {
+    s.chars().take(40).collect()
 }
 
 /// Splits a GLB container into its JSON chunk and optional BIN chunk.
@@ -161,8 +205,11 @@ fn load_buffers<'a>(
                     return Err(err(format!("external file '{uri}' but no folder to look in")));
                 };
                 let name = urlencoding::decode(uri).map_err(|_| err(format!("bad URI '{uri}'")))?;
+                if name.contains(':') || Path::new(name.as_ref()).is_absolute() {
+                    return Err(err(format!("URI '{uri}' is not a relative file name or a data URI")));
+                }
                 let path = base.join(name.as_ref());
-                Cow::Owned(std::fs::read(&path).map_err(|e| err(format!("cannot read '{}': {e}", path.display())))?)
+                Cow::Owned(read_prefix(&path, buffer.length()).map_err(&err)?)
             }
         };
         if data.len() < buffer.length() {
@@ -177,6 +224,24 @@ fn load_buffers<'a>(
         });
     }
     Ok(out)
+}
+
+/// The first `length` bytes of a regular file (never more: a claimed byteLength cannot make
+/// us read or allocate more than the file holds).
+fn read_prefix(path: &Path, length: usize) -> Result<Vec<u8>, String> {
+    use std::io::Read;
+    let shown = path.display();
+    let f = std::fs::File::open(path).map_err(|e| format!("cannot read '{shown}': {e}"))?;
+    let size = f.metadata().map_err(|e| format!("cannot read '{shown}': {e}"))?.len();
+    if !f.metadata().map(|m| m.is_file()).unwrap_or(false) {
+        return Err(format!("'{shown}' is not a regular file"));
+    }
+    if size < length as u64 {
+        return Err(format!("byteLength is {length} but '{shown}' has {size} bytes"));
+    }
+    let mut data = Vec::with_capacity(length);
+    f.take(length as u64).read_to_end(&mut data).map_err(|e| format!("cannot read '{shown}': {e}"))?;
+    Ok(data)
 }
 
 /// Every node to draw with its world matrix.
@@ -223,6 +288,8 @@ struct Data<'a> {
     buffers: Vec<std::borrow::Cow<'a, [u8]>>,
     file: &'a str,
     max_unbacked: usize,
+    /// The file uses KHR_mesh_quantization: POSITION may hold (normalised) integers.
+    quantization: bool,
 }
 
 /// Where an accessor's elements lie: `count` elements of `components` values of `data_type`,
@@ -279,7 +346,7 @@ fn data_type_size(t: DataType) -> usize {
 
 /// Checks that `count` elements of `element_size` bytes at `stride` starting at `offset`
 /// within buffer view `view` fit the view and the view fits its buffer; returns the bytes from
-/// the first element on.
+/// the first element on. All sizes come from the file: every sum and product is checked.
 fn view_bytes<'b>(
     view: &gltf::buffer::View,
     offset: usize,
@@ -290,26 +357,30 @@ fn view_bytes<'b>(
     err: &dyn Fn(String) -> InputError,
 ) -> Result<&'b [u8], InputError> {
     let buffer = &buffers[view.buffer().index()];
-    let view_end = view.offset() as u64 + view.length() as u64;
-    if view_end > buffer.len() as u64 {
+    let Some(view_end) = view.offset().checked_add(view.length()).filter(|&end| end <= buffer.len()) else {
         return Err(err(format!(
-            "buffer view {} ends at byte {view_end}, past the end of buffer {} ({} bytes)",
+            "buffer view {} (byteOffset {}, byteLength {}) runs past the end of buffer {} ({} bytes)",
             view.index(),
+            view.offset(),
+            view.length(),
             view.buffer().index(),
             buffer.len()
         )));
-    }
-    let needed = if count == 0 { 0 } else { (count as u64 - 1).saturating_mul(stride as u64) + element_size as u64 };
-    if offset as u64 + needed > view.length() as u64 {
+    };
+    let needed = match count {
+        0 => Some(0),
+        n => (n - 1).checked_mul(stride).and_then(|b| b.checked_add(element_size)),
+    };
+    let Some(end) = needed.and_then(|n| offset.checked_add(n)).filter(|&end| end <= view.length()) else {
         return Err(err(format!(
             "{count} elements of {element_size} bytes (stride {stride}) from byte {offset} do not fit buffer view {} \
              ({} bytes)",
             view.index(),
             view.length()
         )));
-    }
-    let start = view.offset() + offset;
-    Ok(&buffer[start..start + needed as usize])
+    };
+    let start = view.offset() + offset; // <= view_end: offset <= end <= view.length()
+    Ok(&buffer[start..view_end - (view.length() - end)])
 }
 
 /// The values of an accessor, sparse substitutions applied: `count * components` f64s.
@@ -335,6 +406,7 @@ fn read_accessor(accessor: &gltf::Accessor, data: &Data) -> Result<Vec<f64>, Inp
                 components,
                 normalized: accessor.normalized(),
             };
+            // count * components <= the bytes checked above: no claimed size is allocated.
             let mut values = Vec::with_capacity(layout.count * layout.components);
             for i in 0..layout.count {
                 for c in 0..layout.components {
@@ -348,7 +420,7 @@ fn read_accessor(accessor: &gltf::Accessor, data: &Data) -> Result<Vec<f64>, Inp
             if count > data.max_unbacked {
                 return Err(err(format!("count {count} without a buffer view is more than the input's size allows")));
             }
-            vec![0.0; count * components]
+            vec![0.0; count * components] // count <= max_unbacked: no overflow
         }
     };
     if let Some(sparse) = accessor.sparse() {
@@ -399,6 +471,40 @@ fn read_accessor(accessor: &gltf::Accessor, data: &Data) -> Result<Vec<f64>, Inp
     Ok(values)
 }
 
+/// POSITION is FLOAT; with KHR_mesh_quantization also BYTE, UNSIGNED_BYTE, SHORT or
+/// UNSIGNED_SHORT (normalised or not, decoded as the glTF spec says), each element aligned to
+/// 4 bytes as the spec requires of vertex attributes.
+fn check_position_type(positions: &gltf::Accessor, data: &Data, primitive: &str) -> Result<(), InputError> {
+    let err = |msg: String| InputError::at(data.file, format!("accessor {}", positions.index()), msg);
+    let name = match positions.data_type() {
+        DataType::F32 => return Ok(()),
+        DataType::I8 => "BYTE",
+        DataType::U8 => "UNSIGNED_BYTE",
+        DataType::I16 => "SHORT",
+        DataType::U16 => "UNSIGNED_SHORT",
+        DataType::U32 => {
+            return Err(err(format!("POSITION of {primitive} is UNSIGNED_INT, which no glTF 2.0 file may use")));
+        }
+    };
+    if !data.quantization {
+        return Err(err(format!(
+            "POSITION of {primitive} is {name}: integer positions need KHR_mesh_quantization in extensionsUsed"
+        )));
+    }
+    let element_size = data_type_size(positions.data_type()) * 3;
+    if let Some(view) = positions.view() {
+        let stride = view.stride().unwrap_or(element_size);
+        if !stride.is_multiple_of(4) || !positions.offset().is_multiple_of(4) {
+            return Err(err(format!(
+                "{name} POSITION with byteStride {stride} and byteOffset {}: vertex attribute elements must be \
+                 aligned to 4 bytes",
+                positions.offset()
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// Appends one primitive's triangles, placed by `world`.
 fn add_primitive(
     primitive: &gltf::Primitive,
@@ -420,6 +526,7 @@ fn add_primitive(
     if positions.dimensions() != Dimensions::Vec3 {
         return Err(err(format!("POSITION (accessor {}) is not VEC3", positions.index())));
     }
+    check_position_type(&positions, data, &place)?;
     let xyz = read_accessor(&positions, data)?;
     let vertex_count = positions.count();
     let corners: Vec<u32> = match primitive.indices() {
@@ -452,6 +559,9 @@ fn add_primitive(
         let p = world.transform_point3(DVec3::new(p[0], p[1], p[2])).as_vec3();
         if !p.is_finite() {
             return Err(err(format!("vertex {i} is not finite in world space: {p:?}")));
+        }
+        if !coordinate_in_range(p) {
+            return Err(err(format!("vertex {i} in world space: {}", coordinate_too_large(p))));
         }
         mesh.positions.push(p);
     }

@@ -6,6 +6,8 @@
 //! - [`zoo`]: the built-in procedural scenes, deterministic from (kind, budget, seed).
 //!
 //! Every error names the file and the line or byte offset (see [`bvhq_core::InputError`]).
+//! Scenes from files go through [`Scene::try_new`]: finite coordinates within
+//! ±[`bvhq_core::scene::MAX_COORDINATE`], indices in range, at least one triangle.
 
 pub mod gltf;
 pub mod obj;
@@ -16,7 +18,7 @@ pub mod zoo;
 use bvhq_core::{InputError, Scene};
 use std::path::Path;
 
-/// Raw mesh data as a loader returns it, before the checks of [`Scene::new`].
+/// Raw mesh data as a loader returns it, before the checks of [`Scene::try_new`].
 #[derive(Clone, Debug, Default)]
 pub struct Mesh {
     pub positions: Vec<glam::Vec3>,
@@ -40,7 +42,7 @@ pub fn load_scene(path: &Path) -> Result<Scene, InputError> {
         }
     };
     let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or("scene").to_string();
-    let scene = Scene::new(name, file, mesh.positions, mesh.indices)?;
+    let scene = Scene::try_new(name, file, mesh.positions, mesh.indices)?;
     let views_path = path.with_extension("views.json");
     if views_path.exists() {
         let v = views::load(&views_path)?;

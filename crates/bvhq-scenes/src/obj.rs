@@ -3,6 +3,10 @@
 //! `v/vt/vn`, 1-based or negative = relative to the last vertex), polygons fan-triangulated,
 //! degenerate triangles kept. Groups, objects, materials, texture
 //! coordinates, normals, lines, points and free-form statements are read past and ignored.
+//! A trailing `\` joins a line with the next one. Coordinates must be finite and within
+//! ±[`bvhq_core::scene::MAX_COORDINATE`]; indices must fit a u32 mesh; anything else (extra `/`
+//! parts, an index that overflows, a continuation at the end of the file) is an error naming
+//! the line. [`to_text`] writes the same format back (`v` and triangle `f` lines).
 //!
 //! Parsed by hand, not with `tobj`: tobj's errors (`LoadError::FaceParseError` and the like)
 //! carry no line number, and it silently skips lines it does not understand, so a binary file
@@ -10,6 +14,7 @@
 //! statements that are not OBJ.
 
 use crate::Mesh;
+use bvhq_core::scene::{coordinate_in_range, coordinate_too_large};
 use bvhq_core::InputError;
 use glam::Vec3;
 use std::path::Path;
@@ -69,14 +74,18 @@ pub fn parse(bytes: &[u8], file: &str) -> Result<Mesh, InputError> {
     // Faces may name vertices defined later: the first such corner is checked at the end.
     let mut forward_reference: Option<(usize, u64)> = None;
     let mut joined: Vec<u8> = Vec::new();
-    let mut lines = bytes.split(|&b| b == b'\n').enumerate();
+    // The lines of the file; the empty piece after a final newline is not a line.
+    let body = bytes.strip_suffix(b"\n").unwrap_or(bytes);
+    let mut lines = body.split(|&b| b == b'\n').enumerate();
     while let Some((index, raw)) = lines.next() {
         let line_no = index + 1;
+        let error = |msg: String| InputError::at(file, format!("line {line_no}"), msg);
         let mut line = raw.strip_suffix(b"\r").unwrap_or(raw);
-        // A trailing backslash continues the statement on the next line.
-        if line.ends_with(b"\\") {
+        // A trailing backslash continues the statement on the next line (which must exist).
+        if let Some(first) = line.strip_suffix(b"\\") {
             joined.clear();
-            joined.extend_from_slice(&line[..line.len() - 1]);
+            joined.extend_from_slice(first);
+            let mut continued = true;
             for (_, next) in lines.by_ref() {
                 let next = next.strip_suffix(b"\r").unwrap_or(next);
                 joined.push(b' ');
@@ -84,13 +93,16 @@ pub fn parse(bytes: &[u8], file: &str) -> Result<Mesh, InputError> {
                     Some(part) => joined.extend_from_slice(part),
                     None => {
                         joined.extend_from_slice(next);
+                        continued = false;
                         break;
                     }
                 }
             }
+            if continued {
+                return Err(error("the statement ends with a line continuation '\\' at the end of the file".into()));
+            }
             line = &joined;
         }
-        let error = |msg: String| InputError::at(file, format!("line {line_no}"), msg);
         let mut words = line.split(|b| b.is_ascii_whitespace()).filter(|w| !w.is_empty());
         let Some(keyword) = words.next() else { continue };
         match keyword {
@@ -114,6 +126,9 @@ pub fn parse(bytes: &[u8], file: &str) -> Result<Mesh, InputError> {
                 if !p.is_finite() {
                     return Err(error(format!("vertex coordinate is not finite: {p:?}")));
                 }
+                if !coordinate_in_range(p) {
+                    return Err(error(coordinate_too_large(p)));
+                }
                 if mesh.positions.len() >= u32::MAX as usize {
                     return Err(error("more vertices than bvhq supports".into()));
                 }
@@ -121,36 +136,52 @@ pub fn parse(bytes: &[u8], file: &str) -> Result<Mesh, InputError> {
             }
             b"f" | b"fo" => {
                 corners.clear();
-                let defined = mesh.positions.len() as i64;
+                let defined = mesh.positions.len() as u64;
                 for word in words {
-                    let first = word.split(|&b| b == b'/').next().unwrap_or_default();
-                    let text = std::str::from_utf8(first).unwrap_or("");
+                    let bad_corner = || {
+                        error(format!(
+                            "face corner '{}' is not v, v/vt, v//vn or v/vt/vn (non-zero integers)",
+                            String::from_utf8_lossy(&word[..word.len().min(40)])
+                        ))
+                    };
+                    let parts: Vec<&[u8]> = word.split(|&b| b == b'/').collect();
+                    // v | v/vt | v//vn | v/vt/vn: the texture and normal indices are checked for
+                    // syntax only (they are not read).
+                    let well_formed = match parts[..] {
+                        [_] => true,
+                        [_, vt] => is_index(vt),
+                        [_, vt, vn] => (vt.is_empty() || is_index(vt)) && is_index(vn),
+                        _ => false,
+                    };
+                    if !well_formed {
+                        return Err(bad_corner());
+                    }
+                    let text = std::str::from_utf8(parts[0]).unwrap_or("");
+                    // i64 covers every index a u32 mesh can name, relative or absolute; larger
+                    // magnitudes do not parse and are reported, never wrapped.
                     let Ok(k) = text.parse::<i64>() else {
                         return Err(error(format!(
-                            "face corner '{}' does not start with a vertex index",
-                            String::from_utf8_lossy(word)
+                            "face corner '{}' does not start with a vertex index (an integer of at most 10 digits)",
+                            String::from_utf8_lossy(&word[..word.len().min(40)])
                         )));
                     };
                     let v = match k {
                         0 => return Err(error("vertex index 0 (OBJ indices start at 1)".into())),
                         k if k < 0 => {
-                            if -k > defined {
+                            if k.unsigned_abs() > defined {
                                 return Err(error(format!(
                                     "relative vertex index {k} reaches before the first vertex ({defined} defined so far)"
                                 )));
                             }
-                            defined + k
+                            defined - k.unsigned_abs()
                         }
                         k => {
-                            if k > u32::MAX as i64 {
-                                return Err(error(format!("vertex index {k} is out of range")));
+                            let k = k as u64;
+                            if k > u32::MAX as u64 {
+                                return Err(error(format!("vertex index {k} is out of range (at most {})", u32::MAX)));
                             }
-                            let largest_so_far = match forward_reference {
-                                Some((_, v)) => v < k as u64,
-                                None => true,
-                            };
-                            if k > defined && largest_so_far {
-                                forward_reference = Some((line_no, k as u64));
+                            if k > defined && forward_reference.is_none_or(|(_, largest)| largest < k) {
+                                forward_reference = Some((line_no, k));
                             }
                             k - 1
                         }
@@ -187,6 +218,32 @@ pub fn parse(bytes: &[u8], file: &str) -> Result<Mesh, InputError> {
         return Err(InputError::new(file, "the file has no faces"));
     }
     Ok(mesh)
+}
+
+/// A texture or normal index: a non-zero integer (relative when negative).
+fn is_index(word: &[u8]) -> bool {
+    std::str::from_utf8(word).ok().and_then(|t| t.parse::<i64>().ok()).is_some_and(|k| k != 0)
+}
+
+/// The scene as OBJ text: one `v x y z` per vertex (shortest round-trip decimals, so reading
+/// it back gives the same f32 values) and one `f a b c` per triangle (1-based), after a
+/// comment line naming the scene.
+pub fn to_text(scene: &bvhq_core::Scene) -> String {
+    use std::fmt::Write;
+    let clean = |s: &str| s.replace(['\n', '\r'], " ");
+    let mut out = format!("# bvhq scene {} (from {})\n", clean(&scene.name), clean(&scene.source));
+    for p in &scene.positions {
+        let _ = writeln!(out, "v {:?} {:?} {:?}", p.x, p.y, p.z);
+    }
+    for [a, b, c] in &scene.indices {
+        let _ = writeln!(out, "f {} {} {}", a + 1, b + 1, c + 1);
+    }
+    out
+}
+
+/// Writes a scene as OBJ (see [`to_text`]), atomically (temporary file, then rename).
+pub fn write(path: &Path, scene: &bvhq_core::Scene) -> std::io::Result<()> {
+    bvhq_core::treefile::write_atomic(path, to_text(scene).as_bytes())
 }
 
 fn parse_f32(word: &[u8]) -> Option<f32> {

@@ -13,6 +13,8 @@
 //! position among other properties) and an element `face` with a list property
 //! `vertex_indices` (or `vertex_index`) of any integer count and index types. Other elements
 //! and properties, before or after, are skipped. Faces with fewer than 3 corners are skipped.
+//! Coordinates must be finite and within ±[`bvhq_core::scene::MAX_COORDINATE`] (after the
+//! conversion to f32); indices must be in range.
 
 use crate::Mesh;
 use bvhq_core::{InputError, Scene};
@@ -323,6 +325,18 @@ fn shorten(s: &str) -> String {
     }
 }
 
+/// What is wrong with a vertex position, if anything: a non-finite coordinate, or one beyond
+/// ±[`MAX_COORDINATE`](bvhq_core::scene::MAX_COORDINATE).
+fn coordinate_problem(p: Vec3) -> Option<String> {
+    if !p.is_finite() {
+        Some(format!("a coordinate is not finite: {p:?}"))
+    } else if !bvhq_core::scene::coordinate_in_range(p) {
+        Some(bvhq_core::scene::coordinate_too_large(p))
+    } else {
+        None
+    }
+}
+
 /// Fan-triangulates one polygon (corners already checked) into `out`.
 #[inline]
 fn fan(corners: &[u32], out: &mut Vec<[u32; 3]>) {
@@ -472,8 +486,8 @@ fn read_binary_vertices<const BE: bool>(
         for (i, rec) in data.chunks_exact(stride.max(1)).take(count).enumerate() {
             let p = offsets.map(|(off, ty)| decode_f64::<BE>(&rec[off..], ty) as f32);
             let p = Vec3::from_array(p);
-            if !p.is_finite() {
-                return Err(r.error(start + i * stride, format!("vertex {i}: a coordinate is not finite: {p:?}")));
+            if let Some(problem) = coordinate_problem(p) {
+                return Err(r.error(start + i * stride, format!("vertex {i}: {problem}")));
             }
             positions.push(p);
         }
@@ -495,8 +509,8 @@ fn read_binary_vertices<const BE: bool>(
                 }
             }
             let p = Vec3::from_array(p);
-            if !p.is_finite() {
-                return Err(r.error(start, format!("vertex {i}: a coordinate is not finite: {p:?}")));
+            if let Some(problem) = coordinate_problem(p) {
+                return Err(r.error(start, format!("vertex {i}: {problem}")));
             }
             positions.push(p);
         }
@@ -742,9 +756,9 @@ fn read_ascii(header: &Header, body: &[u8], file: &str) -> Result<Mesh, InputErr
                     }
                 }
                 let p = Vec3::from_array(p);
-                if !p.is_finite() {
+                if let Some(problem) = coordinate_problem(p) {
                     let line = first_line.unwrap_or(t.line);
-                    return Err(t.error(line, format!("vertex {i}: a coordinate is not finite: {p:?}")));
+                    return Err(t.error(line, format!("vertex {i}: {problem}")));
                 }
                 mesh.positions.push(p);
             }
@@ -781,7 +795,8 @@ fn read_ascii(header: &Header, body: &[u8], file: &str) -> Result<Mesh, InputErr
                     }
                 }
             }
-        } else {
+        } else if !element.properties.is_empty() {
+            // (An element without properties has no values to read, whatever its count.)
             for i in 0..count {
                 let what = || format!("{} {i}", element.name);
                 for prop in &element.properties {

@@ -33,9 +33,16 @@ pub fn load(path: &Path) -> Result<Views, InputError> {
     parse(&bytes, &file)
 }
 
-/// Reads views JSON from memory; `file` names it in errors. Checks that every vector is finite,
-/// `up` vectors are not zero, eye and target differ, `fov_y_deg` is in (0, 180) and names are
-/// distinct.
+/// The smallest sine of the angle between a view's `up` and its view direction: below it the
+/// camera's right axis (`direction × up`, normalised) would be lost to rounding in f32.
+pub const MIN_UP_SINE: f32 = 1e-3;
+
+/// Reads views JSON from memory; `file` names it in errors. Checks that there is at least one
+/// view, every number is finite (JSON numbers beyond f32 become infinite and are refused),
+/// the top-level `up` is a usable direction, and in every view: eye and target differ (by a
+/// direction f32 can normalise), `up` is non-zero and not parallel to the view direction
+/// (the angle between them at least asin([`MIN_UP_SINE`]) ≈ 0.06°; it need not be orthogonal:
+/// the ray generator orthogonalises it), `fov_y_deg` is in (0, 180), and names are distinct.
 pub fn parse(bytes: &[u8], file: &str) -> Result<Views, InputError> {
     let parsed: ViewsFile = serde_json::from_slice(bytes).map_err(|e| {
         let message = e.to_string();
@@ -46,24 +53,43 @@ pub fn parse(bytes: &[u8], file: &str) -> Result<Views, InputError> {
         };
         InputError::at(file, format!("line {} column {}", e.line(), e.column()), message)
     })?;
-    let usable = |v: Vec3| v.is_finite() && v != Vec3::ZERO;
-    if !usable(parsed.up) {
-        return Err(InputError::at(file, "up", format!("the up axis {:?} is zero or not finite", parsed.up)));
+    if parsed.up.try_normalize().is_none() {
+        return Err(InputError::at(
+            file,
+            "up",
+            format!("the up axis {:?} is zero, too small or not finite", parsed.up),
+        ));
+    }
+    if parsed.views.is_empty() {
+        return Err(InputError::at(file, "views", "the file has no views (the list is empty)"));
     }
     for (i, v) in parsed.views.iter().enumerate() {
         let place = format!("views[{i}] ('{}')", v.name);
+        let direction = (v.target - v.eye).try_normalize();
+        let up = v.up.try_normalize();
         let problem = if !v.eye.is_finite() || !v.target.is_finite() {
-            Some("eye or target is not finite".to_string())
+            Some(format!("eye {:?} or target {:?} is not finite", v.eye, v.target))
         } else if v.eye == v.target {
             Some("eye and target are the same point".to_string())
-        } else if !usable(v.up) {
-            Some("up is zero or not finite".to_string())
+        } else if direction.is_none() {
+            Some("eye and target are too close for a view direction in f32".to_string())
+        } else if !v.up.is_finite() {
+            Some(format!("up {:?} is not finite", v.up))
+        } else if up.is_none() {
+            Some(format!("up {:?} is zero or too small to normalise", v.up))
         } else if !(v.fov_y_deg > 0.0 && v.fov_y_deg < 180.0) {
             Some(format!("fov_y_deg {} is not in (0, 180)", v.fov_y_deg))
         } else if parsed.views[..i].iter().any(|w| w.name == v.name) {
             Some("a second view with this name".to_string())
         } else {
-            None
+            let sine = direction.unwrap_or_default().cross(up.unwrap_or_default()).length();
+            (sine < MIN_UP_SINE).then(|| {
+                format!(
+                    "up {:?} is parallel (or nearly: sine {sine:.1e} < {MIN_UP_SINE:e}) to the view direction {:?}",
+                    v.up,
+                    v.target - v.eye
+                )
+            })
         };
         if let Some(message) = problem {
             return Err(InputError::at(file, place, message));

@@ -802,14 +802,18 @@ fn corrupted_files_never_panic() {
 // ------------------------------------------------------------------------------------------
 // The shared scenes
 
+/// The shared scenes' folder (`$BVHQ_SHARED/scenes`, or `../shared/scenes` beside the
+/// repository). Missing: a failure when the env var `CI` is set, else a printed skip.
 fn shared_scenes() -> Option<PathBuf> {
     let dir = std::env::var_os("BVHQ_SHARED")
         .map(|s| PathBuf::from(s).join("scenes"))
         .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/scenes")));
     if dir.join("README.md").exists() {
         Some(dir)
+    } else if std::env::var_os("CI").is_some() {
+        panic!("CI is set but the shared scenes are missing: no README.md in {}", dir.display());
     } else {
-        println!("skipped: no shared scenes at {}", dir.display());
+        println!("skipped: no shared scenes at {} (set CI to make this a failure)", dir.display());
         None
     }
 }
@@ -856,15 +860,17 @@ mod generated {
     use super::*;
     use proptest::prelude::*;
 
-    /// Any finite f32, extremes included.
+    /// Any f32 the loaders accept (finite, within ±MAX_COORDINATE), extremes included.
     fn coordinate() -> impl Strategy<Value = f32> {
+        let max = bvhq_core::scene::MAX_COORDINATE;
         prop_oneof![
             -1e6f32..1e6,
             Just(0.0f32),
             Just(-0.0f32),
-            Just(f32::MAX),
+            Just(max),
+            Just(-max),
             Just(f32::MIN_POSITIVE),
-            any::<f32>().prop_filter("finite", |x| x.is_finite())
+            any::<f32>().prop_filter("within the bound", move |x| x.is_finite() && x.abs() <= max)
         ]
     }
 
@@ -915,5 +921,291 @@ mod generated {
             prop_assert_eq!(&mesh.positions, &positions);
             prop_assert_eq!(mesh.indices, fan(&polygons));
         }
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// Hostile input: sizes, offsets and coordinates at the extremes, lenient syntax
+
+/// Runs `f` on its own thread and fails when it takes longer than `seconds` (a hang).
+fn within<T: Send + 'static>(seconds: u64, what: &str, f: impl FnOnce() -> T + Send + 'static) -> T {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = tx.send(std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)));
+    });
+    match rx.recv_timeout(std::time::Duration::from_secs(seconds)) {
+        Ok(Ok(v)) => v,
+        Ok(Err(_)) => panic!("{what}: panicked"),
+        Err(_) => panic!("{what}: still running after {seconds} s"),
+    }
+}
+
+/// `parse` on `bytes` must return an error (never panic) naming `file`, `place` and `words`.
+#[track_caller]
+fn assert_rejects(parse: impl FnOnce() -> Result<Mesh, InputError>, file: &str, place: &str, words: &str) {
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(parse))
+        .unwrap_or_else(|_| panic!("{file}: the loader panicked"));
+    assert_error(result, file, place, words);
+}
+
+#[test]
+fn gltf_huge_counts_and_offsets_are_errors() {
+    let base = gltf_json(&data_uri_buffer(), 0);
+    let huge = [(1u64 << 62).to_string(), (u64::MAX - 5).to_string(), u64::MAX.to_string(), (1u64 << 32).to_string()];
+    for (k, n) in huge.iter().enumerate() {
+        let cases: Vec<(String, &str, &str)> = vec![
+            // Accessor counts.
+            (
+                base.replace(
+                    r#""componentType": 5126, "count": 6,"#,
+                    &format!(r#""componentType": 5126, "count": {n},"#),
+                ),
+                "accessor 3",
+                "buffer view 3",
+            ),
+            (
+                base.replace(
+                    r#""bufferView": 1, "componentType": 5123, "count": 6,"#,
+                    &format!(r#""bufferView": 1, "componentType": 5123, "count": {n},"#),
+                ),
+                "accessor 2",
+                "buffer view 1",
+            ),
+            // An accessor's byte offset.
+            (
+                base.replace(
+                    r#""bufferView": 2, "byteOffset": 4,"#,
+                    &format!(r#""bufferView": 2, "byteOffset": {n},"#),
+                ),
+                "accessor 1",
+                "buffer view 2",
+            ),
+            // A buffer view's offset and length.
+            (
+                base.replace(
+                    r#""byteOffset": 116, "byteLength": 72"#,
+                    &format!(r#""byteOffset": {n}, "byteLength": 72"#),
+                ),
+                "accessor 3",
+                "buffer view 3",
+            ),
+            (
+                base.replace(
+                    r#""byteOffset": 116, "byteLength": 72"#,
+                    &format!(r#""byteOffset": 116, "byteLength": {n}"#),
+                ),
+                "accessor 3",
+                "buffer view 3",
+            ),
+            // A buffer's byteLength.
+            (
+                gltf_json(&data_uri_buffer().replacen(&format!("{}", gltf_buffer().len()), n, 1), 0),
+                "buffer 0",
+                "byteLength",
+            ),
+        ];
+        for (i, (json, place, words)) in cases.into_iter().enumerate() {
+            let file = format!("huge{k}_{i}.gltf");
+            assert_rejects(|| gltf::parse(json.as_bytes(), &file, None), &file, place, words);
+        }
+    }
+    // Sparse counts and offsets: the sparse test scene with its sparse block's numbers replaced.
+    let sparse = |count: &str, offset: &str| {
+        gltf_json(&data_uri_buffer(), 1).replacen(
+            r#""max": [1,1,0]}"#,
+            &format!(
+                r#""max": [4,1,0], "sparse": {{"count": {count}, "indices": {{"bufferView": 1, "byteOffset": {offset}, "componentType": 5123}}, "values": {{"bufferView": 0}}}}}}"#
+            ),
+            1,
+        )
+    };
+    for n in &huge {
+        for (i, json) in [sparse(n, "0"), sparse("1", n)].into_iter().enumerate() {
+            let file = format!("sparse{i}.gltf");
+            assert_rejects(|| gltf::parse(json.as_bytes(), &file, None), &file, "accessor 0", "buffer view");
+        }
+    }
+    assert!(gltf::parse(sparse("1", "0").as_bytes(), "sparse.gltf", None).is_ok());
+}
+
+#[test]
+fn gltf_version_must_be_2() {
+    let base = gltf_json(&data_uri_buffer(), 0);
+    for version in ["1.0", "3.0", "2", "20.0", "x"] {
+        let json = base.replace(r#""version": "2.0""#, &format!(r#""version": "{version}""#));
+        assert_rejects(|| gltf::parse(json.as_bytes(), "v.gltf", None), "v.gltf", "asset.version", "glTF 2.0");
+    }
+    let json = base.replace(r#""version": "2.0""#, r#""version": "2.1""#);
+    assert!(gltf::parse(json.as_bytes(), "v.gltf", None).is_ok());
+    let json = base.replace(r#""version": "2.0""#, r#""version": "2.0", "minVersion": "2.1""#);
+    assert_rejects(|| gltf::parse(json.as_bytes(), "v.gltf", None), "v.gltf", "asset.minVersion", "2.1");
+}
+
+/// A one-triangle glTF whose POSITION accessor has `component_type` (5120 BYTE ... 5126 FLOAT),
+/// `normalized`, stride 8 (or 12 for floats) over `data`, and the given top-level extras.
+fn quantized_gltf(component_type: u32, normalized: bool, data: &[u8], stride: usize, top: &str) -> String {
+    format!(
+        r#"{{"asset": {{"version": "2.0"}}{top}, "scenes": [{{"nodes": [0]}}], "nodes": [{{"mesh": 0}}],
+  "meshes": [{{"primitives": [{{"attributes": {{"POSITION": 0}}}}]}}],
+  "buffers": [{{"byteLength": {len}, "uri": "data:application/octet-stream;base64,{b64}"}}],
+  "bufferViews": [{{"buffer": 0, "byteLength": {len}, "byteStride": {stride}}}],
+  "accessors": [{{"bufferView": 0, "componentType": {component_type}, "normalized": {normalized}, "count": 3, "type": "VEC3", "min": [0,0,0], "max": [1,1,1]}}]}}"#,
+        len = data.len(),
+        b64 = base64::encode(data)
+    )
+}
+
+#[test]
+fn gltf_integer_positions_need_mesh_quantization() {
+    // USHORT positions (stride 8): (0,0,0) (65535,0,0) (0,65535,2).
+    let mut ushort = Vec::new();
+    for p in [[0u16, 0, 0], [65535, 0, 0], [0, 65535, 2]] {
+        for c in p {
+            ushort.extend_from_slice(&c.to_le_bytes());
+        }
+        ushort.extend_from_slice(&[0, 0]);
+    }
+    // Without the extension: rejected, naming the accessor.
+    let json = quantized_gltf(5123, false, &ushort, 8, "");
+    assert_rejects(|| gltf::parse(json.as_bytes(), "q.gltf", None), "q.gltf", "accessor 0", "KHR_mesh_quantization");
+    let json = quantized_gltf(5123, true, &ushort, 8, "");
+    assert_rejects(|| gltf::parse(json.as_bytes(), "q.gltf", None), "q.gltf", "accessor 0", "KHR_mesh_quantization");
+    // With it (used, or used and required): decoded, `normalized` applied.
+    for top in [
+        r#", "extensionsUsed": ["KHR_mesh_quantization"]"#,
+        r#", "extensionsUsed": ["KHR_mesh_quantization"], "extensionsRequired": ["KHR_mesh_quantization"]"#,
+    ] {
+        let json = quantized_gltf(5123, false, &ushort, 8, top);
+        let mesh = gltf::parse(json.as_bytes(), "q.gltf", None).unwrap();
+        assert_eq!(mesh.positions, vec![v(0., 0., 0.), v(65535., 0., 0.), v(0., 65535., 2.)]);
+        let json = quantized_gltf(5123, true, &ushort, 8, top);
+        let mesh = gltf::parse(json.as_bytes(), "q.gltf", None).unwrap();
+        assert_eq!(mesh.positions, vec![v(0., 0., 0.), v(1., 0., 0.), v(0., 1., 2. / 65535.)]);
+        // Signed bytes, normalized: -128 and -127 both map to -1 (stride 4).
+        let bytes: Vec<u8> =
+            [[-128i8, 127, 0, 0], [-127, 0, 64, 0], [0, 0, 1, 0]].iter().flatten().map(|&b| b as u8).collect();
+        let json = quantized_gltf(5120, true, &bytes, 4, top);
+        let mesh = gltf::parse(json.as_bytes(), "q.gltf", None).unwrap();
+        assert_eq!(mesh.positions, vec![v(-1., 1., 0.), v(-1., 0., 64. / 127.), v(0., 0., 1. / 127.)]);
+        // Elements not aligned to 4 bytes (stride 6) and UNSIGNED_INT positions stay errors.
+        let json = quantized_gltf(5123, false, &ushort[..18], 6, top);
+        assert_rejects(|| gltf::parse(json.as_bytes(), "q.gltf", None), "q.gltf", "", "");
+        let json = quantized_gltf(5125, false, &[0u8; 36], 12, top);
+        assert_rejects(|| gltf::parse(json.as_bytes(), "q.gltf", None), "q.gltf", "accessor 0", "UNSIGNED_INT");
+    }
+    // Other required extensions are refused (the geometry may depend on them).
+    let json = quantized_gltf(5126, false, &[0u8; 36], 12, r#", "extensionsRequired": ["KHR_draco_mesh_compression"]"#);
+    assert_rejects(|| gltf::parse(json.as_bytes(), "d.gltf", None), "d.gltf", "extensionsRequired", "");
+}
+
+#[test]
+fn coordinates_beyond_the_bound_are_rejected_at_load() {
+    let big = bvhq_core::scene::MAX_COORDINATE * 4.0;
+    // OBJ: the line of the vertex.
+    for x in ["3e38", "-3e38", "1e30", &format!("{big:e}")] {
+        let text = format!("v 0 0 0\nv {x} 0 0\nv 0 1 0\nf 1 2 3\n");
+        assert_rejects(|| obj::parse(text.as_bytes(), "big.obj"), "big.obj", "line 2", "beyond");
+    }
+    // PLY, binary and ASCII.
+    let body = triangle_body([0, 1, 2], 3e38);
+    assert_rejects(|| ply::parse(&simple_binary_ply("3", "1", &body), "big.ply"), "big.ply", "byte", "beyond");
+    let ascii = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
+                 element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1e30 0 0\n0 1 0\n3 0 1 2\n";
+    assert_rejects(|| ply::parse(ascii.as_bytes(), "big.ply"), "big.ply", "line 11", "beyond");
+    // glTF: through the node transform too.
+    let base = gltf_json(&data_uri_buffer(), 0);
+    let json = base.replace(r#""translation": [1, 0, 0]"#, r#""translation": [1e30, 0, 0]"#);
+    assert_rejects(|| gltf::parse(json.as_bytes(), "big.gltf", None), "big.gltf", "mesh 0 primitive 0", "beyond");
+    // At the bound: accepted, and a scene.
+    let m = bvhq_core::scene::MAX_COORDINATE;
+    let text = format!("v {m:e} {m:e} {m:e}\nv -{m:e} -{m:e} -{m:e}\nv -{m:e} {m:e} 0\nf 1 2 3\n");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("edge.obj");
+    std::fs::write(&path, text).unwrap();
+    let scene = load_scene(&path).unwrap();
+    assert!(scene.bounds().surface_area().is_finite() && scene.total_area().is_finite());
+}
+
+#[test]
+fn obj_lenient_syntax_is_an_error() {
+    let good = "v 0 0 0\nv 1 0 0\nv 0 1 0\n";
+    let cases: &[(&str, &str, &str)] = &[
+        ("f 1 2 -9223372036854775808\n", "line 4", "vertex index"),
+        ("f 1 2 -9223372036854775809\n", "line 4", "vertex index"),
+        ("f 1 2 9223372036854775807\n", "line 4", "out of range"),
+        ("f 1 2 -4294967299\n", "line 4", "before the first vertex"),
+        ("f 1 2 4294967295\n", "line 4", "out of range"),
+        ("f 1 2 4294967296\n", "line 4", "out of range"),
+        ("f 1/2/3/4 2 3\n", "line 4", "corner"),
+        ("f 1/ 2 3\n", "line 4", "corner"),
+        ("f 1/x 2 3\n", "line 4", "corner"),
+        ("f 1//x 2 3\n", "line 4", "corner"),
+        ("f 1/0 2 3\n", "line 4", "corner"),
+        ("f 1 2 3 \\", "line 4", "continu"),
+        ("f 1 2 3 \\\n", "line 4", "continu"),
+        ("f 1 2 \\\n3 \\\n", "line 4", "continu"),
+        ("f 1 2 3\nf 1 2 \\\r\n", "line 5", "continu"),
+    ];
+    for (i, (tail, place, words)) in cases.iter().enumerate() {
+        let text = format!("{good}{tail}");
+        let file = format!("lenient{i}.obj");
+        assert_rejects(|| obj::parse(text.as_bytes(), &file), &file, place, words);
+    }
+    // An index past the vertices, through load_scene: the error names the line.
+    let dir = tempfile::tempdir().unwrap();
+    for (i, tail) in ["f 1 2 4\n", "f 1 2 3\nf 2 3 4\nv 1 1 1\nv 2 2 2\nf 1 2 6\n"].iter().enumerate() {
+        let path = dir.path().join(format!("range{i}.obj"));
+        std::fs::write(&path, format!("{good}{tail}")).unwrap();
+        let e = load_scene(&path).unwrap_err();
+        assert!(e.place.as_deref().unwrap_or("").starts_with("line "), "{e}");
+        assert!(e.message.contains("out of range"), "{e}");
+    }
+    // Still accepted: every corner form, continuations followed by a line, forward references.
+    let text = format!("{good}f 1/1 2//1 3/1/1\nf 1 2 \\\n 3\nf -3 -2 -1\n");
+    assert_eq!(obj::parse(text.as_bytes(), "ok.obj").unwrap().indices.len(), 3);
+}
+
+#[test]
+fn ply_elements_without_properties_do_not_hang() {
+    for count in ["4611686018427387904", "18446744073709551615"] {
+        let ascii = format!(
+            "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
+             element nothing {count}\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n\
+             0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"
+        );
+        let mesh = within(10, "ascii", move || ply::parse(ascii.as_bytes(), "empty_element.ply")).unwrap();
+        assert_eq!(mesh.indices, vec![[0, 1, 2]]);
+    }
+}
+
+#[test]
+fn views_are_validated() {
+    let view = |eye: &str, target: &str, up: &str, fov: &str| {
+        format!(
+            r#"{{"up": [0, 0, 1], "views": [{{"name": "ok", "eye": [0, -5, 0], "target": [0, 0, 0], "up": [0, 0, 1], "fov_y_deg": 45}},
+            {{"name": "bad", "eye": {eye}, "target": {target}, "up": {up}, "fov_y_deg": {fov}}}]}}"#
+        )
+    };
+    let good = view("[0, -5, 1]", "[0, 0, 0]", "[0, 0, 1]", "45");
+    assert_eq!(views::parse(good.as_bytes(), "v.views.json").unwrap().views.len(), 2);
+    let cases: Vec<(String, &str, &str)> = vec![
+        // up parallel to the view direction (looking straight down with up = z), or nearly.
+        (view("[0, 0, 9]", "[0, 0, 0]", "[0, 0, 1]", "45"), "views[1] ('bad')", "parallel"),
+        (view("[0, 0, 9]", "[0, 0, 0]", "[0, 0, -3]", "45"), "views[1] ('bad')", "parallel"),
+        (view("[0, 0, 9]", "[0, 0, 0]", "[0, 1e-7, 1]", "45"), "views[1] ('bad')", "parallel"),
+        (view("[0, 0, 0]", "[0, 0, 0]", "[0, 0, 1]", "45"), "views[1] ('bad')", "same point"),
+        (view("[1e-30, 0, 0]", "[0, 0, 0]", "[0, 0, 1]", "45"), "views[1] ('bad')", "direction"),
+        (view("[0, -5, 1]", "[0, 0, 0]", "[0, 0, 1e-30]", "45"), "views[1] ('bad')", "up"),
+        (view("[0, -5, 1e39]", "[0, 0, 0]", "[0, 0, 1]", "45"), "views[1] ('bad')", "not finite"),
+        (view("[0, -5, 1]", "[0, 0, 0]", "[0, 0, 1]", "1e39"), "views[1] ('bad')", "fov_y_deg"),
+        (view("[0, -5, 1]", "[0, 0, 0]", "[0, 0, 1]", "0"), "views[1] ('bad')", "fov_y_deg"),
+        (view("[0, -5, 1]", "[0, 0, 0]", "[0, 0, 1]", "180"), "views[1] ('bad')", "fov_y_deg"),
+        (r#"{"up": [0, 0, 1], "views": []}"#.to_string(), "views", "no views"),
+        (r#"{"up": [0, 0, 1e39], "views": []}"#.to_string(), "up", ""),
+    ];
+    for (i, (json, place, words)) in cases.into_iter().enumerate() {
+        let file = format!("case{i}.views.json");
+        let result = std::panic::catch_unwind(|| views::parse(json.as_bytes(), &file)).expect("no panic");
+        assert_error(result, &file, place, words);
     }
 }
