@@ -26,7 +26,7 @@ use crate::counters::RayCounters;
 use crate::layout::{ChildRef, TraceLayout};
 use crate::rays::{Query, Ray, RaySet};
 use crate::scalar::{fmax, fmin, Hit, StackEntry, TraceResult};
-use crate::triangle::{closer, intersect, RayPre, HIT_SLACK};
+use crate::triangle::{closer, intersect, plane_distance, RayPre, HIT_SLACK};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -91,7 +91,8 @@ impl Isa {
 /// compilation) are compiled with: `#[target_feature]` lists the same names.
 pub const AVX2_FEATURES: &[&str] = &["avx", "avx2", "fma", "bmi1", "bmi2", "popcnt"];
 /// The features the AVX-512 lane loops are compiled with.
-pub const AVX512_FEATURES: &[&str] = &["avx", "avx2", "fma", "bmi1", "bmi2", "popcnt", "avx512f", "avx512bw", "avx512vl"];
+pub const AVX512_FEATURES: &[&str] =
+    &["avx", "avx2", "fma", "bmi1", "bmi2", "popcnt", "avx512f", "avx512bw", "avx512vl"];
 
 /// True when the CPU reports every one of `features` (names as in `is_x86_feature_detected!`);
 /// always false off x86-64.
@@ -419,6 +420,9 @@ impl<'a, const W: usize> Packet<'a, W> {
                     }
                     None => ok[l] = false,
                 }
+            } else if ok[l] {
+                // The hit distance as every kernel reports it.
+                tt[l] = plane_distance(&self.lanes.pre[l], tri, tt[l]);
             }
             if self.count {
                 self.lanes.ctr[l].tris += 1;
@@ -655,4 +659,39 @@ pub fn trace_simd_with(
 /// Traces a ray set with the best ISA, with counters.
 pub fn trace_simd(layout: &TraceLayout, rays: &RaySet, width: usize, variant: SimdVariant) -> (TraceResult, SimdStats) {
     trace_simd_with(layout, &rays.rays, rays.query(), width, variant, Isa::best(), true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The feature lists that runtime detection checks are exactly the lists the compiled
+    /// paths enable (read from the `#[target_feature]` attributes in the sources), so no path
+    /// can run on a CPU that lacks one of its instructions.
+    #[test]
+    fn detection_checks_every_feature_a_path_enables() {
+        let sorted = |v: Vec<&str>| {
+            let mut v: Vec<String> = v.into_iter().map(str::to_string).collect();
+            v.sort();
+            v
+        };
+        let lists = |src: &str, marker: &str| -> Vec<Vec<String>> {
+            src.lines()
+                .filter(|l| l.trim_start().starts_with(marker))
+                .filter_map(|l| l.split('"').nth(1))
+                .map(|feats| sorted(feats.split(',').collect()))
+                .collect()
+        };
+        let simd = lists(include_str!("simd.rs"), "isa_entry!(avx");
+        assert_eq!(simd.len(), 6, "six ISA entries");
+        for (i, l) in simd.iter().enumerate() {
+            let want = if i < 3 { AVX512_FEATURES } else { AVX2_FEATURES };
+            assert_eq!(l, &sorted(want.to_vec()), "isa entry {i}");
+        }
+        let scalar = lists(include_str!("scalar.rs"), "#[target_feature(enable = \"avx,avx2");
+        assert_eq!(scalar, vec![sorted(AVX2_FEATURES.to_vec())], "the scalar kernel's AVX2 compilation");
+        assert!(!cpu_has_all(&["no-such-feature"]));
+        assert!(Isa::Portable.supported());
+        assert_eq!(Isa::available().contains(&Isa::Avx512), Isa::Avx512.supported());
+    }
 }

@@ -8,9 +8,17 @@
 //! exactly 0 in f32 it is recomputed in f64, as in the paper. Triangles are two-sided; a
 //! degenerate triangle (determinant 0) is never hit.
 //!
+//! The watertight test decides *whether* the ray hits; the reported distance comes from
+//! [`plane_distance`]: the ray–plane distance of the accepted triangle in f64. The test's own
+//! t = T/det is the quotient of two sums of products of sheared coordinates, which cancel when
+//! a triangle is large against its distance from the origin (relative errors up to 10⁻³ were
+//! seen on diffuse rays starting on big floor triangles); the f64 plane distance is accurate
+//! to a few f32 ulps, so closest hits are decided on the true distances.
+//!
 //! Every kernel (scalar, SIMD, brute force) calls [`intersect`] or repeats its operations in
 //! the same order ([`intersect4`]: four triangles of a leaf in SSE lanes; the SIMD kernel's
-//! lanes), so hit distances are bit-identical across kernels. No fused multiply-add is used.
+//! lanes) and takes the distance of every line hit from [`plane_distance`], so hit distances
+//! are bit-identical across kernels. No fused multiply-add is used.
 
 use crate::rays::Ray;
 
@@ -43,6 +51,8 @@ pub const HIT_SLACK: f32 = 1.0 + 64.0 * f32::EPSILON;
 #[derive(Clone, Copy, Debug)]
 pub struct RayPre {
     pub org: [f32; 3],
+    /// The direction as given (for [`plane_distance`]).
+    pub dir: [f32; 3],
     /// Reciprocal direction in IEEE arithmetic: ±∞ for a zero component (the sign of the
     /// zero). A slab distance `(plane − org)·∞` is then ±∞ (the ray never crosses that plane)
     /// or, for a ray lying in the plane, 0·∞ = NaN; the box tests take max / min with the
@@ -94,6 +104,7 @@ impl RayPre {
         let o = ray.org;
         RayPre {
             org: o,
+            dir: d,
             inv,
             inv_far: inv.map(|i| i * FAR_SCALE),
             neg,
@@ -132,8 +143,33 @@ fn edges_f64(ax: f32, ay: f32, bx: f32, by: f32, cx: f32, cy: f32) -> (f32, f32,
     ((cx * by - cy * bx) as f32, (ax * cy - ay * cx) as f32, (bx * ay - by * ax) as f32)
 }
 
-/// The watertight test. Returns the hit with t = T/det (any t: the caller checks the range),
-/// or `None` when the ray's line misses the triangle or the triangle is degenerate.
+/// The distance along the ray to the plane of `tri`, in f64: with n = (v1 − v0) × (v2 − v0),
+/// t = n·(v0 − org) / n·dir. The differences and products of f32 inputs are exact or rounded
+/// once in f64, so the result is within a few f32 ulps of the exact distance unless the ray
+/// is nearly parallel to the plane (then the watertight test rarely accepts the triangle).
+/// `fallback` (the test's T/det) is returned when the plane distance is not finite.
+#[inline(never)]
+pub fn plane_distance(pre: &RayPre, tri: &TraceTri, fallback: f32) -> f32 {
+    let p = |c: usize| [tri.v[c][0] as f64, tri.v[c][1] as f64, tri.v[c][2] as f64];
+    let (v0, v1, v2) = (p(0), p(1), p(2));
+    let e1 = [v1[0] - v0[0], v1[1] - v0[1], v1[2] - v0[2]];
+    let e2 = [v2[0] - v0[0], v2[1] - v0[1], v2[2] - v0[2]];
+    let n = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]];
+    let o = [pre.org[0] as f64, pre.org[1] as f64, pre.org[2] as f64];
+    let w = [v0[0] - o[0], v0[1] - o[1], v0[2] - o[2]];
+    let num = n[0] * w[0] + n[1] * w[1] + n[2] * w[2];
+    let den = n[0] * pre.dir[0] as f64 + n[1] * pre.dir[1] as f64 + n[2] * pre.dir[2] as f64;
+    let t = (num / den) as f32;
+    if t.is_finite() {
+        t
+    } else {
+        fallback
+    }
+}
+
+/// The watertight test. Returns the hit with its distance from [`plane_distance`] (any t:
+/// the caller checks the range), or `None` when the ray's line misses the triangle or the
+/// triangle is degenerate.
 ///
 /// The corners are read in the ray's axis order straight from the triangle (no temporary
 /// copy): `a[k] = v0[k] - org[k]`, the same subtraction in the same order as the paper's
@@ -174,14 +210,14 @@ pub fn intersect(pre: &RayPre, tri: &TraceTri) -> Option<TriHit> {
     let bz = sz * bkz;
     let cz = sz * ckz;
     let t_scaled = u * az + v * bz + w * cz;
-    Some(TriHit { t: t_scaled / det, u, v, w, det })
+    Some(TriHit { t: plane_distance(pre, tri, t_scaled / det), u, v, w, det })
 }
 
 /// Up to four triangles of a leaf at once (x86-64 SSE): lane `l` computes exactly what
 /// [`intersect`] computes for `quad[l]` (the same operations in the same order; a lane with an
 /// exact zero edge function is redone by [`intersect`] itself), so the hits are bit-identical.
 /// Only the first `valid` lanes count (pad the others with any triangle). Returns the mask of
-/// lanes whose line hits their triangle and each lane's t = T/det.
+/// lanes whose line hits their triangle and each hit lane's [`plane_distance`].
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 pub fn intersect4(pre: &RayPre, quad: [&TraceTri; 4], valid: usize) -> (u32, [f32; 4]) {
@@ -248,6 +284,13 @@ pub fn intersect4(pre: &RayPre, quad: [&TraceTri; 4], valid: usize) -> (u32, [f3
                     }
                 }
             }
+        }
+        // The distances of the other hit lanes (the redone lanes have theirs from `intersect`).
+        let mut rest = hit & !exact_zero;
+        while rest != 0 {
+            let l = rest.trailing_zeros() as usize;
+            rest &= rest - 1;
+            t[l] = plane_distance(pre, quad[l], t[l]);
         }
         (hit, t)
     }

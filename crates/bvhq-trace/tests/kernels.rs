@@ -308,3 +308,84 @@ fn rays_lying_in_box_face_planes_find_their_hits() {
         assert!(any.hits.iter().all(|h| h.is_hit()), "{}: any-hit misses", bvh.info.builder);
     }
 }
+
+/// Ray–plane distance by Möller & Trumbore's formula in f64 (an independent oracle: not the
+/// kernels' plane formula): t = (e2 · (s × e1)) / (e1 · (d × e2)).
+fn oracle_t(tri: &bvhq_trace::triangle::TraceTri, ray: &Ray) -> f64 {
+    let v = |c: usize| glam::DVec3::new(tri.v[c][0] as f64, tri.v[c][1] as f64, tri.v[c][2] as f64);
+    let (o, d) = (glam::DVec3::from(ray.org.map(|x| x as f64)), glam::DVec3::from(ray.dir.map(|x| x as f64)));
+    let (e1, e2) = (v(1) - v(0), v(2) - v(0));
+    let s = o - v(0);
+    e2.dot(s.cross(e1)) / e1.dot(d.cross(e2))
+}
+
+/// Hit distances on large triangles seen from close by (rays starting on a 2000-wide floor
+/// towards a ceiling 0.01–1 above it, and towards the floor itself from just above): every
+/// kernel's t is within 10⁻⁶ (relative) of the f64 oracle, and the closest hit is the
+/// triangle with the smallest oracle distance among those the watertight test accepts.
+#[test]
+fn hit_distances_on_large_nearby_triangles_are_accurate() {
+    let mut rng = bvhq_core::rng::Rng::new(12);
+    let mut p = Vec::new();
+    let mut idx = Vec::new();
+    let mut quad = |p: &mut Vec<Vec3>, z: f32, half: f32, cx: f32, cy: f32| {
+        let b = p.len() as u32;
+        p.extend([
+            Vec3::new(cx - half, cy - half, z),
+            Vec3::new(cx + half, cy - half, z),
+            Vec3::new(cx + half, cy + half, z),
+            Vec3::new(cx - half, cy + half, z),
+        ]);
+        idx.push([b, b + 1, b + 2]);
+        idx.push([b, b + 2, b + 3]);
+    };
+    quad(&mut p, 0.0, 1000.0, 3.7, -2.1);
+    for (i, h) in [0.01f32, 0.03, 0.1, 0.3, 1.0].iter().enumerate() {
+        quad(&mut p, *h, 600.0 - 50.0 * i as f32, 13.0 * i as f32, -7.0 * i as f32);
+    }
+    let scene = Scene::new("floors", "<test>", p, idx).unwrap();
+    let tris = scene_tris(&scene);
+    let mut rays = Vec::new();
+    for i in 0..3000 {
+        let x = (rng.f32() - 0.5) * 40.0;
+        let y = (rng.f32() - 0.5) * 40.0;
+        let dir = [rng.f32() - 0.5, rng.f32() - 0.5, 0.05 + rng.f32()];
+        if i % 3 == 0 {
+            // Down onto the floor from just above it.
+            let h = 0.002 + 0.02 * rng.f32();
+            rays.push(Ray { org: [x, y, h], dir: [dir[0], dir[1], -dir[2]], t_min: 0.0, t_max: f32::INFINITY });
+        } else {
+            rays.push(Ray { org: [x, y, 0.0], dir, t_min: 1e-4, t_max: f32::INFINITY });
+        }
+    }
+    let reference: Vec<_> = rays.iter().map(|r| brute_force(&tris, r, Query::Closest)).collect();
+    let (mut checked, mut worst) = (0, 0.0f64);
+    for (i, (ray, h)) in rays.iter().zip(&reference).enumerate() {
+        assert!(h.is_hit(), "ray {i} must hit");
+        let exact = oracle_t(&tris[h.tri as usize], ray);
+        let err = ((h.t as f64 - exact) / exact).abs();
+        worst = worst.max(err);
+        assert!(err < 1e-6, "ray {i}: t {} vs oracle {exact} (relative error {err:.2e})", h.t);
+        // The closest by the oracle among the triangles the watertight test accepts.
+        let pre = bvhq_trace::triangle::RayPre::new(ray);
+        let mut cands: Vec<(f64, u32)> = tris
+            .iter()
+            .filter(|t| bvhq_trace::triangle::intersect(&pre, t).is_some())
+            .map(|t| (oracle_t(t, ray), t.id))
+            .filter(|&(t, _)| t >= ray.t_min as f64)
+            .collect();
+        cands.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        if cands.len() > 1 && cands[1].0 - cands[0].0 <= 1e-6 * cands[0].0 {
+            continue; // a tie within the tolerance: either is right
+        }
+        assert_eq!(h.tri, cands[0].1, "ray {i}: closest hit by the oracle");
+        checked += 1;
+    }
+    assert!(checked > 2500, "too few decided cases: {checked} (worst error {worst:.2e})");
+    for bvh in trees(&scene) {
+        let layout = TraceLayout::from_bvh(&bvh, &scene).unwrap();
+        for (name, hits) in all_kernels(&layout, &rays) {
+            assert_eq!(hits, reference, "{name} {}", bvh.info.builder);
+        }
+    }
+}
