@@ -21,8 +21,7 @@
 //! slack of 4 ε·|org·inv| towards a longer interval; `box_tests_are_conservative` checks both
 //! forms against an exact f64 slab test, and fails without the slack. The counted kernel keeps
 //! the plain form (the arithmetic of the reference test and of the SIMD kernels), so counters
-//! do not depend on the CPU; on the bunny's and the dragon's diffuse rays and the bunny's
-//! primary rays the two forms visit exactly the same nodes (no ray differs).
+//! do not depend on the CPU. (docs/performance.md has the measurements behind these choices.)
 
 use crate::counters::RayCounters;
 use crate::layout::{ChildRef, TraceLayout, TraceNode};
@@ -375,8 +374,7 @@ unsafe fn trace_ray_impl<const COUNT: bool, const ANY: bool, const FMA: bool>(
                 // Child 1 first when only it is hit, or both are and it is nearer. Both
                 // children are read before the choice, so the choice does not wait for a load;
                 // the compiler makes it a branch, whose prediction lets the next node's load
-                // start before this box test ends (explicit bit-mask selects measured 6%
-                // slower on the bunny's diffuse rays, as did prefetching only the pushed child).
+                // start before this box test ends.
                 let swap = (mask & 3 == 2) | (mask == 7);
                 let (c0, c1) = (node.child_ref(0), node.child_ref(1));
                 let (near, far, t_far) = if swap { (c1, c0, t[0]) } else { (c0, c1, t[1]) };
