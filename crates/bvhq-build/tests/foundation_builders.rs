@@ -1,7 +1,7 @@
 //! Tests of the three foundation builders (lbvh, sweep_sah, binned_sah): validity over many
 //! generated scenes, LBVH topology against a recursive highest-differing-bit split, sweep
-//! decisions against brute force on small inputs, binned vs sweep, determinism, parameters,
-//! and (release, on request) the SAH of the Stanford dragon against the paper's Table 3.
+//! decisions against brute force on small inputs, binned vs sweep, determinism, parameters.
+//! (The Stanford dragon against the paper's Table 3: crates/bvhq/tests/paper_table3.rs.)
 
 use bvhq_build::builders::binned_sah::{BinnedSah, BinnedSahParams};
 use bvhq_build::builders::lbvh::{sorted_morton_codes, Lbvh, LbvhParams, MortonGrid};
@@ -529,64 +529,4 @@ fn parameters_are_range_checked_and_recorded() {
     let l = make_builder("lbvh", &[]).unwrap();
     assert_eq!(l.params(), serde_json::json!({"morton_bits": 10}));
     assert_eq!(l.build(&scene).unwrap().info.max_leaf_size, Some(1));
-}
-
-// ---------------------------------------------------------------------------------------
-// The Stanford dragon against the paper's Table 3
-
-/// Reads the shared scenes' binary PLY (float x y z vertices, uchar-int triangle lists).
-fn read_binary_ply(path: &std::path::Path) -> Scene {
-    let bytes = std::fs::read(path).unwrap();
-    let end = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
-    let header = std::str::from_utf8(&bytes[..end]).unwrap();
-    let count = |elem: &str| -> usize {
-        let line = header.lines().find(|l| l.starts_with(&format!("element {elem} "))).unwrap();
-        line.split_whitespace().nth(2).unwrap().parse().unwrap()
-    };
-    let (nv, nf) = (count("vertex"), count("face"));
-    let f32_at = |o: usize| f32::from_le_bytes(bytes[o..o + 4].try_into().unwrap());
-    let u32_at = |o: usize| u32::from_le_bytes(bytes[o..o + 4].try_into().unwrap());
-    let positions: Vec<Vec3> =
-        (0..nv).map(|i| Vec3::new(f32_at(end + 12 * i), f32_at(end + 12 * i + 4), f32_at(end + 12 * i + 8))).collect();
-    let faces = end + 12 * nv;
-    let indices = (0..nf)
-        .map(|f| {
-            let o = faces + 13 * f;
-            assert_eq!(bytes[o], 3, "face {f} is not a triangle");
-            [u32_at(o + 1), u32_at(o + 5), u32_at(o + 9)]
-        })
-        .collect();
-    Scene::new("stanford-dragon", path.display().to_string(), positions, indices).unwrap()
-}
-
-fn shared_scene(name: &str) -> Option<std::path::PathBuf> {
-    let dir = std::env::var("BVHQ_SHARED")
-        .map(|s| std::path::PathBuf::from(s).join("scenes"))
-        .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/scenes").into());
-    let path = dir.join(name);
-    path.exists().then_some(path)
-}
-
-/// Slow in the dev profile: run with
-/// `cargo test -p bvhq-build --release --test foundation_builders -- --ignored --nocapture dragon`.
-#[test]
-#[ignore]
-fn dragon_sah_against_table_3() {
-    let Some(path) = shared_scene("stanford-dragon.ply") else {
-        println!("skipped: stanford-dragon.ply not found (set BVHQ_SHARED)");
-        return;
-    };
-    let scene = read_binary_ply(&path);
-    let lbvh = sah(&check_builder(&Lbvh::new(LbvhParams::default()), &scene), 1.2, 1.0);
-    let lbvh63 = sah(&check_builder(&Lbvh::new(LbvhParams { morton_bits: 21 }), &scene), 1.2, 1.0);
-    let sweep = sah(&check_builder(&SweepSah::new(SweepSahParams::default()), &scene), 1.2, 1.0);
-    let binned = sah(&check_builder(&BinnedSah::new(BinnedSahParams::default()), &scene), 1.2, 1.0);
-    println!(
-        "dragon ({} tris): SAH lbvh {lbvh:.2} (paper 71.97, {:+.1}%), lbvh 63-bit {lbvh63:.2}, \
-         sweep_sah {sweep:.2} (paper 56.74, {:+.1}%), binned_sah {binned:.2}",
-        scene.triangle_count(),
-        100.0 * (lbvh / 71.97 - 1.0),
-        100.0 * (sweep / 56.74 - 1.0)
-    );
-    assert!(lbvh > sweep && binned >= sweep * 0.98);
 }
