@@ -31,6 +31,7 @@ pub fn build_info(
         scene_triangles: scene.triangle_count() as u32,
         max_leaf_size,
         splits_references,
+        kept_start_tree: false,
     }
 }
 

@@ -32,3 +32,46 @@ pub trait Builder: Send + Sync {
     fn params(&self) -> serde_json::Value;
     fn build(&self, scene: &Scene) -> Result<Bvh, BuildError>;
 }
+
+/// A builder's parameter set that also names the builder and builds with it. Every builder is
+/// a [`ParamBuilder`] over its parameter set, so the name, the recorded parameters and the
+/// range check before building are the same code for all of them.
+pub trait BuilderParams: Params {
+    /// The registry name (`sweep_sah`).
+    const NAME: &'static str;
+
+    /// Builds the tree of `scene` with these parameters, which have passed [`Params::check`].
+    fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError>;
+
+    /// The full parameter set as the JSON object recorded in the tree's `BuildInfo`.
+    fn to_json(&self) -> serde_json::Value {
+        serde_json::to_value(self).expect("params serialise")
+    }
+}
+
+/// The [`Builder`] of a parameter set: checks the parameters, then builds.
+#[derive(Clone, Debug)]
+pub struct ParamBuilder<P> {
+    pub params: P,
+}
+
+impl<P> ParamBuilder<P> {
+    pub fn new(params: P) -> Self {
+        ParamBuilder { params }
+    }
+}
+
+impl<P: BuilderParams> Builder for ParamBuilder<P> {
+    fn name(&self) -> &'static str {
+        P::NAME
+    }
+
+    fn params(&self) -> serde_json::Value {
+        self.params.to_json()
+    }
+
+    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
+        self.params.check(P::NAME)?;
+        self.params.build_checked(scene)
+    }
+}

@@ -1,7 +1,9 @@
 //! The builder registry: every builder by name, with a one-line summary and its paper.
 //! The CLI and the study find builders only here.
 
-use crate::{BuildError, Builder};
+use crate::builders::{agglo, binned_sah, lbvh, ploc, sbvh, streelet, sweep_sah};
+use crate::optimize::{bittner, reinsertion, rotations, treelet};
+use crate::{parse_params, BuildError, Builder, BuilderParams, ParamBuilder};
 
 /// Makes a builder from `key=value` overrides of its default parameters.
 pub type MakeBuilder = fn(&[(String, String)]) -> Result<Box<dyn Builder>, BuildError>;
@@ -29,77 +31,80 @@ static ENTRIES: [BuilderEntry; 12] = [
         name: "lbvh",
         summary: "Morton-code radix tree, one triangle per leaf",
         paper: "Karras 2012, Maximizing Parallelism in the Construction of BVHs, Octrees, and k-d Trees (after Lauterbach et al. 2009)",
-        make: |kv| Ok(Box::new(crate::builders::lbvh::Lbvh::new(crate::parse_params("lbvh", kv)?))),
+        make: make::<lbvh::LbvhParams>,
     },
     BuilderEntry {
         name: "sweep_sah",
         summary: "top-down full-sweep SAH object splits (the paper's BBVH)",
         paper: "MacDonald & Booth 1990, Heuristics for Ray Tracing Using Space Subdivision",
-        make: |kv| Ok(Box::new(crate::builders::sweep_sah::SweepSah::new(crate::parse_params("sweep_sah", kv)?))),
+        make: make::<sweep_sah::SweepSahParams>,
     },
     BuilderEntry {
         name: "binned_sah",
         summary: "top-down binned SAH object splits over centroid bounds (16 bins)",
         paper: "Wald 2007, On fast Construction of SAH-based Bounding Volume Hierarchies",
-        make: |kv| Ok(Box::new(crate::builders::binned_sah::BinnedSah::new(crate::parse_params("binned_sah", kv)?))),
+        make: make::<binned_sah::BinnedSahParams>,
     },
     BuilderEntry {
         name: "agglo",
         summary: "exact greedy agglomerative clustering (surface-area distance), then the SAH leaf collapse",
         paper: "Walter, Bala, Kulkarni & Pingali 2008, Fast Agglomerative Clustering for Rendering",
-        make: |kv| Ok(Box::new(crate::builders::agglo::Agglo::new(crate::parse_params("agglo", kv)?))),
+        make: make::<agglo::AggloParams>,
     },
     BuilderEntry {
         name: "ploc",
         summary: "parallel locally-ordered clustering over Morton order, then the SAH leaf collapse",
         paper: "Meister & Bittner 2018, Parallel Locally-Ordered Clustering for Bounding Volume Hierarchy Construction",
-        make: |kv| Ok(Box::new(crate::builders::ploc::Ploc::new(crate::parse_params("ploc", kv)?))),
+        make: make::<ploc::PlocParams>,
     },
     BuilderEntry {
         name: "reinsertion",
         summary: "parallel reinsertion optimiser started from PLOC or LBVH, then the SAH leaf collapse",
         paper: "Meister & Bittner 2018, Parallel Reinsertion for Bounding Volume Hierarchy Optimization",
-        make: |kv| Ok(Box::new(crate::optimize::reinsertion::Reinsertion::new(crate::parse_params("reinsertion", kv)?))),
+        make: make::<reinsertion::ReinsertionParams>,
     },
     BuilderEntry {
         name: "sbvh",
         summary: "full-sweep SAH with spatial splits (chopped binning, reference unsplitting), alpha = 1e-5",
         paper: "Stich, Friedrich & Dietrich 2009, Spatial Splits in Bounding Volume Hierarchies",
-        make: |kv| Ok(Box::new(crate::builders::sbvh::Sbvh::new(crate::parse_params("sbvh", kv)?))),
+        make: make::<sbvh::SbvhParams>,
     },
     BuilderEntry {
         name: "streelet",
         summary: "triangle-splitting pre-pass (30% quota), LBVH, treelet restructuring, SAH leaf collapse",
         paper: "Karras & Aila 2013, Fast Parallel Construction of High-Quality Bounding Volume Hierarchies",
-        make: |kv| Ok(Box::new(crate::builders::streelet::Streelet::new(crate::parse_params("streelet", kv)?))),
+        make: make::<streelet::StreeletParams>,
     },
     BuilderEntry {
         name: "bittner",
         summary: "LBVH optimised by removing and reinserting inefficient nodes (branch and bound), then SAH leaf collapse",
         paper: "Bittner, Hapala & Havran 2013, Fast Insertion-Based Optimization of Bounding Volume Hierarchies",
-        make: |kv| Ok(Box::new(crate::optimize::bittner::Bittner::new(crate::parse_params("bittner", kv)?))),
+        make: make::<bittner::BittnerParams>,
     },
     BuilderEntry {
         name: "hill_climb",
         summary: "LBVH optimised by greedy tree rotations (hill climbing), then SAH leaf collapse",
         paper: "Kensler 2008, Tree Rotations for Improving Bounding Volume Hierarchies",
-        make: |kv| Ok(Box::new(crate::optimize::rotations::HillClimb::new(crate::parse_params("hill_climb", kv)?))),
+        make: make::<rotations::HillClimbParams>,
     },
     BuilderEntry {
         name: "anneal",
         summary: "LBVH optimised by tree rotations under simulated annealing, then SAH leaf collapse",
         paper: "Kensler 2008, Tree Rotations for Improving Bounding Volume Hierarchies",
-        make: |kv| Ok(Box::new(crate::optimize::rotations::Anneal::new(crate::parse_params("anneal", kv)?))),
+        make: make::<rotations::AnnealParams>,
     },
     BuilderEntry {
         name: "treelet",
         summary: "LBVH optimised by treelet restructuring (7-leaf DP, 3 rounds), then SAH leaf collapse",
         paper: "Karras & Aila 2013, Fast Parallel Construction of High-Quality Bounding Volume Hierarchies",
-        make: |kv| Ok(Box::new(crate::optimize::treelet::Treelet::new(crate::parse_params("treelet", kv)?))),
+        make: make::<treelet::TreeletBuilderParams>,
     },
-    // REGISTRY: each builder module adds one entry here, e.g.
-    // BuilderEntry { name: "lbvh", summary: "...", paper: "...", make: |kv| Ok(Box::new(crate::builders::lbvh::Lbvh::new(crate::parse_params("lbvh", kv)?))) },
 ];
+
+/// Makes the builder of parameter set `P` from `key=value` overrides of its defaults.
+fn make<P: BuilderParams>(kv: &[(String, String)]) -> Result<Box<dyn Builder>, BuildError> {
+    Ok(Box::new(ParamBuilder::new(parse_params::<P>(P::NAME, kv)?)))
+}
 
 /// Finds a builder by name and makes it with the given parameter overrides.
 pub fn make_builder(name: &str, kv: &[(String, String)]) -> Result<Box<dyn Builder>, BuildError> {

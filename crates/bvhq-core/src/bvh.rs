@@ -73,6 +73,10 @@ pub struct BuildInfo {
     pub max_leaf_size: Option<u32>,
     /// True for builders that split triangles into several references.
     pub splits_references: bool,
+    /// True when the optimiser's own result was worse (by SAH) than its collapsed start tree
+    /// and the start tree was returned; false for every other tree.
+    #[serde(default)]
+    pub kept_start_tree: bool,
 }
 
 impl BuildInfo {
@@ -86,6 +90,7 @@ impl BuildInfo {
             scene_triangles: scene.triangle_count() as u32,
             max_leaf_size: None,
             splits_references: false,
+            kept_start_tree: false,
         }
     }
 }

@@ -21,7 +21,7 @@
 use crate::common::{build_info, triangle_references};
 use crate::optimize::leaf_collapse::collapse_leaves;
 use crate::params::{invalid, BuildError, Params};
-use crate::Builder;
+use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, BuildInfo, Bvh, Node, Reference, Scene};
 use serde::{Deserialize, Serialize};
 
@@ -70,34 +70,18 @@ impl Params for AggloParams {
     }
 }
 
-pub struct Agglo {
-    pub params: AggloParams,
-}
+pub type Agglo = ParamBuilder<AggloParams>;
 
-impl Agglo {
-    pub fn new(params: AggloParams) -> Self {
-        Agglo { params }
-    }
-}
+impl BuilderParams for AggloParams {
+    const NAME: &'static str = "agglo";
 
-impl Builder for Agglo {
-    fn name(&self) -> &'static str {
-        "agglo"
-    }
-
-    fn params(&self) -> serde_json::Value {
-        serde_json::to_value(&self.params).expect("params serialise")
-    }
-
-    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
-        self.params.check(self.name())?;
+    fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
         let refs = triangle_references(scene);
         let boxes: Vec<Aabb> = refs.iter().map(|r| r.bounds).collect();
         let merges = agglomerate(&boxes);
-        let info = build_info(scene, self.name(), self.params(), Some(1), false);
+        let info = build_info(scene, Self::NAME, self.to_json(), Some(1), false);
         let tree = bvh_from_merges(refs, &merges, info);
-        let p = &self.params;
-        Ok(collapse_one_per_leaf(tree, p.c_inn, p.c_tri, p.max_leaf_size))
+        Ok(collapse_one_per_leaf(tree, self.c_inn, self.c_tri, self.max_leaf_size))
     }
 }
 

@@ -31,7 +31,7 @@
 use super::sweep_sah::{append_subtree, check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
 use crate::params::{invalid, BuildError, Params};
-use crate::Builder;
+use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, Bvh, Node, NodeKind, Reference, Scene, Vec3};
 use glam::Vec3A;
 use rayon::prelude::*;
@@ -67,29 +67,14 @@ impl Params for BinnedSahParams {
     }
 }
 
-pub struct BinnedSah {
-    pub params: BinnedSahParams,
-}
+pub type BinnedSah = ParamBuilder<BinnedSahParams>;
 
-impl BinnedSah {
-    pub fn new(params: BinnedSahParams) -> Self {
-        BinnedSah { params }
-    }
-}
+impl BuilderParams for BinnedSahParams {
+    const NAME: &'static str = "binned_sah";
 
-impl Builder for BinnedSah {
-    fn name(&self) -> &'static str {
-        "binned_sah"
-    }
-
-    fn params(&self) -> serde_json::Value {
-        serde_json::to_value(&self.params).expect("params serialise")
-    }
-
-    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
-        self.params.check(self.name())?;
+    fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
         let refs = triangle_references(scene);
-        Ok(binned_sah_from_refs(scene, refs, &self.params, self.name(), self.params(), false))
+        Ok(binned_sah_from_refs(scene, refs, self, Self::NAME, self.to_json(), false))
     }
 }
 

@@ -22,7 +22,7 @@
 
 use crate::common::{build_info, radix_sort_pairs, triangle_references};
 use crate::params::{invalid, BuildError, Params};
-use crate::Builder;
+use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, Bvh, Node, Reference, Scene, Vec3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -55,29 +55,14 @@ impl Params for LbvhParams {
     }
 }
 
-pub struct Lbvh {
-    pub params: LbvhParams,
-}
+pub type Lbvh = ParamBuilder<LbvhParams>;
 
-impl Lbvh {
-    pub fn new(params: LbvhParams) -> Self {
-        Lbvh { params }
-    }
-}
+impl BuilderParams for LbvhParams {
+    const NAME: &'static str = "lbvh";
 
-impl Builder for Lbvh {
-    fn name(&self) -> &'static str {
-        "lbvh"
-    }
-
-    fn params(&self) -> serde_json::Value {
-        serde_json::to_value(&self.params).expect("params serialise")
-    }
-
-    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
-        self.params.check(self.name())?;
+    fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
         let refs = triangle_references(scene);
-        Ok(lbvh_from_refs(scene, refs, &self.params, self.name(), self.params(), false))
+        Ok(lbvh_from_refs(scene, refs, self, Self::NAME, self.to_json(), false))
     }
 }
 
@@ -416,6 +401,7 @@ pub fn lbvh_from_refs(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::Builder;
     use bvhq_core::testing;
 
     fn naive_spread(v: u32, bits: u32) -> u64 {

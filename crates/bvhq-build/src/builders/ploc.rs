@@ -20,7 +20,7 @@
 use crate::builders::agglo::{bvh_from_merges, check_collapse_params, collapse_one_per_leaf};
 use crate::common::{build_info, triangle_references};
 use crate::params::{invalid, BuildError, Params};
-use crate::Builder;
+use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, Bvh, Reference, Scene};
 use glam::Vec3A;
 use rayon::prelude::*;
@@ -62,30 +62,14 @@ impl Params for PlocParams {
     }
 }
 
-pub struct Ploc {
-    pub params: PlocParams,
-}
+pub type Ploc = ParamBuilder<PlocParams>;
 
-impl Ploc {
-    pub fn new(params: PlocParams) -> Self {
-        Ploc { params }
-    }
-}
+impl BuilderParams for PlocParams {
+    const NAME: &'static str = "ploc";
 
-impl Builder for Ploc {
-    fn name(&self) -> &'static str {
-        "ploc"
-    }
-
-    fn params(&self) -> serde_json::Value {
-        serde_json::to_value(&self.params).expect("params serialise")
-    }
-
-    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
-        self.params.check(self.name())?;
-        let tree = ploc_tree(scene, self.params.search_radius, self.name(), self.params());
-        let p = &self.params;
-        Ok(collapse_one_per_leaf(tree, p.c_inn, p.c_tri, p.max_leaf_size))
+    fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
+        let tree = ploc_tree(scene, self.search_radius, Self::NAME, self.to_json());
+        Ok(collapse_one_per_leaf(tree, self.c_inn, self.c_tri, self.max_leaf_size))
     }
 }
 

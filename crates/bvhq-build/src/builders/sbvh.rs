@@ -30,7 +30,7 @@ use crate::builders::sweep_sah::{check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
 use crate::params::{invalid, BuildError, Params};
 use crate::split::clip::{chop_into_slabs, split_fragment, Polygon, WideAabb};
-use crate::Builder;
+use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, Bvh, Node, Reference, Scene};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -118,28 +118,13 @@ impl SbvhParams {
     }
 }
 
-pub struct Sbvh {
-    pub params: SbvhParams,
-}
+pub type Sbvh = ParamBuilder<SbvhParams>;
 
-impl Sbvh {
-    pub fn new(params: SbvhParams) -> Self {
-        Sbvh { params }
-    }
-}
+impl BuilderParams for SbvhParams {
+    const NAME: &'static str = "sbvh";
 
-impl Builder for Sbvh {
-    fn name(&self) -> &'static str {
-        "sbvh"
-    }
-
-    fn params(&self) -> serde_json::Value {
-        serde_json::to_value(&self.params).expect("params serialise")
-    }
-
-    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
-        self.params.check(self.name())?;
-        Ok(sbvh_from_refs(scene, triangle_references(scene), &self.params, self.name(), self.params()))
+    fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
+        Ok(sbvh_from_refs(scene, triangle_references(scene), self, Self::NAME, self.to_json()))
     }
 }
 

@@ -11,11 +11,11 @@
 //! optimiser's, and the collapse's leaf cap.
 
 use crate::builders::lbvh::{lbvh_from_refs, LbvhParams};
-use crate::optimize::leaf_collapse::collapse_leaves;
+use crate::optimize::{optimise_from_start, LeafCollapse};
 use crate::optimize::treelet::{optimize_treelets, TreeletParams};
 use crate::params::{invalid, BuildError, Params};
 use crate::split::presplit::{presplit_references, PresplitParams};
-use crate::Builder;
+use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Bvh, Scene};
 use serde::{Deserialize, Serialize};
 
@@ -99,31 +99,25 @@ impl Params for StreeletParams {
     }
 }
 
-pub struct Streelet {
-    pub params: StreeletParams,
-}
+pub type Streelet = ParamBuilder<StreeletParams>;
 
-impl Streelet {
-    pub fn new(params: StreeletParams) -> Self {
-        Streelet { params }
-    }
-}
+impl BuilderParams for StreeletParams {
+    const NAME: &'static str = "streelet";
 
-impl Builder for Streelet {
-    fn name(&self) -> &'static str {
-        "streelet"
-    }
-
-    fn params(&self) -> serde_json::Value {
-        serde_json::to_value(&self.params).expect("params serialise")
-    }
-
-    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
-        let p = &self.params;
-        p.check(self.name())?;
-        let refs = presplit_references(scene, &p.presplit());
-        let mut bvh = lbvh_from_refs(scene, refs, &p.lbvh(), self.name(), self.params(), true);
-        optimize_treelets(&mut bvh, scene, &p.treelet());
-        Ok(collapse_leaves(&bvh, p.c_inn, p.c_tri, p.max_leaf_size))
+    fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
+        let refs = presplit_references(scene, &self.presplit());
+        let start = lbvh_from_refs(scene, refs, &self.lbvh(), Self::NAME, self.to_json(), true);
+        let collapse = LeafCollapse {
+            c_inn: self.c_inn,
+            c_tri: self.c_tri,
+            max_leaf: self.max_leaf_size,
+            keep_one_per_leaf: false,
+        };
+        let treelet = self.treelet();
+        Ok(optimise_from_start(scene, Self::NAME, self.to_json(), start, collapse, |s| {
+            let mut tree = s.clone();
+            optimize_treelets(&mut tree, scene, &treelet);
+            tree
+        }))
     }
 }

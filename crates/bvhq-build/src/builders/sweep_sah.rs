@@ -30,7 +30,7 @@
 
 use crate::common::{build_info, radix_sort_pairs, triangle_references};
 use crate::params::{invalid, BuildError, Params};
-use crate::Builder;
+use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, Bvh, Node, NodeKind, Reference, Scene};
 use glam::Vec3A;
 use rayon::prelude::*;
@@ -84,29 +84,14 @@ impl Params for SweepSahParams {
     }
 }
 
-pub struct SweepSah {
-    pub params: SweepSahParams,
-}
+pub type SweepSah = ParamBuilder<SweepSahParams>;
 
-impl SweepSah {
-    pub fn new(params: SweepSahParams) -> Self {
-        SweepSah { params }
-    }
-}
+impl BuilderParams for SweepSahParams {
+    const NAME: &'static str = "sweep_sah";
 
-impl Builder for SweepSah {
-    fn name(&self) -> &'static str {
-        "sweep_sah"
-    }
-
-    fn params(&self) -> serde_json::Value {
-        serde_json::to_value(&self.params).expect("params serialise")
-    }
-
-    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
-        self.params.check(self.name())?;
+    fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
         let refs = triangle_references(scene);
-        Ok(sweep_sah_from_refs(scene, refs, &self.params, self.name(), self.params(), false))
+        Ok(sweep_sah_from_refs(scene, refs, self, Self::NAME, self.to_json(), false))
     }
 }
 

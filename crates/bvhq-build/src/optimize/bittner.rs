@@ -30,12 +30,10 @@
 //! 50.34 (patience 50).
 
 use crate::builders::lbvh::{Lbvh, LbvhParams};
-use crate::common::build_info;
-use crate::optimize::leaf_collapse::collapse_and_keep_better;
-use crate::optimize::rotations::leaf_cap;
 use crate::optimize::treelet::check_costs;
+use crate::optimize::{optimise_from_start, LeafCollapse};
 use crate::params::{invalid, BuildError, Params};
-use crate::Builder;
+use crate::{Builder, BuilderParams, ParamBuilder};
 use bvhq_core::{Bvh, Node, NodeKind, Scene, C_INN, C_TRI};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -337,31 +335,18 @@ pub fn optimize_by_insertion(
     (best.1.into_bvh(bvh), iterations)
 }
 
-pub struct Bittner {
-    params: BittnerParams,
-}
+pub type Bittner = ParamBuilder<BittnerParams>;
 
-impl Bittner {
-    pub fn new(params: BittnerParams) -> Self {
-        Bittner { params }
-    }
-}
+impl BuilderParams for BittnerParams {
+    const NAME: &'static str = "bittner";
 
-impl Builder for Bittner {
-    fn name(&self) -> &'static str {
-        "bittner"
-    }
-    fn params(&self) -> serde_json::Value {
-        serde_json::to_value(&self.params).expect("params serialise")
-    }
-    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
-        let p = &self.params;
+    fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
+        let p = self;
         let start = Lbvh::new(p.lbvh.clone()).build(scene)?;
-        let (tree, _) =
-            optimize_by_insertion(&start, p.batch_fraction, p.round_robin_every, p.patience, p.max_iterations);
-        let mut out = collapse_and_keep_better(&start, &tree, p.c_inn, p.c_tri, leaf_cap(p.max_leaf_size));
-        out.info = build_info(scene, self.name(), self.params(), out.info.max_leaf_size, start.info.splits_references);
-        Ok(out)
+        let collapse = LeafCollapse::capped(p.c_inn, p.c_tri, p.max_leaf_size);
+        Ok(optimise_from_start(scene, Self::NAME, self.to_json(), start, collapse, |start| {
+            optimize_by_insertion(start, p.batch_fraction, p.round_robin_every, p.patience, p.max_iterations).0
+        }))
     }
 }
 

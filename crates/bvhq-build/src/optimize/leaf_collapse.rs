@@ -161,24 +161,6 @@ pub fn collapse_leaves(bvh: &Bvh, c_inn: f64, c_tri: f64, max_leaf: Option<u32>)
     Bvh { nodes, refs, info }
 }
 
-/// Collapses both `start` and `optimised` and returns the cheaper (by SAH; `optimised` on a
-/// tie): an optimiser run before the collapse must never come out worse than its start.
-pub(crate) fn collapse_and_keep_better(
-    start: &Bvh,
-    optimised: &Bvh,
-    c_inn: f64,
-    c_tri: f64,
-    max_leaf: Option<u32>,
-) -> Bvh {
-    let a = collapse_leaves(optimised, c_inn, c_tri, max_leaf);
-    let b = collapse_leaves(start, c_inn, c_tri, max_leaf);
-    if sah_sum(&a, c_inn, c_tri) <= sah_sum(&b, c_inn, c_tri) {
-        a
-    } else {
-        b
-    }
-}
-
 /// Appends the references of every leaf under `root`, in depth-first order.
 fn gather_subtree_refs(bvh: &Bvh, root: u32, out: &mut Vec<Reference>) {
     let mut stack = vec![root];

@@ -22,13 +22,13 @@
 //! at most `max_iterations = 16`, stopping below `min_improvement = 1e-3`; C_inn = 1.2,
 //! C_tri = 1.0, no leaf-size cap.
 
-use crate::builders::agglo::{check_collapse_params, collapse_one_per_leaf};
+use crate::builders::agglo::check_collapse_params;
 use crate::builders::lbvh::{lbvh_from_refs, LbvhParams};
 use crate::builders::ploc::{check_search_radius, ploc_tree};
 use crate::common::triangle_references;
-use crate::optimize::leaf_collapse::sah_sum;
+use crate::optimize::{optimise_from_start, LeafCollapse};
 use crate::params::{invalid, BuildError, Params};
-use crate::Builder;
+use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Bvh, Node, NodeKind, Scene};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -95,43 +95,28 @@ impl Params for ReinsertionParams {
     }
 }
 
-pub struct Reinsertion {
-    pub params: ReinsertionParams,
-}
+pub type Reinsertion = ParamBuilder<ReinsertionParams>;
 
-impl Reinsertion {
-    pub fn new(params: ReinsertionParams) -> Self {
-        Reinsertion { params }
-    }
-}
+impl BuilderParams for ReinsertionParams {
+    const NAME: &'static str = "reinsertion";
 
-impl Builder for Reinsertion {
-    fn name(&self) -> &'static str {
-        "reinsertion"
-    }
-
-    fn params(&self) -> serde_json::Value {
-        serde_json::to_value(&self.params).expect("params serialise")
-    }
-
-    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
-        let p = &self.params;
-        p.check(self.name())?;
+    fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
+        let p = self;
         let start = match p.start {
-            StartTree::Ploc => ploc_tree(scene, p.search_radius, self.name(), self.params()),
+            StartTree::Ploc => ploc_tree(scene, p.search_radius, Self::NAME, self.to_json()),
             StartTree::Lbvh => {
                 let refs = triangle_references(scene);
-                lbvh_from_refs(scene, refs, &LbvhParams::default(), self.name(), self.params(), false)
+                lbvh_from_refs(scene, refs, &LbvhParams::default(), Self::NAME, self.to_json(), false)
             }
         };
-        let optimised = reinsertion_optimize(&start, p.batch_ratio, p.max_iterations, p.min_improvement);
-        let start_collapsed = collapse_one_per_leaf(start, p.c_inn, p.c_tri, p.max_leaf_size);
-        let optimised_collapsed = collapse_one_per_leaf(optimised, p.c_inn, p.c_tri, p.max_leaf_size);
-        if sah_sum(&optimised_collapsed, p.c_inn, p.c_tri) <= sah_sum(&start_collapsed, p.c_inn, p.c_tri) {
-            Ok(optimised_collapsed)
-        } else {
-            Ok(start_collapsed)
-        }
+        // As in the bottom-up builders: 0 = no cap, 1 = one triangle per leaf (no collapse).
+        let collapse = LeafCollapse {
+            keep_one_per_leaf: p.max_leaf_size == 1,
+            ..LeafCollapse::capped(p.c_inn, p.c_tri, p.max_leaf_size)
+        };
+        Ok(optimise_from_start(scene, Self::NAME, self.to_json(), start, collapse, |start| {
+            reinsertion_optimize(start, p.batch_ratio, p.max_iterations, p.min_improvement)
+        }))
     }
 }
 

@@ -28,11 +28,10 @@
 //! the result in the rare case that the collapse makes the rotated tree the costlier one.
 
 use crate::builders::lbvh::{Lbvh, LbvhParams};
-use crate::common::build_info;
-use crate::optimize::leaf_collapse::collapse_and_keep_better;
 use crate::optimize::treelet::check_costs;
+use crate::optimize::{optimise_from_start, LeafCollapse};
 use crate::params::{invalid, BuildError, Params};
-use crate::Builder;
+use crate::{Builder, BuilderParams, ParamBuilder};
 use bvhq_core::{rng::Rng, Aabb, Bvh, Node, NodeKind, Scene, C_INN, C_TRI};
 use serde::{Deserialize, Serialize};
 
@@ -347,11 +346,6 @@ fn check_max_passes(builder: &str, max_passes: u32) -> Result<(), BuildError> {
     Ok(())
 }
 
-/// The leaf-size cap as the collapse takes it: 0 = uncapped.
-pub(crate) fn leaf_cap(max_leaf_size: u32) -> Option<u32> {
-    (max_leaf_size > 0).then_some(max_leaf_size)
-}
-
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HillClimbParams {
@@ -388,31 +382,20 @@ impl Params for HillClimbParams {
     }
 }
 
-pub struct HillClimb {
-    params: HillClimbParams,
-}
+pub type HillClimb = ParamBuilder<HillClimbParams>;
 
-impl HillClimb {
-    pub fn new(params: HillClimbParams) -> Self {
-        HillClimb { params }
-    }
-}
+impl BuilderParams for HillClimbParams {
+    const NAME: &'static str = "hill_climb";
 
-impl Builder for HillClimb {
-    fn name(&self) -> &'static str {
-        "hill_climb"
-    }
-    fn params(&self) -> serde_json::Value {
-        serde_json::to_value(&self.params).expect("params serialise")
-    }
-    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
-        let p = &self.params;
+    fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
+        let p = self;
         let start = Lbvh::new(p.lbvh.clone()).build(scene)?;
-        let mut tree = start.clone();
-        hill_climb(&mut tree, p.grandchild_swaps, p.max_passes);
-        let mut out = collapse_and_keep_better(&start, &tree, p.c_inn, p.c_tri, leaf_cap(p.max_leaf_size));
-        out.info = build_info(scene, self.name(), self.params(), out.info.max_leaf_size, start.info.splits_references);
-        Ok(out)
+        let collapse = LeafCollapse::capped(p.c_inn, p.c_tri, p.max_leaf_size);
+        Ok(optimise_from_start(scene, Self::NAME, self.to_json(), start, collapse, |start| {
+            let mut tree = start.clone();
+            hill_climb(&mut tree, p.grandchild_swaps, p.max_passes);
+            tree
+        }))
     }
 }
 
@@ -471,27 +454,14 @@ impl Params for AnnealParams {
     }
 }
 
-pub struct Anneal {
-    params: AnnealParams,
-}
+pub type Anneal = ParamBuilder<AnnealParams>;
 
-impl Anneal {
-    pub fn new(params: AnnealParams) -> Self {
-        Anneal { params }
-    }
-}
+impl BuilderParams for AnnealParams {
+    const NAME: &'static str = "anneal";
 
-impl Builder for Anneal {
-    fn name(&self) -> &'static str {
-        "anneal"
-    }
-    fn params(&self) -> serde_json::Value {
-        serde_json::to_value(&self.params).expect("params serialise")
-    }
-    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
-        let p = &self.params;
+    fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
+        let p = self;
         let start = Lbvh::new(p.lbvh.clone()).build(scene)?;
-        let mut tree = start.clone();
         let schedule = AnnealSchedule {
             initial_temperature: p.initial_temperature,
             cooling: p.cooling,
@@ -499,13 +469,15 @@ impl Builder for Anneal {
             seed: p.seed,
             grandchild_swaps: p.grandchild_swaps,
         };
-        anneal(&mut tree, &schedule, p.c_inn, p.c_tri);
-        if p.final_hill_climb {
-            hill_climb(&mut tree, p.grandchild_swaps, 1000);
-        }
-        let mut out = collapse_and_keep_better(&start, &tree, p.c_inn, p.c_tri, leaf_cap(p.max_leaf_size));
-        out.info = build_info(scene, self.name(), self.params(), out.info.max_leaf_size, start.info.splits_references);
-        Ok(out)
+        let collapse = LeafCollapse::capped(p.c_inn, p.c_tri, p.max_leaf_size);
+        Ok(optimise_from_start(scene, Self::NAME, self.to_json(), start, collapse, |start| {
+            let mut tree = start.clone();
+            anneal(&mut tree, &schedule, p.c_inn, p.c_tri);
+            if p.final_hill_climb {
+                hill_climb(&mut tree, p.grandchild_swaps, 1000);
+            }
+            tree
+        }))
     }
 }
 

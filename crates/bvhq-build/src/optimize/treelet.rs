@@ -21,10 +21,9 @@
 //! before their parent — deterministic, since disjoint subtrees do not interact.
 
 use crate::builders::lbvh::{Lbvh, LbvhParams};
-use crate::common::build_info;
-use crate::optimize::leaf_collapse::collapse_leaves;
+use crate::optimize::{optimise_from_start, LeafCollapse};
 use crate::params::{invalid, BuildError, Params};
-use crate::Builder;
+use crate::{Builder, BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, Bvh, Node, NodeKind, Scene, C_INN, C_TRI};
 use serde::{Deserialize, Serialize};
 
@@ -355,31 +354,20 @@ impl Params for TreeletBuilderParams {
     }
 }
 
-pub struct Treelet {
-    params: TreeletBuilderParams,
-}
+pub type Treelet = ParamBuilder<TreeletBuilderParams>;
 
-impl Treelet {
-    pub fn new(params: TreeletBuilderParams) -> Self {
-        Treelet { params }
-    }
-}
+impl BuilderParams for TreeletBuilderParams {
+    const NAME: &'static str = "treelet";
 
-impl Builder for Treelet {
-    fn name(&self) -> &'static str {
-        "treelet"
-    }
-    fn params(&self) -> serde_json::Value {
-        serde_json::to_value(&self.params).expect("params serialise")
-    }
-    fn build(&self, scene: &Scene) -> Result<Bvh, BuildError> {
-        let p = &self.params;
-        let mut tree = Lbvh::new(p.lbvh.clone()).build(scene)?;
-        optimize_treelets(&mut tree, scene, &p.treelet());
-        let cap = (p.max_leaf_size > 0).then_some(p.max_leaf_size);
-        let mut out = collapse_leaves(&tree, p.c_inn, p.c_tri, cap);
-        out.info = build_info(scene, self.name(), self.params(), out.info.max_leaf_size, tree.info.splits_references);
-        Ok(out)
+    fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
+        let start = Lbvh::new(self.lbvh.clone()).build(scene)?;
+        let collapse = LeafCollapse::capped(self.c_inn, self.c_tri, self.max_leaf_size);
+        let treelet = self.treelet();
+        Ok(optimise_from_start(scene, Self::NAME, self.to_json(), start, collapse, |start| {
+            let mut tree = start.clone();
+            optimize_treelets(&mut tree, scene, &treelet);
+            tree
+        }))
     }
 }
 
