@@ -9,7 +9,8 @@ use std::path::PathBuf;
 pub enum ScenesCommand {
     /// List the built-in procedural scene kinds.
     List,
-    /// Generate a built-in scene and write it as binary PLY (with its .views.json beside it).
+    /// Generate a built-in scene and write it as binary PLY or OBJ, by the extension of --out
+    /// (with its .views.json beside it).
     Gen(GenArgs),
     /// Describe a scene file or zoo scene: triangles, bounds, area, degenerate triangles, views.
     Info(InfoArgs),
@@ -24,7 +25,7 @@ pub struct GenArgs {
     pub budget: usize,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Output .ply path.
+    /// Output path: `.ply` (binary little-endian PLY) or `.obj` (Wavefront OBJ).
     #[arg(long)]
     pub out: PathBuf,
 }
@@ -48,10 +49,21 @@ pub fn run(cmd: ScenesCommand) -> Result<(), CliError> {
             Ok(())
         }
         ScenesCommand::Gen(a) => {
+            // The format follows the extension, so that the file reads back as what it says.
+            let ext = a.out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).unwrap_or_default();
+            let write: fn(&std::path::Path, &bvhq_core::Scene) -> std::io::Result<()> = match ext.as_str() {
+                "ply" => bvhq_scenes::ply::write_binary,
+                "obj" => bvhq_scenes::obj::write,
+                _ => {
+                    return Err(CliError::usage(format!(
+                        "{}: bvhq scenes gen writes .ply or .obj files, not '.{ext}'",
+                        a.out.display()
+                    )))
+                }
+            };
             let scene = zoo::generate(&a.kind, a.budget, a.seed)?;
             let views_path = a.out.with_extension("views.json");
-            bvhq_scenes::ply::write_binary(&a.out, &scene)
-                .map_err(|e| CliError::other(format!("{}: cannot write: {e}", a.out.display())))?;
+            write(&a.out, &scene).map_err(|e| CliError::other(format!("{}: cannot write: {e}", a.out.display())))?;
             if let Err(e) = bvhq_scenes::views::write(&views_path, &scene) {
                 // never leave a scene without the views it was generated with
                 let _ = std::fs::remove_file(&a.out);
