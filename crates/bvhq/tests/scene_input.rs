@@ -74,7 +74,7 @@ fn soup_at_the_bound(n: usize, seed: u64) -> String {
     let mut r = Rng::new(seed);
     let m = MAX_COORDINATE;
     let mut text = String::new();
-    let mut coordinate = |r: &mut Rng| match r.below(4) {
+    let coordinate = |r: &mut Rng| match r.below(4) {
         0 => m,
         1 => -m,
         _ => r.range_f32(-m, m),
