@@ -13,7 +13,12 @@
 //! origins offset by Wächter & Binder's method (*A Fast and Robust Method for Avoiding
 //! Self-Intersection*, Ray Tracing Gems ch. 6) along the flipped normal, light at the bounds'
 //! centre plus one diagonal along the up axis, AO length 10% of the diagonal. The reference
-//! setting of the seed paper's framework is 1024×768 and 32 samples.
+//! setting of the paper's framework is 1024×768 and 32 samples.
+//!
+//! [`RaySet::generate`] never returns a set that [`RaySet::from_bytes`] would refuse: a camera
+//! whose basis cannot be formed (`up` parallel to the view direction, eye at the target,
+//! coordinates so large that the arithmetic overflows), a non-finite light, AO length or ray,
+//! and an empty set are errors naming the scene and the viewpoint.
 //!
 //! The primary hit of a pixel is the closest hit with exact ties broken by the smallest
 //! triangle id, so the rays depend on the scene and the parameters only, not on the tree used
@@ -119,7 +124,7 @@ pub enum OriginOffset {
     /// along the flipped normal by 256 ulps (by 1/65536 near the origin).
     Normal,
     /// The hit point o + t·d pulled back along the primary ray by `fraction` of the scene
-    /// diagonal (the seed framework's 1e-2 in absolute units).
+    /// diagonal (the paper framework's 1e-2 in absolute units).
     PullBack { fraction: f32 },
 }
 
@@ -244,6 +249,27 @@ pub fn offset_along_normal(p: Vec3, n: Vec3) -> Vec3 {
     Vec3::from_array(out)
 }
 
+/// Why `view` cannot make primary rays, if it cannot: a non-finite position, direction or
+/// field of view, or a camera basis that cannot be formed.
+pub fn camera_problem(view: &Viewpoint) -> Option<&'static str> {
+    if !(view.eye.is_finite() && view.target.is_finite() && view.up.is_finite()) {
+        return Some("eye, target or up is not finite");
+    }
+    if !(view.fov_y_deg.is_finite() && view.fov_y_deg > 0.0 && view.fov_y_deg < 180.0) {
+        return Some("fov_y_deg must be in (0, 180)");
+    }
+    let forward = (view.target - view.eye).normalize();
+    // `normalize` of an overflowing vector gives zero rather than NaN: check the length too
+    if !(forward.is_finite() && forward.is_normalized()) {
+        return Some("the view direction (target - eye) is zero or overflows");
+    }
+    let right = forward.cross(view.up).normalize();
+    if !(right.is_finite() && right.is_normalized()) {
+        return Some("up is zero or parallel to the view direction");
+    }
+    None
+}
+
 /// The primary ray through the centre of pixel (x, y).
 pub fn primary_ray(view: &Viewpoint, width: u32, height: u32, x: u32, y: u32) -> Ray {
     let forward = (view.target - view.eye).normalize();
@@ -282,10 +308,24 @@ impl RaySet {
         if views.is_empty() {
             return Err(InputError::new(&scene.source, "the scene has no viewpoints"));
         }
+        for v in &views {
+            if let Some(p) = camera_problem(v) {
+                return Err(InputError::at(&scene.source, format!("viewpoint '{}'", v.name), p));
+            }
+        }
         let bounds = scene.bounds();
         let diag = bounds.extent().length().max(f32::MIN_POSITIVE);
+        if !diag.is_finite() {
+            return Err(InputError::new(&scene.source, "the scene's bounding box diagonal is not finite in f32"));
+        }
         let light = params.light.map(Vec3::from_array).unwrap_or(bounds.center() + scene.up.normalize() * diag);
         let ao_length = params.ao_fraction * diag;
+        if !light.is_finite() {
+            return Err(InputError::new(&scene.source, format!("the light position {light} is not finite")));
+        }
+        if !(ao_length.is_finite() && ao_length > 0.0) {
+            return Err(InputError::new(&scene.source, format!("the AO length {ao_length} is not finite and > 0")));
+        }
         let (w, h) = (params.width, params.height);
         let pixels_per_view = w as u64 * h as u64;
 
@@ -300,6 +340,17 @@ impl RaySet {
                     prim.par_chunks(4096).map(|c| trace_rays(&layout, c, crate::Query::Closest, false).hits).collect();
                 parts.concat()
             };
+            let bad_ray = |rays: &[Ray]| -> Result<(), InputError> {
+                match rays.iter().enumerate().find_map(|(i, r)| r.problem().map(|p| (i, p))) {
+                    Some((i, p)) => Err(InputError::at(
+                        &scene.source,
+                        format!("viewpoint '{}'", view.name),
+                        format!("generated ray {i} is not traceable: {p}"),
+                    )),
+                    None => Ok(()),
+                }
+            };
+            bad_ray(&prim)?;
             if params.kind == RayKind::Primary {
                 primary_hits += hits.iter().filter(|h| h.is_hit()).count() as u64;
                 rays.extend_from_slice(&prim);
@@ -317,9 +368,23 @@ impl RaySet {
                 })
                 .collect();
             primary_hits += hits.iter().filter(|h| h.is_hit()).count() as u64;
+            let first = rays.len();
             for v in per_pixel {
                 rays.extend(v);
             }
+            bad_ray(&rays[first..])?;
+        }
+        if rays.is_empty() {
+            let names: Vec<&str> = views.iter().map(|v| v.name.as_str()).collect();
+            return Err(InputError::new(
+                &scene.source,
+                format!(
+                    "no {} rays: {primary_hits} of {} primary rays from viewpoints {} hit the scene",
+                    params.kind.name(),
+                    pixels_per_view * views.len() as u64,
+                    names.join(", ")
+                ),
+            ));
         }
         let header = RayHeader {
             format: "bvhq-rays".into(),
@@ -418,6 +483,16 @@ impl RaySet {
         }
         if header.query != header.kind.query() {
             return Err(InputError::at(file, "byte 16", "header query does not match the ray kind"));
+        }
+        if !(header.light.iter().all(|c| c.is_finite()) && header.ao_length.is_finite()) {
+            return Err(InputError::at(file, "byte 16", "header light or ao_length is not finite"));
+        }
+        if let Some(v) = header.viewpoints.iter().find(|v| camera_problem(v).is_some()) {
+            return Err(InputError::at(
+                file,
+                "byte 16",
+                format!("header viewpoint '{}': {}", v.name, camera_problem(v).unwrap_or_default()),
+            ));
         }
         let body_start = 16 + hlen;
         let body = (header.rays as u128) * RAY_BYTES as u128 + 16;

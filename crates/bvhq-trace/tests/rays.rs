@@ -1,11 +1,13 @@
 //! Ray generation and the `.rays` file: determinism, independence of the tree, round trips,
-//! rejection of corrupt files.
+//! rejection of corrupt files; the generator refuses to emit rays or headers other commands
+//! would reject; mutation tests of the ray and hit readers.
 
 mod common;
 
-use bvhq_core::{testing, Scene, Vec3};
-use bvhq_trace::{rays::RAY_BYTES, OriginOffset, Query, RayKind, RayParams, RaySet, TraceLayout};
+use bvhq_core::{testing, Scene, Vec3, Viewpoint};
+use bvhq_trace::{hitfile, rays::RAY_BYTES, OriginOffset, Query, RayKind, RayParams, RaySet, TraceLayout};
 use common::*;
+use proptest::prelude::*;
 
 fn params(kind: RayKind) -> RayParams {
     RayParams { kind, width: 24, height: 16, spp: 4, ..RayParams::default() }
@@ -26,7 +28,7 @@ fn rays_do_not_depend_on_the_tree_and_are_deterministic() {
             assert_eq!(a, b, "{} {kind:?}: rays depend on the tree", scene.name);
             let c = RaySet::generate(&scene, &single_leaf(&scene), &RayParams { seed: 2, ..p.clone() }).unwrap();
             if matches!(kind, RayKind::Diffuse | RayKind::Ao) {
-                assert_ne!(a, c.to_bytes(), "{kind:?}: the seed changes nothing");
+                assert_ne!(a, c.to_bytes(), "{kind:?}: another seed gives the same rays");
             }
         }
     }
@@ -145,4 +147,243 @@ fn ray_files_round_trip_and_corruption_is_rejected() {
     let other = testing::icosphere(1);
     assert!(rays.check_scene(&other, "x.rays").is_err());
     assert!(rays.check_scene(&s, "x.rays").is_ok());
+}
+
+/// The error of generating `kind` rays on `scene`, as text.
+fn generate_err(scene: &Scene, kind: RayKind) -> String {
+    match RaySet::generate(scene, &median_tree(scene, 4), &params(kind)) {
+        Ok(r) => panic!("{kind:?}: generated {} rays with header {:?}", r.len(), r.header),
+        Err(e) => e.to_string(),
+    }
+}
+
+fn view(name: &str, eye: Vec3, target: Vec3, up: Vec3) -> Viewpoint {
+    Viewpoint { name: name.into(), eye, target, up, fov_y_deg: 45.0 }
+}
+
+#[test]
+fn generator_refuses_cameras_that_make_nan_rays() {
+    let s = scene();
+    // `up` parallel to the view direction: the camera basis is NaN
+    let parallel =
+        s.clone().with_viewpoints(Vec3::Y, vec![view("down", Vec3::new(0.0, 5.0, 0.0), Vec3::ZERO, Vec3::Y)]);
+    for kind in [RayKind::Primary, RayKind::Diffuse] {
+        let e = generate_err(&parallel, kind);
+        assert!(e.contains(&s.source) && e.contains("viewpoint 'down'") && e.contains("parallel"), "{e}");
+    }
+    // an eye so far away that |target - eye| overflows f32
+    let far = s.clone().with_viewpoints(Vec3::Y, vec![view("far", Vec3::new(1e30, 1e30, 1e30), Vec3::ZERO, Vec3::Y)]);
+    let e = generate_err(&far, RayKind::Primary);
+    assert!(e.contains("viewpoint 'far'"), "{e}");
+    // eye at the target, a NaN up
+    let same = s.clone().with_viewpoints(Vec3::Y, vec![view("same", Vec3::ONE, Vec3::ONE, Vec3::Y)]);
+    assert!(generate_err(&same, RayKind::Primary).contains("viewpoint 'same'"));
+    let nan = s.clone().with_viewpoints(Vec3::Y, vec![view("nan", Vec3::ONE, Vec3::ZERO, Vec3::NAN)]);
+    assert!(generate_err(&nan, RayKind::Primary).contains("viewpoint 'nan'"));
+}
+
+#[test]
+fn generator_refuses_non_finite_headers_on_huge_scenes() {
+    // a scene near 1e30: the diagonal, and so the default light and AO length, overflow f32
+    let p = vec![Vec3::new(-1e30, -1e30, -1e30), Vec3::new(1e30, -1e30, -1e30), Vec3::new(0.0, 1e30, 1e30)];
+    let huge = Scene::new("huge", "huge.ply", p, vec![[0, 1, 2]]).unwrap();
+    for kind in [RayKind::Primary, RayKind::Shadow, RayKind::Ao] {
+        let e = generate_err(&huge, kind);
+        assert!(e.starts_with("huge.ply"), "{kind:?}: {e}");
+    }
+}
+
+#[test]
+fn generator_refuses_an_empty_ray_set() {
+    // every camera looks away from the sphere: no primary hit, so no secondary rays
+    let s = scene();
+    let away = s
+        .clone()
+        .with_viewpoints(Vec3::Y, vec![view("away", Vec3::new(0.0, 0.0, 5.0), Vec3::new(0.0, 0.0, 10.0), Vec3::Y)]);
+    for kind in [RayKind::Diffuse, RayKind::Shadow, RayKind::Ao] {
+        let e = generate_err(&away, kind);
+        assert!(e.contains(&s.source) && e.contains("no ") && e.contains("away"), "{kind:?}: {e}");
+    }
+    // primary rays exist even when they all miss
+    assert_eq!(RaySet::generate(&away, &median_tree(&away, 4), &params(RayKind::Primary)).unwrap().len(), 24 * 16);
+}
+
+#[test]
+fn generated_sets_always_read_back() {
+    let s = testing::awkward_soup(60, 5);
+    for kind in [RayKind::Primary, RayKind::Diffuse, RayKind::Shadow, RayKind::Ao] {
+        let r = RaySet::generate(&s, &median_tree(&s, 4), &params(kind)).unwrap();
+        assert_eq!(RaySet::from_bytes(&r.to_bytes(), "g.rays").unwrap(), r, "{kind:?}");
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Mutation tests of the ray and hit readers: every mutated file is either read back as a valid
+// set or refused with an error naming the file; never a panic and never a huge allocation
+// (the counts in the header are checked against the file length first).
+
+fn hit_bytes() -> (RaySet, Vec<u8>) {
+    let s = scene();
+    let bvh = median_tree(&s, 4);
+    let rays = RaySet::generate(&s, &bvh, &RayParams { width: 6, height: 4, ..params(RayKind::Primary) }).unwrap();
+    let layout = TraceLayout::from_bvh(&bvh, &s).unwrap();
+    let hits = bvhq_trace::trace_scalar(&layout, &rays, false).hits;
+    let bytes = hitfile::to_bytes(&rays, &hits, serde_json::json!({"tree": "t.bvhq"}));
+    (rays, bytes)
+}
+
+fn small_rays() -> Vec<u8> {
+    let s = scene();
+    RaySet::generate(&s, &median_tree(&s, 4), &RayParams { width: 4, height: 3, ..params(RayKind::Diffuse) })
+        .unwrap()
+        .to_bytes()
+}
+
+/// Replaces the JSON header (the checksum recomputed).
+fn with_header(bytes: &[u8], edit: &dyn Fn(&mut serde_json::Value)) -> Vec<u8> {
+    let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let mut h: serde_json::Value = serde_json::from_slice(&bytes[16..16 + hlen]).unwrap();
+    edit(&mut h);
+    let hj = serde_json::to_vec(&h).unwrap();
+    let mut out = bytes[..12].to_vec();
+    out.extend_from_slice(&(hj.len() as u32).to_le_bytes());
+    out.extend_from_slice(&hj);
+    out.extend_from_slice(&bytes[16 + hlen..]);
+    reseal(out)
+}
+
+#[derive(Clone, Debug)]
+enum Mutation {
+    Flip {
+        at: usize,
+        bit: u8,
+    },
+    Truncate {
+        len: usize,
+    },
+    Append {
+        n: usize,
+    },
+    /// a byte changed and the checksum recomputed, so the parser past the checksum sees it
+    Sealed {
+        at: usize,
+        value: u8,
+    },
+    /// a 4-byte word replaced by an extreme value, checksum recomputed
+    Word {
+        at: usize,
+        value: u32,
+    },
+    /// a header field replaced by an extreme value, checksum recomputed
+    Header {
+        field: usize,
+        value: usize,
+    },
+}
+
+fn mutation() -> impl Strategy<Value = Mutation> {
+    prop_oneof![
+        (any::<usize>(), 0u8..8).prop_map(|(at, bit)| Mutation::Flip { at, bit }),
+        any::<usize>().prop_map(|len| Mutation::Truncate { len }),
+        (1usize..64).prop_map(|n| Mutation::Append { n }),
+        (any::<usize>(), any::<u8>()).prop_map(|(at, value)| Mutation::Sealed { at, value }),
+        (any::<usize>(), 0usize..6).prop_map(|(at, v)| Mutation::Word { at, value: EXTREME_U32[v] }),
+        (0usize..8, 0usize..EXTREME_JSON).prop_map(|(field, value)| Mutation::Header { field, value }),
+    ]
+}
+
+const EXTREME_U32: [u32; 6] = [0, 1, u32::MAX, 0x8000_0000, 0x7fc0_0000, 0x7f80_0000];
+const EXTREME_JSON: usize = 8;
+
+fn extreme_json(v: usize) -> serde_json::Value {
+    match v {
+        0 => serde_json::json!(u64::MAX),
+        1 => serde_json::json!(0),
+        2 => serde_json::json!(-1),
+        3 => serde_json::Value::Null,
+        4 => serde_json::json!(1e300),
+        5 => serde_json::json!("x"),
+        6 => serde_json::json!(1u64 << 40),
+        _ => serde_json::json!([1, 2]),
+    }
+}
+
+const RAY_FIELDS: [&str; 8] = ["rays", "light", "ao_length", "kind", "query", "format", "viewpoints", "scene_hash"];
+const HIT_FIELDS: [&str; 8] = ["rays", "format", "kind", "query", "scene_hash", "extra", "rays", "rays"];
+
+fn apply(bytes: &[u8], m: &Mutation, fields: &[&str; 8]) -> Vec<u8> {
+    let mut b = bytes.to_vec();
+    let n = b.len();
+    match *m {
+        Mutation::Flip { at, bit } => b[at % n] ^= 1 << bit,
+        Mutation::Truncate { len } => b.truncate(len % n),
+        Mutation::Append { n } => b.extend(std::iter::repeat_n(0xa5, n)),
+        Mutation::Sealed { at, value } => {
+            b[at % (n - 16)] = value;
+            b = reseal(b);
+        }
+        Mutation::Word { at, value } => {
+            let at = at % (n - 20);
+            b[at..at + 4].copy_from_slice(&value.to_le_bytes());
+            b = reseal(b);
+        }
+        Mutation::Header { field, value } => {
+            let f = fields[field];
+            b = with_header(&b, &|h| h[f] = extreme_json(value));
+        }
+    }
+    b
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 400, failure_persistence: None, ..ProptestConfig::default() })]
+
+    #[test]
+    fn mutated_ray_files_are_read_or_refused_naming_the_file(m in mutation()) {
+        let bytes = small_rays();
+        let b = apply(&bytes, &m, &RAY_FIELDS);
+        match RaySet::from_bytes(&b, "m.rays") {
+            Ok(r) => {
+                prop_assert!(r.rays.iter().all(|x| x.problem().is_none()));
+                prop_assert_eq!(r.len() as u64, r.header.rays);
+                prop_assert!(r.header.light.iter().all(|c| c.is_finite()) && r.header.ao_length.is_finite());
+            }
+            Err(e) => prop_assert!(e.to_string().starts_with("m.rays: "), "{}", e),
+        }
+    }
+
+    #[test]
+    fn mutated_hit_files_are_read_or_refused_naming_the_file(m in mutation()) {
+        let (rays, bytes) = hit_bytes();
+        let b = apply(&bytes, &m, &HIT_FIELDS);
+        match hitfile::from_bytes(&b, "m.hits") {
+            Ok((header, hits)) => {
+                prop_assert_eq!(header["rays"].as_u64(), Some(hits.len() as u64));
+                prop_assert!(hits.iter().all(|h| !h.t.is_nan() && h.t >= 0.0));
+                prop_assert!(hits.len() <= rays.len());
+            }
+            Err(e) => prop_assert!(e.to_string().starts_with("m.hits: "), "{}", e),
+        }
+    }
+}
+
+#[test]
+fn hit_files_round_trip_and_refuse_crafted_headers() {
+    let (rays, bytes) = hit_bytes();
+    let (header, hits) = hitfile::from_bytes(&bytes, "h.hits").unwrap();
+    assert_eq!(hits.len(), rays.len());
+    assert_eq!(header["format"], "bvhq-hits");
+    let err = |b: &[u8]| hitfile::from_bytes(b, "h.hits").unwrap_err().to_string();
+    let e = err(&with_header(&bytes, &|h| h["rays"] = serde_json::json!(u64::MAX)));
+    assert!(e.starts_with("h.hits: byte") && e.contains("rays"), "{e}");
+    let e = err(&with_header(&bytes, &|h| h["rays"] = serde_json::Value::Null));
+    assert!(e.starts_with("h.hits: byte 16") && e.contains("rays"), "{e}");
+    let e = err(&with_header(&bytes, &|h| h["format"] = serde_json::json!("bvhq-rays")));
+    assert!(e.contains("format"), "{e}");
+    // a NaN distance, correctly checksummed
+    let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let mut nan = bytes.clone();
+    nan[16 + hlen..16 + hlen + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    let e = err(&reseal(nan));
+    assert!(e.contains("hit 0"), "{e}");
 }
