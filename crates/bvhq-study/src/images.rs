@@ -66,7 +66,20 @@ pub fn leaf_images(
 ) -> Result<(), String> {
     let dir = store.root.join("images");
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    if trees.iter().all(|(b, _)| image_path(store, scene, b).exists()) || scene.viewpoints.is_empty() {
+    // The images of a scene are redone when the code (build identity), the resolution or the
+    // set of builders changes; the stamp beside them records what made them.
+    let mut builders: Vec<&str> = trees.iter().map(|(b, _)| b.as_str()).collect();
+    builders.sort_unstable();
+    let stamp = crate::store::key_of(&(
+        &crate::identity::current().id,
+        scene.hash(),
+        cfg.image_width,
+        cfg.image_height,
+        &builders,
+    ));
+    let stamp_path = dir.join(format!(".{}.stamp", sanitize(&scene.name)));
+    let current = std::fs::read_to_string(&stamp_path).map(|s| s.trim() == stamp).unwrap_or(false);
+    if (current && trees.iter().all(|(b, _)| image_path(store, scene, b).exists())) || scene.viewpoints.is_empty() {
         return Ok(());
     }
     let (w, h) = (cfg.image_width, cfg.image_height);
@@ -78,6 +91,7 @@ pub fn leaf_images(
         let bytes = encode_png(c, w, h, max);
         bvhq_core::treefile::write_atomic(&image_path(store, scene, b), &bytes).map_err(|e| e.to_string())?;
     }
+    bvhq_core::treefile::write_atomic(&stamp_path, stamp.as_bytes()).map_err(|e| e.to_string())?;
     Ok(())
 }
 
@@ -90,6 +104,9 @@ pub fn stored_images(folders: &[&Path]) -> Vec<(String, String, String)> {
         let mut paths: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).collect();
         paths.sort();
         for p in paths {
+            if p.extension().and_then(|e| e.to_str()) != Some("png") {
+                continue;
+            }
             let Some(stem) = p.file_stem().and_then(|s| s.to_str()) else { continue };
             let Some((scene, builder)) = split_name(stem) else { continue };
             if let Ok(bytes) = std::fs::read(&p) {

@@ -5,12 +5,16 @@
 //! - [`analysis`]: Pearson correlation, exact α/β blends, fixed weights across scenes,
 //! - [`record`]: one result row per (scene, builder, rotation, layout, kernel),
 //! - [`store`]: the result store keyed by everything that determines a cell,
+//! - [`identity`]: the build identity (code, executable, SIMD ISA) every cell is keyed by,
 //! - [`summary`]: the paper's tables computed from rows alone,
 //! - [`report`]: report.md, report.html (self-contained), results.csv, results.json,
 //! - [`images`]: Figure 2 leaf-count images,
 //! - [`layout_test`]: the node-permutation test (§6).
 
+#![forbid(unsafe_code)]
+
 pub mod analysis;
+pub mod identity;
 pub mod images;
 pub mod layout_test;
 pub mod record;

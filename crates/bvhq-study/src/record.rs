@@ -7,8 +7,12 @@ use serde::{Deserialize, Serialize};
 /// The measurements and metrics of one tree traced with one kernel.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ResultRow {
-    /// bvhq version that produced the row.
+    /// bvhq crate version that produced the row (the same for every commit of a release).
     pub program_version: String,
+    /// Build identity of the code that produced the row (see [`crate::identity`]): git
+    /// commit, executable hash and SIMD instruction set. Empty in rows written before it existed.
+    #[serde(default)]
+    pub build_id: String,
     pub scene: String,
     pub scene_source: String,
     pub scene_hash: String,
@@ -68,20 +72,48 @@ fn one() -> u32 {
     1
 }
 
+/// A JSON object's fields in the order they appear in the text.
+struct OrderedFields(Vec<(String, serde_json::Value)>);
+
+impl<'de> Deserialize<'de> for OrderedFields {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = OrderedFields;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a JSON object")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<OrderedFields, A::Error> {
+                let mut v = Vec::new();
+                while let Some((k, x)) = map.next_entry::<String, serde_json::Value>()? {
+                    v.push((k, x));
+                }
+                Ok(OrderedFields(v))
+            }
+        }
+        d.deserialize_map(V)
+    }
+}
+
 impl ResultRow {
-    /// The CSV header (the field names in order).
+    /// The fields of the row in declaration order, which is the documented CSV column order
+    /// (`serde_json::Value` maps are sorted by key, so the row is read back from its JSON text
+    /// field by field instead).
+    pub fn fields(&self) -> Vec<(String, serde_json::Value)> {
+        let text = serde_json::to_string(self).expect("a row serialises");
+        serde_json::from_str::<OrderedFields>(&text).expect("a row's JSON reads back").0
+    }
+
+    /// The CSV header (the field names in declaration order).
     pub fn csv_header() -> String {
-        let v = serde_json::to_value(ResultRow::example()).expect("serialises");
-        v.as_object().unwrap().keys().cloned().collect::<Vec<_>>().join(",")
+        ResultRow::example().fields().into_iter().map(|(k, _)| k).collect::<Vec<_>>().join(",")
     }
 
     /// One CSV line (RFC 4180 quoting for text fields).
     pub fn csv_line(&self) -> String {
-        let v = serde_json::to_value(self).expect("serialises");
-        v.as_object()
-            .unwrap()
-            .values()
-            .map(|x| match x {
+        self.fields()
+            .into_iter()
+            .map(|(_, x)| match x {
                 serde_json::Value::String(s) => format!("\"{}\"", s.replace('"', "\"\"")),
                 serde_json::Value::Null => String::new(),
                 other => other.to_string(),
@@ -94,6 +126,7 @@ impl ResultRow {
     pub fn example() -> ResultRow {
         ResultRow {
             program_version: env!("CARGO_PKG_VERSION").into(),
+            build_id: "git:0 exe:0 isa:portable".into(),
             scene: "s".into(),
             scene_source: "zoo:s".into(),
             scene_hash: "0".into(),
@@ -132,5 +165,47 @@ impl ResultRow {
             simd_leaf_steps: None,
             machine: "test".into(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The columns listed in docs/formats.md (the table of the result-rows section).
+    fn documented_columns() -> Vec<String> {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/formats.md");
+        let doc = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        let section = doc.split("### Result rows").nth(1).expect("docs/formats.md has a result-rows section");
+        let section = section.split("\n#").next().unwrap();
+        section
+            .lines()
+            .filter_map(|l| l.strip_prefix("| `"))
+            .map(|l| l.split('`').next().unwrap().to_string())
+            .collect()
+    }
+
+    #[test]
+    fn csv_header_is_the_documented_column_order() {
+        let documented = documented_columns();
+        assert!(documented.len() >= 30, "too few documented columns: {documented:?}");
+        let header: Vec<String> = ResultRow::csv_header().split(',').map(String::from).collect();
+        assert_eq!(header, documented);
+    }
+
+    #[test]
+    fn csv_line_follows_the_header_order() {
+        let mut r = ResultRow::example();
+        r.scene = "a,\"b\"".into();
+        r.simd_util_inner = Some(0.5);
+        let line = r.csv_line();
+        assert!(
+            line.starts_with(&format!(
+                "\"{}\",\"git:0 exe:0 isa:portable\",\"a,\"\"b\"\"\",",
+                env!("CARGO_PKG_VERSION")
+            )),
+            "{line}"
+        );
+        assert!(line.ends_with(",0.5,,,,\"test\""), "{line}");
     }
 }

@@ -25,10 +25,71 @@ fn alpha_beta(fit: &SceneFit) -> (String, String) {
     (se, sel)
 }
 
-/// Markdown tables of the whole summary.
-pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str) -> String {
+/// The CPU of a row's machine description (its `cpu` field; the whole text if it is not
+/// the JSON the study writes).
+fn cpu_of(machine: &str) -> String {
+    serde_json::from_str::<serde_json::Value>(machine)
+        .ok()
+        .and_then(|m| m.get("cpu").and_then(|c| c.as_str()).map(String::from))
+        .unwrap_or_else(|| machine.to_string())
+}
+
+/// Warnings about what the rows mix: several build identities, several CPUs, or the same cell
+/// (scene, rotation, builder, layout, kernel) more than once. Shown first in the report (and
+/// printed by `bvhq report`), since such rows are not one experiment.
+pub fn mixture_warnings(rows: &[ResultRow]) -> Vec<String> {
+    use std::collections::BTreeMap;
+    let mut out = Vec::new();
+    let count = |key: &dyn Fn(&ResultRow) -> String| {
+        let mut m: BTreeMap<String, usize> = BTreeMap::new();
+        for r in rows {
+            *m.entry(key(r)).or_default() += 1;
+        }
+        m
+    };
+    let builds = count(&|r| if r.build_id.is_empty() { "(none recorded)".into() } else { r.build_id.clone() });
+    if builds.len() > 1 {
+        let list: Vec<String> = builds.iter().map(|(b, n)| format!("{b} ({n} rows)")).collect();
+        out.push(format!(
+            "The rows come from {} different builds: {}. Timings and trees of different code are not one experiment; re-run the study with one build to compare them.",
+            builds.len(),
+            list.join("; ")
+        ));
+    }
+    let cpus = count(&|r| cpu_of(&r.machine));
+    if cpus.len() > 1 {
+        let list: Vec<String> = cpus.iter().map(|(c, n)| format!("{c} ({n} rows)")).collect();
+        out.push(format!(
+            "The rows were measured on {} different CPUs: {}. ns/ray of different machines do not compare.",
+            cpus.len(),
+            list.join("; ")
+        ));
+    }
+    let cells = count(&|r| format!("{} rot {} {} {} {}", r.scene, r.rotation_deg, r.builder, r.layout, r.kernel));
+    let dups: Vec<String> = cells.iter().filter(|(_, n)| **n > 1).map(|(c, n)| format!("{c} ×{n}")).collect();
+    if !dups.is_empty() {
+        out.push(format!(
+            "{} cells appear more than once (every copy enters the fits): {}{}.",
+            dups.len(),
+            dups.iter().take(5).cloned().collect::<Vec<_>>().join("; "),
+            if dups.len() > 5 { "; …" } else { "" }
+        ));
+    }
+    out
+}
+
+/// Markdown tables of the whole summary. `notices` (and the [`mixture_warnings`] of the
+/// rows) come first, under "Warnings".
+pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str, notices: &[String]) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "# bvhq study report\n");
+    let warnings: Vec<String> = notices.iter().cloned().chain(mixture_warnings(rows)).collect();
+    if !warnings.is_empty() {
+        let _ = writeln!(out, "## Warnings\n");
+        for w in &warnings {
+            let _ = writeln!(out, "**Warning:** {w}\n");
+        }
+    }
     let _ = writeln!(out, "{extra_notes}\n");
     let _ = writeln!(
         out,
@@ -58,7 +119,8 @@ pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str) -> String {
             f(a.min_sah_epo_lcv, 3)
         );
     }
-    let _ = writeln!(out, "\nPaper (22 GPU scenes): scalar average 0.915 / 0.994 / 0.996, minimum 0.652 / 0.988 / 0.988; SIMD average 0.933 / 0.979 / 0.993, minimum 0.660 / 0.907 / 0.988.\n");
+    let _ = writeln!(out, "\nThe three fits are nested least-squares fits on the same samples (in-sample): SAH ≤ SAH+EPO ≤ SAH+EPO+LCV holds by construction in every scene, so the ordering of the columns is no evidence that EPO or LCV add predictive power; the size of the gaps, over so few samples, is what to read.\n");
+    let _ = writeln!(out, "Paper (22 GPU scenes): scalar average 0.915 / 0.994 / 0.996, minimum 0.652 / 0.988 / 0.988; SIMD average 0.933 / 0.979 / 0.993, minimum 0.660 / 0.907 / 0.988.\n");
     let _ = writeln!(out, "### Fixed weights shared by all scenes (§4.3)\n");
     let _ = writeln!(out, "| kernel | best fixed weights | mean correlation | with the paper's weights |");
     let _ = writeln!(out, "|---|---|---:|---:|");
@@ -160,7 +222,23 @@ pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str) -> String {
             "\nPaper (GPU): < 1% change. On a CPU the node layout is a cache question: see the ratio above.\n"
         );
     }
-    let _ = writeln!(out, "## Machine\n\n{}\n", rows.first().map(|r| r.machine.as_str()).unwrap_or("–"));
+    let mut machines: Vec<&str> = rows.iter().map(|r| r.machine.as_str()).collect();
+    machines.sort_unstable();
+    machines.dedup();
+    let _ = writeln!(out, "## Machine\n");
+    if machines.is_empty() {
+        let _ = writeln!(out, "–\n");
+    }
+    for m in machines {
+        let _ = writeln!(out, "{m}\n");
+    }
+    let mut builds: Vec<&str> = rows.iter().map(|r| r.build_id.as_str()).collect();
+    builds.sort_unstable();
+    builds.dedup();
+    let _ = writeln!(out, "## Build\n");
+    for b in builds {
+        let _ = writeln!(out, "{}\n", if b.is_empty() { "(none recorded)" } else { b });
+    }
     out
 }
 
@@ -328,13 +406,19 @@ fn md_to_html(md: &str) -> String {
 
 /// The self-contained HTML report: the Markdown tables, then Figure 1 per scene and kernel,
 /// then the Figure 2 leaf-count images (`images`: (scene, builder, data-URI PNG)).
-pub fn html(rows: &[ResultRow], s: &Summary, notes: &str, images: &[(String, String, String)]) -> String {
+pub fn html(
+    rows: &[ResultRow],
+    s: &Summary,
+    notes: &str,
+    notices: &[String],
+    images: &[(String, String, String)],
+) -> String {
     let mut out = String::new();
     let _ = write!(
         out,
         "<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>bvhq study report</title><style>{CSS}</style></head><body>"
     );
-    out.push_str(&md_to_html(&markdown(rows, s, notes)));
+    out.push_str(&md_to_html(&markdown(rows, s, notes, notices)));
     let _ = write!(out, "<h2>Figure 1: measured vs predicted ns/ray</h2>");
     for fit in s.fits.iter().filter(|f| f.rotation_deg == 0.0) {
         let _ = write!(
@@ -391,26 +475,37 @@ const SELF_CHECK: &str = r#"<script>
 })();
 </script>"#;
 
-/// Writes report.md, report.html, results.csv and results.json into `dir`, each atomically.
+/// Rows in an existing `results.csv` (lines after the header); `None` when there is none.
+pub fn existing_csv_rows(dir: &Path) -> Option<usize> {
+    let text = std::fs::read_to_string(dir.join("results.csv")).ok()?;
+    Some(text.lines().filter(|l| !l.trim().is_empty()).count().saturating_sub(1))
+}
+
+/// Writes report.md, report.html, results.csv and results.json into `dir`, each atomically
+/// (all four are made in memory first). `notices` are shown first in both reports.
 pub fn write_report(
     dir: &Path,
     rows: &[ResultRow],
     notes: &str,
+    notices: &[String],
     images: &[(String, String, String)],
 ) -> std::io::Result<Summary> {
     let s = summarise(rows);
-    let w = |name: &str, bytes: &[u8]| bvhq_core::treefile::write_atomic(&dir.join(name), bytes);
-    w("report.md", markdown(rows, &s, notes).as_bytes())?;
-    w("report.html", html(rows, &s, notes, images).as_bytes())?;
+    let md = markdown(rows, &s, notes, notices);
+    let page = html(rows, &s, notes, notices, images);
     let mut csv = ResultRow::csv_header();
     csv.push('\n');
     for r in rows {
         csv.push_str(&r.csv_line());
         csv.push('\n');
     }
+    let json = serde_json::json!({"rows": rows, "summary": s, "warnings": notices.iter().cloned().chain(mixture_warnings(rows)).collect::<Vec<_>>()});
+    let json = serde_json::to_vec_pretty(&json).map_err(std::io::Error::other)?;
+    let w = |name: &str, bytes: &[u8]| bvhq_core::treefile::write_atomic(&dir.join(name), bytes);
+    w("report.md", md.as_bytes())?;
+    w("report.html", page.as_bytes())?;
     w("results.csv", csv.as_bytes())?;
-    let json = serde_json::json!({"rows": rows, "summary": s});
-    w("results.json", &serde_json::to_vec_pretty(&json).map_err(std::io::Error::other)?)?;
+    w("results.json", &json)?;
     Ok(s)
 }
 

@@ -7,6 +7,12 @@
 //! interleaved across trees so that drift of a shared machine hits all alike, then the
 //! Figure 2 images. A re-run measures only the cells that are missing: their times then come
 //! from a later moment than the stored ones, which the report's spread column makes visible.
+//! Every key holds the build identity ([`crate::identity`]): after a change of code a re-run
+//! into the same folder measures every cell again; the report of a run shows the rows of its
+//! own build only.
+//!
+//! Every parameter, builder, kernel, scene and viewpoint is checked before the output folder
+//! is made ([`check_study`]).
 
 use crate::layout_test::permuted_layout;
 use crate::record::ResultRow;
@@ -103,46 +109,135 @@ fn machine() -> String {
     serde_json::to_string(&m).unwrap_or_default()
 }
 
-/// Runs the study; returns all rows in the store afterwards (including earlier runs').
-pub fn run_study(cfg: &StudyConfig) -> Result<Vec<ResultRow>, String> {
-    let store = Store::open(&cfg.out).map_err(|e| format!("{}: {e}", cfg.out.display()))?;
-    let cfg_json = serde_json::to_vec_pretty(cfg).map_err(|e| e.to_string())?;
-    bvhq_core::treefile::write_atomic(&cfg.out.join("config.json"), &cfg_json).map_err(|e| e.to_string())?;
+/// Why a study could not run: bad input or parameters (a scene that does not open, an
+/// unknown builder, kernel or viewpoint, an empty list, an output folder that cannot be
+/// made), found before anything is written; or a failure while running.
+#[derive(Debug)]
+pub enum StudyError {
+    Input(String),
+    Run(String),
+}
+
+impl std::fmt::Display for StudyError {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        match self {
+            StudyError::Input(m) | StudyError::Run(m) => f.write_str(m),
+        }
+    }
+}
+
+/// What a study run leaves: the rows of this build in the store (this run's and earlier runs'
+/// of the same build identity), how many stored rows come from other builds (left out), and
+/// the row files that could not be read.
+#[derive(Debug)]
+pub struct StudyRun {
+    pub rows: Vec<ResultRow>,
+    pub other_build_rows: usize,
+    pub unreadable: Vec<crate::store::Unreadable>,
+}
+
+/// Checks every parameter and opens every scene of this shard (and its viewpoints) before
+/// anything is written, so that bad input ends the study at once with a message naming it.
+pub fn check_study(cfg: &StudyConfig) -> Result<(), String> {
+    if cfg.scenes.is_empty() {
+        return Err("no scene given".into());
+    }
+    if let Some((k, n)) = cfg.shard {
+        if k == 0 || n == 0 || k > n {
+            return Err(format!("shard {k}/{n}: expected K/N with 1 ≤ K ≤ N"));
+        }
+    }
+    let scenes = shard_scenes(cfg);
+    if scenes.is_empty() {
+        return Err(format!(
+            "shard {}/{} selects none of the {} scenes",
+            cfg.shard.map(|s| s.0).unwrap_or(1),
+            cfg.shard.map(|s| s.1).unwrap_or(1),
+            cfg.scenes.len()
+        ));
+    }
+    if cfg.builders.is_empty() {
+        return Err("no builder given".into());
+    }
+    for b in cfg.builders.iter().chain([&cfg.ray_builder]) {
+        bvhq_build::make_builder(b, &[]).map_err(|e| e.to_string())?;
+    }
+    if cfg.kernels.is_empty() {
+        return Err("no kernel given (scalar, simd)".into());
+    }
+    for k in cfg.kernels.iter().chain(&cfg.rotated_kernels) {
+        if k != "scalar" && k != "simd" {
+            return Err(format!("unknown kernel '{k}' (scalar, simd)"));
+        }
+    }
+    if !bvhq_trace::simd::WIDTHS.contains(&cfg.simd_width) {
+        return Err(format!("SIMD width {}: must be one of {:?}", cfg.simd_width, bvhq_trace::simd::WIDTHS));
+    }
+    cfg.rays.check()?;
+    for spec in &scenes {
+        let scene = bvhq_scenes::open_scene(spec).map_err(|e| e.to_string())?;
+        select_viewpoints(scene, &cfg.viewpoints).map_err(|e| format!("{spec}: {e}"))?;
+    }
+    Ok(())
+}
+
+/// Runs the study: checks everything ([`check_study`]), then measures every cell of this
+/// build that the store lacks. Returns the rows of this build in the store afterwards.
+pub fn run_study(cfg: &StudyConfig) -> Result<StudyRun, StudyError> {
+    check_study(cfg).map_err(StudyError::Input)?;
+    let run = |e: String| StudyError::Run(e);
+    let store = Store::open(&cfg.out)
+        .map_err(|e| StudyError::Input(format!("{}: cannot make the study folder: {e}", cfg.out.display())))?;
+    let id = crate::identity::current();
+    let mut cfg_json = serde_json::to_value(cfg).map_err(|e| run(e.to_string()))?;
+    cfg_json["build"] = serde_json::to_value(id).map_err(|e| run(e.to_string()))?;
+    let cfg_bytes = serde_json::to_vec_pretty(&cfg_json).map_err(|e| run(e.to_string()))?;
+    bvhq_core::treefile::write_atomic(&cfg.out.join("config.json"), &cfg_bytes)
+        .map_err(|e| StudyError::Input(e.to_string()))?;
     let machine = machine();
     for spec in shard_scenes(cfg) {
         let t0 = Instant::now();
-        let base = bvhq_scenes::open_scene(&spec).map_err(|e| e.to_string())?;
-        let base = select_viewpoints(base, &cfg.viewpoints)?;
+        let base = bvhq_scenes::open_scene(&spec).map_err(|e| run(e.to_string()))?;
+        let base = select_viewpoints(base, &cfg.viewpoints).map_err(run)?;
         let mut variants = vec![(0.0f64, base.clone())];
         if cfg.rotated {
             variants.push((45.0, base.rotated(glam::Vec3::ONE, 45.0)));
         }
         let mut line = String::new();
         for (rot, scene) in &variants {
-            let n = run_scene(cfg, &store, &spec, scene, *rot, &machine)?;
+            let n = run_scene(cfg, &store, &spec, scene, *rot, &machine).map_err(run)?;
             line.push_str(&format!("{} rot {rot}: {n} cells measured; ", scene.name));
         }
         eprintln!("{spec}: {line}{:.1} s", t0.elapsed().as_secs_f64());
     }
-    store.rows().map_err(|e| e.to_string())
+    let stored = store.rows().map_err(|e| run(e.to_string()))?;
+    let (rows, other): (Vec<ResultRow>, Vec<ResultRow>) = stored.rows.into_iter().partition(|r| r.build_id == id.id);
+    Ok(StudyRun { rows, other_build_rows: other.len(), unreadable: stored.unreadable })
 }
 
+/// Keeps the named viewpoints (all when `names` is empty); every name must be one of the
+/// scene's viewpoints.
 fn select_viewpoints(mut scene: Scene, names: &[String]) -> Result<Scene, String> {
     if names.is_empty() {
         return Ok(scene);
     }
-    let keep: Vec<_> = scene.viewpoints.iter().filter(|v| names.contains(&v.name)).cloned().collect();
-    if keep.is_empty() {
-        let have: Vec<&str> = scene.viewpoints.iter().map(|v| v.name.as_str()).collect();
-        return Err(format!("{}: none of the viewpoints {names:?} exist (it has {have:?})", scene.name));
+    let have: Vec<&str> = scene.viewpoints.iter().map(|v| v.name.as_str()).collect();
+    if let Some(missing) = names.iter().find(|n| !have.contains(&n.as_str())) {
+        return Err(format!("{}: no viewpoint named '{missing}' (it has {have:?})", scene.name));
     }
-    scene.viewpoints = keep;
+    scene.viewpoints.retain(|v| names.contains(&v.name));
     Ok(scene)
 }
 
 /// Rays for a scene: loaded from the store or generated and stored.
 fn scene_rays(cfg: &StudyConfig, store: &Store, scene: &Scene) -> Result<RaySet, String> {
-    let key = key_of(&(scene.hash(), &cfg.rays, scene.viewpoints.iter().map(|v| &v.name).collect::<Vec<_>>()));
+    let key = key_of(&(
+        scene.hash(),
+        &cfg.rays,
+        scene.viewpoints.iter().map(|v| &v.name).collect::<Vec<_>>(),
+        &cfg.ray_builder,
+        &crate::identity::current().id,
+    ));
     let path = store.rays_path(&key);
     if let Ok(r) = RaySet::read(&path) {
         if r.header.scene_hash == scene.hash() {
@@ -159,7 +254,7 @@ fn scene_rays(cfg: &StudyConfig, store: &Store, scene: &Scene) -> Result<RaySet,
 /// Builds (or loads) one tree and its metrics.
 fn tree_cell(cfg: &StudyConfig, store: &Store, scene: &Scene, builder: &str) -> Result<(Bvh, TreeCell), String> {
     let b = bvhq_build::make_builder(builder, &[]).map_err(|e| e.to_string())?;
-    let key = key_of(&(scene.hash(), builder, b.params(), env!("CARGO_PKG_VERSION"), &cfg.cost));
+    let key = key_of(&(scene.hash(), builder, b.params(), &crate::identity::current().id, &cfg.cost));
     if let (Some(cell), Ok((bvh, _))) = (store.get::<TreeCell>("tree", &key), treefile::read(&store.tree_path(&key))) {
         return Ok((bvh, cell));
     }
@@ -251,9 +346,16 @@ fn run_scene(
                     lname,
                     cfg.layout_seed,
                     &cfg.timing,
-                    env!("CARGO_PKG_VERSION"),
+                    &crate::identity::current().id,
                 ));
-                if store.get::<ResultRow>("row", &key).is_none() {
+                let stored = match store.check::<ResultRow>("row", &key) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        eprintln!("{}: unreadable ({e}): measuring it again", store.cell_path("row", &key).display());
+                        None
+                    }
+                };
+                if stored.is_none() {
                     jobs.push((
                         li,
                         Job {
@@ -306,6 +408,7 @@ fn run_scene(
             };
             let row = ResultRow {
                 program_version: env!("CARGO_PKG_VERSION").into(),
+                build_id: crate::identity::current().id.clone(),
                 scene: scene_label(scene, rot),
                 scene_source: spec.to_string(),
                 scene_hash: scene.hash().to_string(),

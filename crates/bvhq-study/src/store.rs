@@ -1,8 +1,10 @@
 //! The result store: every finished cell is written at once, atomically (temporary file, then
 //! rename), under a key made of everything that determines it — scene hash, rotation, builder,
-//! parameters, ray set, kernel, layout and program version — so an interrupted study loses no
-//! finished work, a re-run skips finished cells, and a study can be extended with more scenes
-//! or builders.
+//! parameters, ray set, kernel, layout and the build identity of the code
+//! ([`crate::identity`]) — so an interrupted study loses no finished work, a re-run skips
+//! finished cells (and re-measures every cell after a change of code), and a study can be
+//! extended with more scenes or builders. Reading the rows back reports every row file that
+//! cannot be read instead of leaving it out unseen.
 
 use crate::record::ResultRow;
 use serde::{de::DeserializeOwned, Serialize};
@@ -38,10 +40,20 @@ impl Store {
         self.root.join("rays").join(format!("{key}.rays"))
     }
 
-    /// Reads a stored cell; `None` if absent or unreadable (then it is recomputed).
+    /// Reads a stored cell; `None` if absent or unreadable (then it is recomputed; see
+    /// [`Store::check`] to tell the two apart).
     pub fn get<T: DeserializeOwned>(&self, kind: &str, key: &str) -> Option<T> {
-        let bytes = std::fs::read(self.cell_path(kind, key)).ok()?;
-        serde_json::from_slice(&bytes).ok()
+        self.check::<T>(kind, key).ok().flatten()
+    }
+
+    /// Reads a stored cell: `Ok(None)` if absent, `Err(reason)` if present but unreadable.
+    pub fn check<T: DeserializeOwned>(&self, kind: &str, key: &str) -> Result<Option<T>, String> {
+        let path = self.cell_path(kind, key);
+        match std::fs::read(&path) {
+            Ok(bytes) => serde_json::from_slice(&bytes).map(Some).map_err(|e| e.to_string()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(e.to_string()),
+        }
     }
 
     pub fn put<T: Serialize>(&self, kind: &str, key: &str, value: &T) -> std::io::Result<()> {
@@ -49,22 +61,57 @@ impl Store {
         bvhq_core::treefile::write_atomic(&self.cell_path(kind, key), &bytes)
     }
 
-    /// Every stored result row (cells of kind `row`), sorted for a stable report.
-    pub fn rows(&self) -> std::io::Result<Vec<ResultRow>> {
-        let mut rows = Vec::new();
-        for e in std::fs::read_dir(self.root.join("cells"))? {
-            let p = e?.path();
+    /// Every stored result row (cells of kind `row`), sorted for a stable report, and every
+    /// row file that could not be read (truncated, empty, not a row), by path with the reason.
+    pub fn rows(&self) -> std::io::Result<StoredRows> {
+        let dir = self.root.join("cells");
+        let mut out = StoredRows::default();
+        let entries = std::fs::read_dir(&dir)
+            .map_err(|e| std::io::Error::new(e.kind(), format!("{}: cannot list: {e}", dir.display())))?;
+        let mut paths = Vec::new();
+        for e in entries {
+            paths.push(e.map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", dir.display())))?.path());
+        }
+        paths.sort();
+        for p in paths {
             let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
-            if name.starts_with("row-") && name.ends_with(".json") {
-                if let Ok(bytes) = std::fs::read(&p) {
-                    if let Ok(r) = serde_json::from_slice::<ResultRow>(&bytes) {
-                        rows.push(r);
+            if !(name.starts_with("row-") && name.ends_with(".json")) {
+                continue;
+            }
+            match std::fs::read(&p) {
+                Err(e) => out.unreadable.push(Unreadable { path: p, reason: format!("cannot read: {e}") }),
+                Ok(bytes) => match serde_json::from_slice::<ResultRow>(&bytes) {
+                    Ok(r) => out.rows.push(r),
+                    Err(e) => {
+                        let reason =
+                            if bytes.is_empty() { "empty file".to_string() } else { format!("not a result row: {e}") };
+                        out.unreadable.push(Unreadable { path: p, reason })
                     }
-                }
+                },
             }
         }
-        sort_rows(&mut rows);
-        Ok(rows)
+        sort_rows(&mut out.rows);
+        Ok(out)
+    }
+}
+
+/// The rows of a store and the row files that could not be read.
+#[derive(Debug, Default)]
+pub struct StoredRows {
+    pub rows: Vec<ResultRow>,
+    pub unreadable: Vec<Unreadable>,
+}
+
+/// A row file that could not be read, and why.
+#[derive(Clone, Debug)]
+pub struct Unreadable {
+    pub path: PathBuf,
+    pub reason: String,
+}
+
+impl std::fmt::Display for Unreadable {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        write!(f, "{}: {}", self.path.display(), self.reason)
     }
 }
 
@@ -103,7 +150,7 @@ mod tests {
         s.put("row", "k2", &r).unwrap();
         assert_eq!(s.get::<ResultRow>("row", "k2").unwrap().builder, "lbvh");
         assert!(s.get::<ResultRow>("row", "nope").is_none());
-        let rows = s.rows().unwrap();
+        let rows = s.rows().unwrap().rows;
         assert_eq!(rows.len(), 2);
         assert_eq!(rows[0].builder, "lbvh"); // paper order first
         assert_eq!(key_of(&("a", 1)), key_of(&("a", 1)));
@@ -117,9 +164,40 @@ mod tests {
     }
 
     #[test]
-    fn csv_has_one_field_per_column() {
-        let h = ResultRow::csv_header();
-        let l = ResultRow::example().csv_line();
-        assert_eq!(h.split(',').count(), l.split(',').count());
+    fn unreadable_row_files_are_reported_not_hidden() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Store::open(dir.path()).unwrap();
+        s.put("row", "good", &ResultRow::example()).unwrap();
+        let cells = dir.path().join("cells");
+        std::fs::write(cells.join("row-empty.json"), b"").unwrap();
+        std::fs::write(cells.join("row-object.json"), b"{}").unwrap();
+        let full = std::fs::read(cells.join("row-good.json")).unwrap();
+        std::fs::write(cells.join("row-cut.json"), &full[..full.len() / 2]).unwrap();
+        let got = s.rows().unwrap();
+        assert_eq!(got.rows.len(), 1);
+        let names: Vec<String> =
+            got.unreadable.iter().map(|u| u.path.file_name().unwrap().to_string_lossy().into_owned()).collect();
+        assert_eq!(names, ["row-cut.json", "row-empty.json", "row-object.json"]);
+        assert_eq!(got.unreadable[1].reason, "empty file");
+        assert!(got.unreadable[0].to_string().contains("row-cut.json: not a result row"), "{}", got.unreadable[0]);
+        assert!(s.check::<ResultRow>("row", "cut").is_err());
+        assert!(s.check::<ResultRow>("row", "absent").unwrap().is_none());
+    }
+
+    #[test]
+    fn csv_header_and_line_are_the_written_columns() {
+        let header = "program_version,build_id,scene,scene_source,scene_hash,triangles,rotation_deg,builder,\
+                      builder_params,build_seconds,sah,epo,epo_inner,epo_leaf,eq2,nodes,leaves,references,\
+                      duplicate_fraction,layout,kernel,simd_width,ray_kind,ray_params,ray_stride,rays,\
+                      ns_per_ray,ns_per_ray_q1,ns_per_ray_q3,repetitions,mean_inner_visited,\
+                      mean_leaves_visited,mean_triangles_tested,lcv,simd_util_inner,simd_util_leaf,\
+                      simd_inner_steps,simd_leaf_steps,machine";
+        assert_eq!(ResultRow::csv_header(), header);
+        let line = format!(
+            "\"{}\",\"git:0 exe:0 isa:portable\",\"s\",\"zoo:s\",\"0\",1,0.0,\"b\",\"{{}}\",0.0,1.0,1.0,0.5,0.5,1.0,1,1,1,\
+             0.0,\"depth_first\",\"scalar\",1,\"diffuse\",\"{{}}\",1,1,1.0,1.0,1.0,1,1.0,1.0,1.0,0.0,,,,,\"test\"",
+            env!("CARGO_PKG_VERSION")
+        );
+        assert_eq!(ResultRow::example().csv_line(), line);
     }
 }

@@ -380,9 +380,47 @@ mod tests {
         let scalar = s.aggregates.iter().find(|a| a.kernel == "scalar").unwrap();
         assert!((scalar.mean_sah_epo.unwrap() - 1.0).abs() < 1e-9);
         assert!((scalar.fixed.as_ref().unwrap().weights[1] - 0.6).abs() < 1e-3);
-        let sweep = s.top_down.iter().find(|t| t.builder == "sweep_sah").unwrap();
-        assert!((sweep.ns_per_sah_vs_sweep.unwrap() - 1.0).abs() < 1e-12);
-        let lbvh = s.top_down.iter().find(|t| t.builder == "lbvh").unwrap();
-        assert!((lbvh.epo_vs_lbvh.unwrap() - 1.0).abs() < 1e-12);
+    }
+
+    /// The Table 2 and §5 numbers of the planted rows, worked out by hand from the planted
+    /// values (scene a / b, scalar ns = 2·SAH + 3·EPO, SIMD adds 20·LCV):
+    ///
+    /// | builder   | SAH a, b | EPO a, b | LCV a, b | scalar ns a, b |
+    /// |-----------|----------|----------|----------|----------------|
+    /// | lbvh      | 50, 80   | 5, 9     | 1, 3     | 115, 187       |
+    /// | sweep_sah | 70, 50   | 17, 5    | 3, 2     | 191, 115       |
+    /// | agglo     | 90, 70   | 13, 17   | 2, 1     | 219, 191       |
+    /// | bittner   | 60, 90   | 9, 13    | 1, 3     | 147, 219       |
+    #[test]
+    fn planted_tables_match_hand_computed_values() {
+        let s = summarise(&planted_rows());
+        let close = |got: Option<f64>, want: f64, what: &str| {
+            let got = got.unwrap_or_else(|| panic!("{what}: missing"));
+            assert!((got - want).abs() < 1e-9, "{what}: {got} != {want}");
+        };
+        // Pearson(ns, SAH), scalar: scene a Sxy = 2290, Sxx = 875, Syy = 6380;
+        // scene b Sxy = 2170, Sxx = 875, Syy = 5900.
+        let ra = 2290.0 / (875.0f64 * 6380.0).sqrt();
+        let rb = 2170.0 / (875.0f64 * 5900.0).sqrt();
+        let scalar = s.aggregates.iter().find(|a| a.kernel == "scalar").unwrap();
+        assert_eq!(scalar.scenes, 2);
+        close(scalar.mean_sah, (ra + rb) / 2.0, "scalar mean SAH correlation");
+        close(scalar.min_sah, rb, "scalar min SAH correlation");
+        close(scalar.mean_alpha, 0.6, "scalar mean alpha");
+        let td = |b: &str| s.top_down.iter().find(|t| t.builder == b).unwrap();
+        // agglo: ((219/90) / (191/70) + (191/70) / (115/50)) / 2
+        close(
+            td("agglo").ns_per_sah_vs_sweep,
+            (219.0 * 70.0 / (90.0 * 191.0) + 191.0 * 50.0 / (70.0 * 115.0)) / 2.0,
+            "agglo (ns/ray)/SAH vs sweep_sah",
+        );
+        close(td("bittner").epo_vs_lbvh, (9.0 / 5.0 + 13.0 / 9.0) / 2.0, "bittner EPO vs lbvh");
+        close(td("sweep_sah").lcv_vs_lbvh, (3.0 / 1.0 + 2.0 / 3.0) / 2.0, "sweep_sah LCV vs lbvh");
+        // lowest SAH per scene: 50 (lbvh in a, sweep_sah in b)
+        close(td("lbvh").sah_vs_best, (50.0 / 50.0 + 80.0 / 50.0) / 2.0, "lbvh SAH vs best");
+        close(td("agglo").sah_vs_best, (90.0 / 50.0 + 70.0 / 50.0) / 2.0, "agglo SAH vs best");
+        // scalar ÷ SIMD ns, SIMD = scalar + 20·LCV
+        close(td("lbvh").simd_speedup, (115.0 / 135.0 + 187.0 / 247.0) / 2.0, "lbvh scalar/SIMD");
+        assert_eq!(td("lbvh").scenes, 2);
     }
 }

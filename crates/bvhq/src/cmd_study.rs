@@ -1,7 +1,8 @@
 //! `bvhq study` (the main job) and `bvhq report`.
 
 use crate::error::CliError;
-use bvhq_study::runner::{run_study, StudyConfig};
+use bvhq_study::runner::{run_study, StudyConfig, StudyError};
+use bvhq_study::store::Unreadable;
 use bvhq_trace::{RayKind, RayParams, TimingParams};
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -71,6 +72,10 @@ pub struct ReportArgs {
     /// Where to write the merged report (default: the first folder).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Write the report even when some row files cannot be read (they are listed in it) or
+    /// when it would hold fewer rows than the results.csv it replaces.
+    #[arg(long)]
+    pub allow_fewer_rows: bool,
 }
 
 /// The built-in scene sets of the presets: `--quick` three small scenes; the default every
@@ -181,11 +186,15 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
         Some(s) => expand_scenes(list(s))?,
         None => preset_scenes(a.quick, a.full),
     };
-    // Fail on a bad scene name before any work starts.
+    if scenes.is_empty() {
+        return Err(CliError::usage(format!(
+            "--scenes '{}': no scene named (zoo specs, scene files or folders)",
+            a.scenes.as_deref().unwrap_or("")
+        )));
+    }
+    // Fail on a bad scene name before any work starts (the runner then opens every scene).
     for s in &scenes {
-        if let Some(z) = bvhq_scenes::zoo::parse_spec(s)? {
-            let _ = z;
-        } else if !Path::new(s).exists() {
+        if bvhq_scenes::zoo::parse_spec(s)?.is_none() && !Path::new(s).exists() {
             return Err(CliError::usage(format!(
                 "{s}: no such scene file and not a zoo scene (see `bvhq scenes list`)"
             )));
@@ -245,9 +254,31 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
         shard,
         out: a.out.clone(),
     };
-    let rows = run_study(&cfg).map_err(CliError::other)?;
+    let run = run_study(&cfg).map_err(|e| match e {
+        StudyError::Input(m) => CliError::usage(m),
+        StudyError::Run(m) => CliError::other(m),
+    })?;
+    let mut notices = unreadable_notices(&run.unreadable);
+    if run.other_build_rows > 0 {
+        notices.push(format!(
+            "{} rows in {} come from other builds of bvhq and are not in this report (`bvhq report {}` shows every row).",
+            run.other_build_rows,
+            a.out.join("cells").display(),
+            a.out.display()
+        ));
+    }
+    if let Some(n) = bvhq_study::report::existing_csv_rows(&a.out) {
+        if n > run.rows.len() {
+            notices
+                .push(format!("The results.csv this report replaces had {n} rows; this one has {}.", run.rows.len()));
+        }
+    }
+    for n in &notices {
+        eprintln!("bvhq: warning: {n}");
+    }
     let images = bvhq_study::images::stored_images(&[a.out.as_path()]);
-    let summary = bvhq_study::report::write_report(&a.out, &rows, &notes(&cfg), &images)?;
+    let summary = bvhq_study::report::write_report(&a.out, &run.rows, &notes(&cfg), &notices, &images)
+        .map_err(|e| CliError::usage(format!("{}: cannot write the report: {e}", a.out.display())))?;
     print_main_table(&summary);
     println!("report: {}", a.out.join("report.html").display());
     Ok(())
@@ -302,26 +333,65 @@ fn print_main_table(s: &bvhq_study::summary::Summary) {
     }
 }
 
+/// One notice per unreadable row file, naming it.
+fn unreadable_notices(unreadable: &[Unreadable]) -> Vec<String> {
+    unreadable.iter().map(|u| format!("unreadable result cell left out: {u}")).collect()
+}
+
 pub fn report(a: ReportArgs) -> Result<(), CliError> {
     let mut rows = Vec::new();
+    let mut unreadable = Vec::new();
     for f in &a.folders {
+        if !f.is_dir() {
+            return Err(CliError::usage(format!("{}: no such study folder", f.display())));
+        }
         if !f.join("cells").is_dir() {
             return Err(CliError::usage(format!("{}: not a study folder (no cells/)", f.display())));
         }
         let store = bvhq_study::store::Store { root: f.clone() };
-        rows.extend(store.rows()?);
+        let stored = store.rows().map_err(|e| CliError::usage(e.to_string()))?;
+        rows.extend(stored.rows);
+        unreadable.extend(stored.unreadable);
     }
     bvhq_study::store::sort_rows(&mut rows);
     let out = a.out.clone().unwrap_or_else(|| a.folders[0].clone());
-    std::fs::create_dir_all(&out)?;
+    let mut notices = unreadable_notices(&unreadable);
+    let existing = bvhq_study::report::existing_csv_rows(&out);
+    if let Some(n) = existing.filter(|&n| n > rows.len()) {
+        notices.push(format!(
+            "The results.csv this report replaces ({}) had {n} rows; this one has {}.",
+            out.join("results.csv").display(),
+            rows.len()
+        ));
+    }
+    if !notices.is_empty() && !a.allow_fewer_rows {
+        for n in &notices {
+            eprintln!("bvhq: {n}");
+        }
+        return Err(CliError::usage(format!(
+            "{}: report not written ({} unreadable result cells, {} rows readable{}); re-run the study to measure the missing cells again, or pass --allow-fewer-rows",
+            out.display(),
+            unreadable.len(),
+            rows.len(),
+            existing.map(|n| format!(", {n} in the existing results.csv")).unwrap_or_default()
+        )));
+    }
+    let warnings = bvhq_study::report::mixture_warnings(&rows);
+    for n in notices.iter().chain(&warnings) {
+        eprintln!("bvhq: warning: {n}");
+    }
+    std::fs::create_dir_all(&out)
+        .map_err(|e| CliError::usage(format!("{}: cannot make the report folder: {e}", out.display())))?;
     let folders: Vec<&Path> = a.folders.iter().map(|p| p.as_path()).collect();
     let images = bvhq_study::images::stored_images(&folders);
     let s = bvhq_study::report::write_report(
         &out,
         &rows,
         &format!("Merged from {} folder(s), {} rows.", a.folders.len(), rows.len()),
+        &notices,
         &images,
-    )?;
+    )
+    .map_err(|e| CliError::usage(format!("{}: cannot write the report: {e}", out.display())))?;
     print_main_table(&s);
     println!("report: {}", out.join("report.html").display());
     Ok(())

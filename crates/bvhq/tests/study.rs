@@ -1,7 +1,9 @@
 //! End-to-end tests of `bvhq study` and `bvhq report` through the real binary: a tiny study
 //! writes every report section with numbers equal to the CSV; an interrupted study resumes to
-//! the same cells, trees and rays and re-measures only what was missing; report.html loads in
-//! a real headless browser without console errors.
+//! the same cells, trees and rays and re-measures only what was missing; a re-run after a
+//! change of code (build identity) measures everything again; `report` never drops unreadable
+//! cells or mixes builds silently; bad input exits 2 before anything is written; report.html
+//! loads in a real headless browser without console errors.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -143,6 +145,189 @@ fn bad_study_arguments_exit_2() {
         assert_eq!(st.status.code(), Some(2), "{args:?}: {}", String::from_utf8_lossy(&st.stderr));
         assert!(!String::from_utf8_lossy(&st.stderr).contains("panicked"), "{args:?}");
     }
+}
+
+/// A very small study: one scene, two builders, the scalar kernel, no rotated scene and no
+/// layout test.
+fn small_args(out: &Path) -> Vec<String> {
+    [
+        "study",
+        "--scenes",
+        "zoo:scanned:1000:2",
+        "--builders",
+        "lbvh,binned_sah",
+        "--kernels",
+        "scalar",
+        "--no-rotated",
+        "--no-layout-test",
+        "--res",
+        "16x12",
+        "--rays-per-pixel",
+        "1",
+        "--reps",
+        "1",
+        "--out",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .chain([out.display().to_string()])
+    .collect()
+}
+
+fn run_ok(cmd: &mut Command) -> std::process::Output {
+    let out = cmd.output().unwrap();
+    assert!(out.status.success(), "failed: {}", String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+fn names_starting(dir: &Path, prefix: &str) -> Vec<String> {
+    files_in(dir).into_iter().map(|(n, _)| n).filter(|n| n.starts_with(prefix)).collect()
+}
+
+#[test]
+fn rerun_after_a_change_of_code_measures_every_cell_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("s");
+    let study = |id: &str| {
+        let mut c = bvhq();
+        c.args(small_args(&out)).env("BVHQ_STUDY_BUILD_ID", id);
+        c
+    };
+    run_ok(&mut study("code-a"));
+    let cells_a = files_in(&out.join("cells"));
+    let trees_a = files_in(&out.join("trees"));
+    let rays_a = files_in(&out.join("rays"));
+    assert_eq!(cells_a.iter().filter(|(n, _)| n.starts_with("row-")).count(), 2);
+    let config: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("config.json")).unwrap()).unwrap();
+    assert!(config["build"]["id"].as_str().unwrap().starts_with("code-a isa:"), "{}", config["build"]);
+
+    // The same build: nothing is measured, built or generated again.
+    let again = run_ok(&mut study("code-a"));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("rot 0: 0 cells measured"));
+    assert_eq!(files_in(&out.join("cells")), cells_a);
+    assert_eq!(files_in(&out.join("trees")), trees_a);
+    assert_eq!(files_in(&out.join("rays")), rays_a);
+
+    // Another build: every row, tree and ray set is made again, under new keys.
+    let other = run_ok(&mut study("code-b"));
+    assert!(String::from_utf8_lossy(&other.stderr).contains("rot 0: 2 cells measured"));
+    let rows_b: Vec<String> = names_starting(&out.join("cells"), "row-");
+    assert_eq!(rows_b.len(), 4, "{rows_b:?}");
+    assert_eq!(names_starting(&out.join("cells"), "tree-").len(), 4);
+    assert_eq!(files_in(&out.join("trees")).len(), 2 * trees_a.len());
+    assert_eq!(files_in(&out.join("rays")).len(), 2 * rays_a.len());
+    // The study's own report holds the rows of its build only, and says the others exist.
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 2, "{csv}");
+    assert!(csv.lines().skip(1).all(|l| l.contains("\"code-b isa:")), "{csv}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("2 rows in") && md.contains("other builds"), "{md}");
+
+    // `bvhq report` over the folder merges both builds, and says so first.
+    let rep = run_ok(bvhq().args(["report", out.to_str().unwrap()]));
+    let err = String::from_utf8_lossy(&rep.stderr);
+    assert!(err.contains("2 different builds"), "{err}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let warn = md.find("**Warning:** The rows come from 2 different builds").expect("mixed builds warning");
+    assert!(warn < md.find("## Table 2").unwrap(), "the warning comes before the tables");
+    assert!(md.contains("code-a isa:") && md.contains("code-b isa:"));
+    assert_eq!(std::fs::read_to_string(out.join("results.csv")).unwrap().lines().count(), 1 + 4);
+}
+
+#[test]
+fn report_over_mixed_cpus_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("s");
+    run_ok(bvhq().args(small_args(&out)));
+    // Pretend one row was measured on another machine.
+    let row = dir.path().join("s/cells").join(&names_starting(&out.join("cells"), "row-")[0]);
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&row).unwrap()).unwrap();
+    v["machine"] = serde_json::Value::String(r#"{"cpu":"Other CPU 9000"}"#.into());
+    std::fs::write(&row, serde_json::to_vec(&v).unwrap()).unwrap();
+    let rep = run_ok(bvhq().args(["report", out.to_str().unwrap()]));
+    assert!(String::from_utf8_lossy(&rep.stderr).contains("2 different CPUs"));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("**Warning:** The rows were measured on 2 different CPUs") && md.contains("Other CPU 9000"));
+}
+
+#[test]
+fn report_never_drops_unreadable_cells_silently() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("s");
+    run_ok(bvhq().args(small_args(&out)));
+    let cells = out.join("cells");
+    let rows = names_starting(&cells, "row-");
+    assert_eq!(rows.len(), 2);
+    let before = files_in(&out);
+    // One truncated row file: refused, nothing rewritten, the file named.
+    let first = std::fs::read(cells.join(&rows[0])).unwrap();
+    std::fs::write(cells.join(&rows[0]), &first[..first.len() / 3]).unwrap();
+    let st = bvhq().args(["report", out.to_str().unwrap()]).output().unwrap();
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert_eq!(st.status.code(), Some(2), "{err}");
+    assert!(err.contains(&rows[0]) && err.contains("--allow-fewer-rows"), "{err}");
+    assert_eq!(files_in(&out), before, "a refused report must leave the old one in place");
+    // Every row file corrupt (`{}` and empty): still refused, results.csv keeps its 2 rows.
+    std::fs::write(cells.join(&rows[1]), b"{}").unwrap();
+    std::fs::write(cells.join("row-empty.json"), b"").unwrap();
+    let st = bvhq().args(["report", out.to_str().unwrap()]).output().unwrap();
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert_eq!(st.status.code(), Some(2), "{err}");
+    for name in [rows[0].as_str(), rows[1].as_str(), "row-empty.json"] {
+        assert!(err.contains(name), "{name} not named: {err}");
+    }
+    assert!(err.contains("0 rows readable, 2 in the existing results.csv"), "{err}");
+    assert_eq!(files_in(&out), before);
+    // With --allow-fewer-rows the report is written and lists every unreadable cell.
+    let st = run_ok(bvhq().args(["report", out.to_str().unwrap(), "--allow-fewer-rows"]));
+    assert!(String::from_utf8_lossy(&st.stderr).contains("row-empty.json"));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for name in [rows[0].as_str(), rows[1].as_str(), "row-empty.json"] {
+        assert!(md.contains(name), "{name} not in report.md");
+    }
+    assert!(md.contains("had 2 rows; this one has 0"), "{md}");
+    assert_eq!(std::fs::read_to_string(out.join("results.csv")).unwrap().lines().count(), 1);
+    // A study run into the folder measures the unreadable cells again.
+    let st = run_ok(bvhq().args(small_args(&out)));
+    assert!(String::from_utf8_lossy(&st.stderr).contains("unreadable"), "{}", String::from_utf8_lossy(&st.stderr));
+    assert_eq!(std::fs::read_to_string(out.join("results.csv")).unwrap().lines().count(), 1 + 2);
+}
+
+#[test]
+fn bad_study_input_exits_2_before_writing_anything() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad_ply = dir.path().join("broken.ply");
+    std::fs::write(&bad_ply, b"ply\nformat binary_little_endian 1.0\nelement vertex 3\n").unwrap();
+    let out = dir.path().join("never");
+    let out_s = out.display().to_string();
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (vec!["--scenes".into(), bad_ply.display().to_string()], "broken.ply"),
+        (vec!["--scenes".into(), format!("zoo:scanned:1000:2,{}", bad_ply.display())], "broken.ply"),
+        (vec!["--scenes".into(), "zoo:scanned:1000:2".into(), "--viewpoints".into(), "nosuchview".into()], "nosuchview"),
+        (vec!["--scenes".into(), "".into()], "--scenes"),
+        (vec!["--scenes".into(), " , ".into()], "--scenes"),
+        (vec!["--scenes".into(), "zoo:scanned:1000:2".into(), "--builders".into(), "".into()], "--builders"),
+        (vec!["--scenes".into(), "zoo:scanned:1000:2".into(), "--shard".into(), "2/2".into()], "shard"),
+    ];
+    for (args, names) in cases {
+        let st = bvhq().arg("study").args(&args).args(["--out", &out_s]).output().unwrap();
+        let err = String::from_utf8_lossy(&st.stderr);
+        assert_eq!(st.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(names), "{args:?}: the error should name {names}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert!(!out.exists(), "{args:?}: the output folder was made");
+    }
+    // `report`: a missing folder, an output folder that cannot be made.
+    let st = bvhq().args(["report", &dir.path().join("nope").display().to_string()]).output().unwrap();
+    assert_eq!(st.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&st.stderr).contains("nope"));
+    let study = dir.path().join("s");
+    run_ok(bvhq().args(small_args(&study)));
+    let blocked = bad_ply.join("sub");
+    let st = bvhq().args(["report", study.to_str().unwrap(), "--out", blocked.to_str().unwrap()]).output().unwrap();
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert_eq!(st.status.code(), Some(2), "{err}");
+    assert!(err.contains(&blocked.display().to_string()), "{err}");
 }
 
 fn chromium() -> Option<PathBuf> {
