@@ -1,6 +1,6 @@
 //! Load times of the shared scenes (`cargo run --release -p bvhq-scenes --example load_times
 //! [NAME.ply ...]`): the median of 5 loads of each: reading the file alone, `ply::load` (read and
-//! parse), and `load_scene` (also the checks and hash of `Scene::new`, views.json).
+//! parse), and `load_scene` (also the checks and hash of `Scene::try_new`, views.json).
 
 use std::path::PathBuf;
 use std::time::Instant;

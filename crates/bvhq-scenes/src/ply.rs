@@ -2,8 +2,8 @@
 //! endiannesses) files of any property layout, and the writer of the shared scenes' format.
 //!
 //! Read by hand, not with `ply-rs`: ply-rs builds a `HashMap` of boxed values for every vertex
-//! and face (far from "the 1M-triangle kitchen in well under a second"), allocates whatever
-//! count a header claims, and its errors name neither a line nor a byte offset. This reader
+//! and face (slow and memory-hungry for million-triangle meshes), allocates whatever count a
+//! header claims, and its errors name neither a line nor a byte offset. This reader
 //! checks every header count against the bytes left before reserving memory, reads fixed-size
 //! vertex records at computed offsets, has a tight loop for the shared scenes' face layout
 //! (`list uchar int vertex_indices` alone), fan-triangulates polygons (degenerate ones kept), and
