@@ -9,8 +9,8 @@
 //! test thread).
 //!
 //! Bounded and deterministic: a fixed number of cases per reader (`CASES`, or `PROPTEST_CASES`)
-//! from a fixed seed, no failure files written; a case found failing is kept as a plain test at
-//! the end of this file.
+//! from a fixed seed (or `PROPTEST_RNG_SEED`), no failure files written; inputs found failing
+//! are kept as plain tests (the hostile-input section of `loaders.rs`).
 
 use bvhq_core::{InputError, Scene, Vec3};
 use bvhq_scenes::{gltf, obj, ply, views, Mesh};
@@ -260,7 +260,10 @@ const CASES: u32 = 1000;
 fn config() -> Config {
     Config {
         cases: std::env::var("PROPTEST_CASES").ok().and_then(|s| s.parse().ok()).unwrap_or(CASES),
-        rng_seed: RngSeed::Fixed(0x00b7_4a11),
+        // A fixed seed; PROPTEST_RNG_SEED explores others.
+        rng_seed: RngSeed::Fixed(
+            std::env::var("PROPTEST_RNG_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0x00b7_4a11),
+        ),
         failure_persistence: None,
         max_shrink_iters: 2048,
         ..Config::default()
