@@ -89,9 +89,9 @@ pub fn leaf_images(
     let max = all[(all.len() * 99 / 100).min(all.len() - 1)].max(1);
     for ((b, _), c) in trees.iter().zip(&counts) {
         let bytes = encode_png(c, w, h, max);
-        bvhq_core::treefile::write_atomic(&image_path(store, scene, b), &bytes).map_err(|e| e.to_string())?;
+        bvhq_core::output::write_file(&image_path(store, scene, b), &bytes).map_err(|e| e.to_string())?;
     }
-    bvhq_core::treefile::write_atomic(&stamp_path, stamp.as_bytes()).map_err(|e| e.to_string())?;
+    bvhq_core::output::write_file(&stamp_path, stamp.as_bytes()).map_err(|e| e.to_string())?;
     Ok(())
 }
 

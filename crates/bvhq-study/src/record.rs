@@ -23,6 +23,10 @@ pub struct ResultRow {
     /// The builder's full parameter set (JSON text).
     pub builder_params: String,
     pub build_seconds: f64,
+    /// The optimiser's own tree came out worse (by SAH) than its collapsed start tree, and the
+    /// start tree was kept (`BuildInfo::kept_start_tree`); false for every other builder.
+    #[serde(default)]
+    pub kept_start_tree: bool,
     pub sah: f64,
     pub epo: f64,
     pub epo_inner: f64,
@@ -135,6 +139,7 @@ impl ResultRow {
             builder: "b".into(),
             builder_params: "{}".into(),
             build_seconds: 0.0,
+            kept_start_tree: false,
             sah: 1.0,
             epo: 1.0,
             epo_inner: 0.5,

@@ -148,6 +148,10 @@ pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str, notices: &[S
     let _ = writeln!(out, "\nPaper: scalar α = 0.71 (mean 0.980); SIMD α = 0.14, β = 0.76 (mean 0.981).\n");
 
     let _ = writeln!(out, "## Table 1: per scene\n");
+    let _ = writeln!(
+        out,
+        "\"kept start tree: yes\" marks an optimiser whose own tree came out worse by SAH than its collapsed start tree, which it returned instead.\n"
+    );
     for fit in s.fits.iter().filter(|f| f.rotation_deg == 0.0) {
         let (se, sel) = alpha_beta(fit);
         let spread = fit.rel_spread.iter().copied().fold(0.0f64, f64::max);
@@ -169,6 +173,8 @@ pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str, notices: &[S
         let _ = writeln!(out, "{}", line("SAH", &fit.sah, 2));
         let _ = writeln!(out, "{}", line("EPO", &fit.epo, 2));
         let _ = writeln!(out, "{}", line("LCV", &fit.lcv, 2));
+        let kept: Vec<&str> = fit.kept_start_tree.iter().map(|&k| if k { "yes" } else { "no" }).collect();
+        let _ = writeln!(out, "| kept start tree | {} |", kept.join(" | "));
         let _ = writeln!(out, "\ncorrelation: SAH {}, SAH+EPO {}, SAH+EPO+LCV {}\n", f(fit.corr_sah, 3), se, sel);
     }
 
@@ -501,7 +507,7 @@ pub fn write_report(
     }
     let json = serde_json::json!({"rows": rows, "summary": s, "warnings": notices.iter().cloned().chain(mixture_warnings(rows)).collect::<Vec<_>>()});
     let json = serde_json::to_vec_pretty(&json).map_err(std::io::Error::other)?;
-    let w = |name: &str, bytes: &[u8]| bvhq_core::treefile::write_atomic(&dir.join(name), bytes);
+    let w = |name: &str, bytes: &[u8]| bvhq_core::output::write_file(&dir.join(name), bytes);
     w("report.md", md.as_bytes())?;
     w("report.html", page.as_bytes())?;
     w("results.csv", csv.as_bytes())?;
@@ -522,6 +528,48 @@ mod tests {
         let r1 = crate::analysis::pearson(&p, &x).unwrap();
         let r2 = crate::analysis::pearson(&q, &x).unwrap();
         assert!((r1 - r2).abs() < 1e-12);
+    }
+
+    fn row(builder: &str, sah: f64, ns: f64, build: &str) -> ResultRow {
+        let mut r = ResultRow::example();
+        r.builder = builder.into();
+        r.sah = sah;
+        r.ns_per_ray = ns;
+        r.build_id = build.into();
+        r
+    }
+
+    #[test]
+    fn report_lists_kept_start_trees_and_warns_about_mixtures() {
+        let mut rows =
+            vec![row("lbvh", 10.0, 100.0, "b1"), row("bittner", 8.0, 90.0, "b1"), row("agglo", 9.0, 95.0, "b1")];
+        rows[1].kept_start_tree = true;
+        let md = markdown(&rows, &summarise(&rows), "", &[]);
+        assert!(md.contains("| | lbvh | bittner | agglo |"), "{md}");
+        assert!(md.contains("| kept start tree | no | yes | no |"), "{md}");
+        assert!(!md.contains("Warning"), "{md}");
+        assert!(md.contains("nested least-squares fits on the same samples (in-sample)"));
+        // another build, another CPU, and a cell twice
+        rows.push(row("lbvh", 10.0, 101.0, "b2"));
+        rows[0].machine = r#"{"cpu":"CPU A"}"#.into();
+        let w = mixture_warnings(&rows);
+        assert_eq!(w.len(), 3, "{w:?}");
+        assert!(w[0].starts_with("The rows come from 2 different builds: b1 (3 rows); b2 (1 rows)"), "{}", w[0]);
+        assert!(w[1].contains("2 different CPUs") && w[1].contains("CPU A (1 rows)"), "{}", w[1]);
+        assert!(
+            w[2].starts_with("1 cells appear more than once") && w[2].contains("s rot 0 lbvh depth_first scalar ×2"),
+            "{}",
+            w[2]
+        );
+        let md = markdown(
+            &rows,
+            &summarise(&rows),
+            "",
+            &["unreadable result cell left out: cells/row-x.json: empty file".into()],
+        );
+        let first = md.find("**Warning:** unreadable result cell left out: cells/row-x.json").unwrap();
+        assert!(first < md.find("**Warning:** The rows come from 2 different builds").unwrap());
+        assert!(md.find("## Warnings").unwrap() < md.find("## Table 2").unwrap());
     }
 
     #[test]

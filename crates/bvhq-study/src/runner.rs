@@ -78,6 +78,9 @@ pub struct TreeCell {
     pub builder: String,
     pub params: serde_json::Value,
     pub build_seconds: f64,
+    /// The builder returned its start tree because its optimised tree was worse.
+    #[serde(default)]
+    pub kept_start_tree: bool,
     pub metrics: TreeMetrics,
     pub epo: f64,
     pub epo_inner: f64,
@@ -192,7 +195,7 @@ pub fn run_study(cfg: &StudyConfig) -> Result<StudyRun, StudyError> {
     let mut cfg_json = serde_json::to_value(cfg).map_err(|e| run(e.to_string()))?;
     cfg_json["build"] = serde_json::to_value(id).map_err(|e| run(e.to_string()))?;
     let cfg_bytes = serde_json::to_vec_pretty(&cfg_json).map_err(|e| run(e.to_string()))?;
-    bvhq_core::treefile::write_atomic(&cfg.out.join("config.json"), &cfg_bytes)
+    bvhq_core::output::write_file(&cfg.out.join("config.json"), &cfg_bytes)
         .map_err(|e| StudyError::Input(e.to_string()))?;
     let machine = machine();
     for spec in shard_scenes(cfg) {
@@ -267,6 +270,7 @@ fn tree_cell(cfg: &StudyConfig, store: &Store, scene: &Scene, builder: &str) -> 
         builder: builder.to_string(),
         params: b.params(),
         build_seconds,
+        kept_start_tree: bvh.info.kept_start_tree,
         epo: metrics.epo,
         epo_inner: metrics.epo_inner,
         epo_leaf: metrics.epo_leaf,
@@ -417,6 +421,7 @@ fn run_scene(
                 builder: j.builder.clone(),
                 builder_params: cell.params.to_string(),
                 build_seconds: cell.build_seconds,
+                kept_start_tree: cell.kept_start_tree,
                 sah: cell.metrics.sah,
                 epo: cell.epo,
                 epo_inner: cell.epo_inner,

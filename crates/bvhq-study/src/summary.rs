@@ -25,6 +25,9 @@ pub struct SceneFit {
     pub sah: Vec<f64>,
     pub epo: Vec<f64>,
     pub lcv: Vec<f64>,
+    /// Per builder: the optimiser kept its start tree (its own result was worse).
+    #[serde(default)]
+    pub kept_start_tree: Vec<bool>,
     pub corr_sah: Option<f64>,
     /// Best (1−α)·SAH + α·EPO: weights [1−α, α].
     pub sah_epo: Option<Blend>,
@@ -138,6 +141,7 @@ pub fn scene_fits(rows: &[ResultRow]) -> Vec<SceneFit> {
                 rotation_deg: f64::from_bits(rot),
                 kernel,
                 builders: rs.iter().map(|r| r.builder.clone()).collect(),
+                kept_start_tree: rs.iter().map(|r| r.kept_start_tree).collect(),
                 rel_spread: rs.iter().map(|r| (r.ns_per_ray_q3 - r.ns_per_ray_q1) / r.ns_per_ray.max(1e-300)).collect(),
                 corr_sah: pearson(&ns, &sah),
                 sah_epo: best_blend(&ns, &[&sah, &epo]),
