@@ -1,17 +1,17 @@
-//! ns/ray of the scalar and SIMD kernels on real meshes, side by side with the `obvhs` crate's
+//! ns/ray of the scalar, SIMD and throughput kernels on real meshes, side by side with the `obvhs` crate's
 //! BVH2 traversal on the same triangles and rays (and on the same tree: obvhs's tree converted
 //! to our layout, which separates the kernel from the tree).
 //!
 //! Before criterion's runs, prints an interleaved comparison (median of 13 runs each, wall clock
-//! and thread CPU time) with the ratios the targets are stated in. Scenes from
+//! and thread CPU time) with the ratios to the peer and between the kernels. Scenes from
 //! /work/shared/scenes (or $BVHQ_SHARED/scenes); skipped with a message when absent. `BVHQ_BENCH_SCENES=tinybvh-bunny,stanford-dragon`
 //! picks scenes (default: the bunny); `BVHQ_BENCH_TABLE_ONLY=1` prints only the interleaved table,
 //! `BVHQ_BENCH_ROUNDS=N` sets its number of measured rounds (13).
 
 use bvhq_core::{BuildInfo, Bvh, Node, Reference, Scene};
 use bvhq_trace::{
-    brute::median_split_tree, scalar::trace_rays, simd::trace_simd_with, CounterSummary, Isa, Query, RayKind,
-    RayParams, RaySet, SimdVariant, TraceLayout,
+    brute::median_split_tree, scalar::trace_rays, simd::trace_simd_with, throughput::trace_throughput_with,
+    CounterSummary, Isa, Query, RayKind, RayParams, RaySet, SimdVariant, TraceLayout,
 };
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use obvhs::{bvh2::builder::build_bvh2_from_tris, ray::RayHit, triangle::Triangle, BvhBuildParams};
@@ -148,6 +148,14 @@ fn runs(s: &Setup) -> Vec<Run<'_>> {
                 hits(&trace_simd_with(&s.ours, &s.rays.rays, q, 32, SimdVariant::WhileWhile, isa, false).0.hits)
             }),
         ),
+        (
+            "bvhq_throughput4(our tree)",
+            Box::new(move || hits(&trace_throughput_with(&s.ours, &s.rays.rays, q, 4, false).hits)),
+        ),
+        (
+            "bvhq_throughput8(our tree)",
+            Box::new(move || hits(&trace_throughput_with(&s.ours, &s.rays.rays, q, 8, false).hits)),
+        ),
     ]
 }
 
@@ -216,6 +224,11 @@ fn interleaved_report(s: &Setup) {
             m[0] / m[2],
             m[3] / m[2],
             m[3] / m[0]
+        );
+        eprintln!(
+            "   {what:>4} ratios: bvhq_throughput4/bvhq_scalar {:.2}, bvhq_throughput8/bvhq_scalar {:.2}",
+            m[4] / m[0],
+            m[5] / m[0]
         );
     }
     for (what, layout) in [("our tree", &s.ours), ("obvhs tree", &s.obvhs_as_ours)] {

@@ -9,6 +9,8 @@
 //! - [`scalar`]: single-ray closest-hit and any-hit traversal with per-ray counters,
 //! - [`simd`]: W rays in lockstep (while-while and speculative while-while, masked
 //!   execution), with SIMD utilisation statistics,
+//! - [`throughput`]: several rays in flight per thread, their steps interleaved to hide
+//!   memory latency (the scalar kernel's work, ray by ray),
 //! - [`timing`]: interleaved median timing of several trees, machine description,
 //! - [`brute`]: the all-triangles reference used by the tests.
 //!
@@ -28,6 +30,7 @@ pub mod layout;
 pub mod rays;
 pub mod scalar;
 pub mod simd;
+pub mod throughput;
 pub mod timing;
 pub mod triangle;
 

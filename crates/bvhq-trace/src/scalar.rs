@@ -28,7 +28,7 @@ use crate::layout::{ChildRef, TraceLayout, TraceNode};
 use crate::rays::{Query, Ray, RaySet};
 #[cfg(target_arch = "x86_64")]
 use crate::triangle::intersect4;
-use crate::triangle::{closer, intersect, RayPre, HIT_SLACK};
+use crate::triangle::{closer, intersect, RayPre, TraceTri, HIT_SLACK};
 use rayon::prelude::*;
 
 /// The result for one ray: `tri == Hit::NONE` for a miss (then `t` is the ray's t_max).
@@ -308,12 +308,8 @@ fn prefetch_child(layout: &TraceLayout, r: ChildRef) {
     let _ = (layout, r);
 }
 
-/// Traces one ray. `stack` must hold at least `layout.stack_size()` entries.
-///
-/// At an inner node the nearer hit child is entered (child 0 on a tie) and, when both are hit,
-/// the other is pushed; the choice is made with selects rather than a four-way branch, and the
-/// push is a store that always happens with the stack pointer advanced only when both are hit
-/// (the slot is in range: the stack depth never exceeds the current node's depth).
+/// Traces one ray. `stack` must hold at least `layout.stack_size()` entries. The traversal
+/// is that of [`RayState::step`], repeated until the ray is done.
 #[inline(always)]
 pub fn trace_ray<const COUNT: bool, const ANY: bool>(
     layout: &TraceLayout,
@@ -336,19 +332,68 @@ unsafe fn trace_ray_impl<const COUNT: bool, const ANY: bool, const FMA: bool>(
     stack: &mut [StackEntry],
     counters: &mut RayCounters,
 ) -> Hit {
-    let pre = RayPre::new(ray);
-    let boxes = BoxPre::new(&pre);
-    let mut best_t = ray.t_max;
-    let mut best_id = Hit::NONE;
-    // A box is entered when its entry distance is at most this (see HIT_SLACK).
-    let mut far_limit = best_t * HIT_SLACK;
-    let mut sp = 0usize;
-    let mut cur = layout.root;
-    let nodes = &layout.nodes[..];
-    let tris = &layout.tris[..];
+    let mut state = RayState::new(layout, ray);
     loop {
+        // SAFETY: as this function's.
+        if let Some(hit) = unsafe { state.step::<COUNT, ANY, FMA>(layout, stack, counters) } {
+            return hit;
+        }
+    }
+}
+
+/// One ray's traversal, advanced one node visit (or one leaf) at a time by [`RayState::step`]:
+/// the scalar kernel steps one ray to its end, the throughput kernel
+/// ([`crate::throughput`]) interleaves the steps of several rays. The stack lives outside, so
+/// that a kernel can give each ray in flight its own.
+#[derive(Clone, Copy)]
+pub(crate) struct RayState {
+    pre: RayPre,
+    boxes: BoxPre,
+    best_t: f32,
+    best_id: u32,
+    /// A box is entered when its entry distance is at most this (see HIT_SLACK).
+    far_limit: f32,
+    sp: usize,
+    cur: ChildRef,
+}
+
+impl RayState {
+    #[inline(always)]
+    pub(crate) fn new(layout: &TraceLayout, ray: &Ray) -> RayState {
+        let pre = RayPre::new(ray);
+        RayState {
+            boxes: BoxPre::new(&pre),
+            pre,
+            best_t: ray.t_max,
+            best_id: Hit::NONE,
+            far_limit: ray.t_max * HIT_SLACK,
+            sp: 0,
+            cur: layout.root,
+        }
+    }
+
+    /// One step: an inner node's two box tests (entering the nearer hit child and pushing the
+    /// other), or one leaf's triangles followed by the pop of the next entry that is not
+    /// farther than the current hit. Returns the hit when the ray is done.
+    ///
+    /// At an inner node the nearer hit child is entered (child 0 on a tie) and, when both are
+    /// hit, the other is pushed; the choice is made with selects rather than a four-way
+    /// branch, and the push is a store that always happens with the stack pointer advanced
+    /// only when both are hit (the slot is in range: the stack depth never exceeds the current
+    /// node's depth).
+    ///
+    /// # Safety
+    /// With `FMA` the CPU must have AVX and FMA (the caller is compiled for them).
+    #[inline(always)]
+    pub(crate) unsafe fn step<const COUNT: bool, const ANY: bool, const FMA: bool>(
+        &mut self,
+        layout: &TraceLayout,
+        stack: &mut [StackEntry],
+        counters: &mut RayCounters,
+    ) -> Option<Hit> {
+        let cur = self.cur;
         if !cur.is_leaf() {
-            let node = &nodes[cur.index as usize];
+            let node = &layout.nodes[cur.index as usize];
             if COUNT {
                 counters.inner += 1;
             }
@@ -363,12 +408,12 @@ unsafe fn trace_ray_impl<const COUNT: bool, const ANY: bool, const FMA: bool>(
             #[cfg(target_arch = "x86_64")]
             let (mask, t) = if FMA && !COUNT {
                 // SAFETY: with FMA the caller guarantees AVX and FMA.
-                unsafe { test_node_fma(&boxes, node, far_limit) }
+                unsafe { test_node_fma(&self.boxes, node, self.far_limit) }
             } else {
-                test_node(&boxes, node, far_limit)
+                test_node(&self.boxes, node, self.far_limit)
             };
             #[cfg(not(target_arch = "x86_64"))]
-            let (mask, t) = test_node(&boxes, node, far_limit);
+            let (mask, t) = test_node(&self.boxes, node, self.far_limit);
             if mask & 3 != 0 {
                 let both = mask & 3 == 3;
                 // Child 1 first when only it is hit, or both are and it is nearer. Both
@@ -378,77 +423,88 @@ unsafe fn trace_ray_impl<const COUNT: bool, const ANY: bool, const FMA: bool>(
                 let swap = (mask & 3 == 2) | (mask == 7);
                 let (c0, c1) = (node.child_ref(0), node.child_ref(1));
                 let (near, far, t_far) = if swap { (c1, c0, t[0]) } else { (c0, c1, t[1]) };
-                stack[sp] = StackEntry { index: far.index, count: far.count, t: t_far };
-                sp += both as usize;
-                cur = near;
-                continue;
+                stack[self.sp] = StackEntry { index: far.index, count: far.count, t: t_far };
+                self.sp += both as usize;
+                self.cur = near;
+                return None;
             }
         } else {
             if COUNT {
                 counters.leaves += 1;
             }
             let first = cur.index as usize;
-            let leaf = &tris[first..first + cur.leaf_len() as usize];
-            // The triangles left to test one at a time.
-            #[allow(unused_mut)]
-            let mut singles = leaf;
-            #[cfg(target_arch = "x86_64")]
-            if leaf.len() >= QUAD_LEAF_MIN {
-                // Four triangles per test, lanes taken in leaf order: the same hits, the same
-                // first occluder and the same counts as one at a time.
-                for quad in leaf.chunks(4) {
-                    let n = quad.len();
-                    let quad = [0, 1, 2, 3].map(|l| &quad[l.min(n - 1)]);
-                    let (mut mask, t) = intersect4(&pre, quad, n);
-                    while mask != 0 {
-                        let l = mask.trailing_zeros() as usize;
-                        mask &= mask - 1;
-                        if closer(t[l], quad[l].id, pre.t_min, best_t, best_id) {
-                            best_t = t[l];
-                            best_id = quad[l].id;
-                            far_limit = best_t * HIT_SLACK;
-                            if ANY {
-                                if COUNT {
-                                    counters.tris += l as u32 + 1;
-                                }
-                                return Hit { t: best_t, tri: best_id };
-                            }
-                        }
-                    }
-                    if COUNT {
-                        counters.tris += n as u32;
-                    }
-                }
-                singles = &[];
-            }
-            for tri in singles {
-                if COUNT {
-                    counters.tris += 1;
-                }
-                if let Some(h) = intersect(&pre, tri) {
-                    if closer(h.t, tri.id, pre.t_min, best_t, best_id) {
-                        best_t = h.t;
-                        best_id = tri.id;
-                        far_limit = best_t * HIT_SLACK;
-                        if ANY {
-                            return Hit { t: best_t, tri: best_id };
-                        }
-                    }
-                }
+            let leaf = &layout.tris[first..first + cur.leaf_len() as usize];
+            if self.test_leaf::<COUNT, ANY>(leaf, counters) {
+                return Some(Hit { t: self.best_t, tri: self.best_id });
             }
         }
         // Pop the next entry that is not farther than the current hit.
         loop {
-            if sp == 0 {
-                return Hit { t: best_t, tri: best_id };
+            if self.sp == 0 {
+                return Some(Hit { t: self.best_t, tri: self.best_id });
             }
-            sp -= 1;
-            let e = stack[sp];
-            if e.t <= far_limit {
-                cur = ChildRef { index: e.index, count: e.count };
-                break;
+            self.sp -= 1;
+            let e = stack[self.sp];
+            if e.t <= self.far_limit {
+                self.cur = ChildRef { index: e.index, count: e.count };
+                return None;
             }
         }
+    }
+
+    /// Tests a leaf's triangles, keeping the closest hit; true when an any-hit query found
+    /// its occluder.
+    #[inline(always)]
+    fn test_leaf<const COUNT: bool, const ANY: bool>(&mut self, leaf: &[TraceTri], counters: &mut RayCounters) -> bool {
+        let pre = &self.pre;
+        // The triangles left to test one at a time.
+        #[allow(unused_mut)]
+        let mut singles = leaf;
+        #[cfg(target_arch = "x86_64")]
+        if leaf.len() >= QUAD_LEAF_MIN {
+            // Four triangles per test, lanes taken in leaf order: the same hits, the same
+            // first occluder and the same counts as one at a time.
+            for quad in leaf.chunks(4) {
+                let n = quad.len();
+                let quad = [0, 1, 2, 3].map(|l| &quad[l.min(n - 1)]);
+                let (mut mask, t) = intersect4(pre, quad, n);
+                while mask != 0 {
+                    let l = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    if closer(t[l], quad[l].id, pre.t_min, self.best_t, self.best_id) {
+                        self.best_t = t[l];
+                        self.best_id = quad[l].id;
+                        self.far_limit = self.best_t * HIT_SLACK;
+                        if ANY {
+                            if COUNT {
+                                counters.tris += l as u32 + 1;
+                            }
+                            return true;
+                        }
+                    }
+                }
+                if COUNT {
+                    counters.tris += n as u32;
+                }
+            }
+            singles = &[];
+        }
+        for tri in singles {
+            if COUNT {
+                counters.tris += 1;
+            }
+            if let Some(h) = intersect(pre, tri) {
+                if closer(h.t, tri.id, pre.t_min, self.best_t, self.best_id) {
+                    self.best_t = h.t;
+                    self.best_id = tri.id;
+                    self.far_limit = self.best_t * HIT_SLACK;
+                    if ANY {
+                        return true;
+                    }
+                }
+            }
+        }
+        false
     }
 }
 
@@ -620,6 +676,7 @@ mod tests {
     /// included) and misses otherwise; other components give the two plane distances exactly
     /// (up to one f64 rounding). Returns per child whether [t_min, t_max] meets the box, and
     /// the entry distance.
+    #[allow(clippy::needless_range_loop)] // axis and child index several arrays
     fn exact_slab_test(ray: &Ray, planes: &[[[f32; 2]; 2]; 3]) -> ([bool; 2], [f64; 2]) {
         let mut exact = [false; 2];
         let mut entry = [0.0f64; 2];
@@ -650,10 +707,13 @@ mod tests {
     /// origin one ulp outside the slab misses.
     #[test]
     fn rays_in_a_face_plane_touch_the_box() {
+        /// # Safety
+        /// The CPU must have AVX and FMA.
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx,fma")]
         unsafe fn fma_test(b: &BoxPre, node: &TraceNode, far_limit: f32) -> (u32, [f32; 2]) {
-            test_node_fma(b, node, far_limit)
+            // SAFETY: as this function's.
+            unsafe { test_node_fma(b, node, far_limit) }
         }
         #[cfg(target_arch = "x86_64")]
         let fma = crate::simd::cpu_has_all(&["avx", "fma"]);
@@ -707,10 +767,13 @@ mod tests {
         if !fma {
             println!("no AVX + FMA on this CPU: only the SSE / portable box test is checked");
         }
+        /// # Safety
+        /// The CPU must have AVX and FMA.
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx,fma")]
         unsafe fn fma_test(b: &BoxPre, node: &TraceNode, far_limit: f32) -> (u32, [f32; 2]) {
-            test_node_fma(b, node, far_limit)
+            // SAFETY: as this function's.
+            unsafe { test_node_fma(b, node, far_limit) }
         }
         let mut rng = Rng::new(17);
         let (mut exact_hits, mut grazing) = (0, 0);

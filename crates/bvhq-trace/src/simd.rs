@@ -688,8 +688,11 @@ mod tests {
             let want = if i < 3 { AVX512_FEATURES } else { AVX2_FEATURES };
             assert_eq!(l, &sorted(want.to_vec()), "isa entry {i}");
         }
-        let scalar = lists(include_str!("scalar.rs"), "#[target_feature(enable = \"avx,avx2");
-        assert_eq!(scalar, vec![sorted(AVX2_FEATURES.to_vec())], "the scalar kernel's AVX2 compilation");
+        for (file, src) in [("scalar.rs", include_str!("scalar.rs")), ("throughput.rs", include_str!("throughput.rs"))]
+        {
+            let l = lists(src, "#[target_feature(enable = \"avx,avx2");
+            assert_eq!(l, vec![sorted(AVX2_FEATURES.to_vec())], "{file}: the AVX2 compilation");
+        }
         assert!(!cpu_has_all(&["no-such-feature"]));
         assert!(Isa::Portable.supported());
         assert_eq!(Isa::available().contains(&Isa::Avx512), Isa::Avx512.supported());

@@ -23,6 +23,8 @@ pub enum Kernel {
     ScalarParallel,
     /// Single-threaded lockstep kernel (counters off).
     Simd { width: usize, variant: SimdVariant, isa: Isa },
+    /// Single-threaded throughput kernel with `rays_in_flight` interleaved rays (counters off).
+    Throughput { rays_in_flight: usize },
 }
 
 impl Kernel {
@@ -31,6 +33,7 @@ impl Kernel {
             Kernel::Scalar => "scalar".into(),
             Kernel::ScalarParallel => format!("scalar_parallel({} threads)", rayon::current_num_threads()),
             Kernel::Simd { width, variant, isa } => format!("simd{width}_{}_{}", variant.name(), isa.name()),
+            Kernel::Throughput { rays_in_flight } => format!("throughput{rays_in_flight}"),
         }
     }
 
@@ -41,6 +44,9 @@ impl Kernel {
             Kernel::ScalarParallel => trace_scalar_parallel(layout, rays, false),
             Kernel::Simd { width, variant, isa } => {
                 trace_simd_with(layout, &rays.rays, rays.query(), width, variant, isa, false).0
+            }
+            Kernel::Throughput { rays_in_flight } => {
+                crate::throughput::trace_throughput_with(layout, &rays.rays, rays.query(), rays_in_flight, false)
             }
         }
     }

@@ -389,3 +389,38 @@ fn hit_distances_on_large_nearby_triangles_are_accurate() {
         }
     }
 }
+
+/// The throughput kernel makes exactly the scalar kernel's steps for every ray: the same hits
+/// and the same counters, for every number of rays in flight, both queries, every tree.
+#[test]
+fn throughput_kernel_equals_scalar_ray_by_ray() {
+    use bvhq_trace::throughput::{trace_throughput_with, RAYS_IN_FLIGHT};
+    for scene in scenes() {
+        let rays: Vec<Ray> = random_rays(&scene, 301, 21);
+        for bvh in trees(&scene) {
+            let layout = TraceLayout::from_bvh(&bvh, &scene).unwrap();
+            for query in [Query::Closest, Query::Any] {
+                for counted in [true, false] {
+                    // Against the scalar kernel in the same form (the uncounted kernels may test
+                    // boxes in the FMA form, which can change which occluder an any-hit ray
+                    // finds first, never whether it finds one).
+                    let scalar = trace_rays(&layout, &rays, query, counted);
+                    assert!(scalar.hits.iter().filter(|h| h.is_hit()).count() > 50, "{}: too few hits", scene.name);
+                    for k in RAYS_IN_FLIGHT {
+                        let got = trace_throughput_with(&layout, &rays, query, k, counted);
+                        let what = format!("{} {} k={k} {query:?} counted {counted}", scene.name, bvh.info.builder);
+                        assert_eq!(got.hits, scalar.hits, "{what}");
+                        assert_eq!(got.counters, scalar.counters, "{what}");
+                    }
+                }
+            }
+        }
+    }
+    // Fewer rays than slots, and none.
+    let scene = testing::icosphere(1);
+    let layout = TraceLayout::from_bvh(&median_tree(&scene, 2), &scene).unwrap();
+    let rays = random_rays(&scene, 3, 1);
+    let scalar = trace_rays(&layout, &rays, Query::Closest, false);
+    assert_eq!(trace_throughput_with(&layout, &rays, Query::Closest, 8, false).hits, scalar.hits);
+    assert!(trace_throughput_with(&layout, &[], Query::Closest, 4, false).hits.is_empty());
+}
