@@ -303,7 +303,10 @@ fn bad_study_input_exits_2_before_writing_anything() {
     let cases: Vec<(Vec<String>, &str)> = vec![
         (vec!["--scenes".into(), bad_ply.display().to_string()], "broken.ply"),
         (vec!["--scenes".into(), format!("zoo:scanned:1000:2,{}", bad_ply.display())], "broken.ply"),
-        (vec!["--scenes".into(), "zoo:scanned:1000:2".into(), "--viewpoints".into(), "nosuchview".into()], "nosuchview"),
+        (
+            vec!["--scenes".into(), "zoo:scanned:1000:2".into(), "--viewpoints".into(), "nosuchview".into()],
+            "nosuchview",
+        ),
         (vec!["--scenes".into(), "".into()], "--scenes"),
         (vec!["--scenes".into(), " , ".into()], "--scenes"),
         (vec!["--scenes".into(), "zoo:scanned:1000:2".into(), "--builders".into(), "".into()], "--builders"),
@@ -363,6 +366,7 @@ fn browser_check(html: &Path) {
         .expect("run chromium");
     let dom = String::from_utf8_lossy(&out.stdout);
     let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "chromium failed ({}): {}", out.status, &log[..log.len().min(2000)]);
     assert!(
         dom.contains("data-selfcheck=\"ok\""),
         "report self-check failed; DOM head: {}",
