@@ -379,8 +379,9 @@ fn view_bytes<'b>(
             view.length()
         )));
     };
-    let start = view.offset() + offset; // <= view_end: offset <= end <= view.length()
-    Ok(&buffer[start..view_end - (view.length() - end)])
+    // No overflow: offset <= end <= view.length(), and view.offset() + view.length() = view_end.
+    debug_assert!(view.offset() + end <= view_end);
+    Ok(&buffer[view.offset() + offset..view.offset() + end])
 }
 
 /// The values of an accessor, sparse substitutions applied: `count * components` f64s.
