@@ -1209,3 +1209,19 @@ fn views_are_validated() {
         assert_error(result, &file, place, words);
     }
 }
+
+/// Every built-in scene's viewpoints, written as `bvhq scenes gen` writes them, pass the
+/// views.json checks (so a generated scene always reads back).
+#[test]
+fn zoo_views_pass_the_views_checks() {
+    let kinds = bvhq_scenes::zoo::kinds();
+    assert!(kinds.len() >= 10, "{} kinds", kinds.len());
+    for kind in kinds {
+        let scene = bvhq_scenes::zoo::generate(kind.name, 5_000, 1).unwrap();
+        assert!(scene.viewpoints.len() >= 3, "{}", kind.name);
+        let file = format!("{}.views.json", kind.name);
+        let back = views::parse(views::to_json(&scene).as_bytes(), &file).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(back.views, scene.viewpoints, "{file}");
+        assert!(Scene::try_new("z", kind.name, scene.positions.clone(), scene.indices.clone()).is_ok());
+    }
+}
