@@ -23,11 +23,14 @@ fn main() {
     let commit = git(&root, &["rev-parse", "HEAD"]);
     if let Some(git_dir) = git(&root, &["rev-parse", "--absolute-git-dir"]) {
         let git_dir = PathBuf::from(git_dir);
-        println!("cargo:rerun-if-changed={}", git_dir.join("HEAD").display());
+        let mut watch = vec![git_dir.join("HEAD"), git_dir.join("packed-refs")];
         if let Some(r) = git(&root, &["symbolic-ref", "-q", "HEAD"]) {
-            println!("cargo:rerun-if-changed={}", git_dir.join(r).display());
+            watch.push(git_dir.join(r));
         }
-        println!("cargo:rerun-if-changed={}", git_dir.join("packed-refs").display());
+        // Only files that exist: cargo re-runs the script on every build for a missing one.
+        for p in watch.iter().filter(|p| p.exists()) {
+            println!("cargo:rerun-if-changed={}", p.display());
+        }
     }
     let dirty = match &commit {
         None => "unknown".to_string(),
