@@ -9,6 +9,8 @@
 //! Scenes from files go through [`Scene::try_new`]: finite coordinates within
 //! ±[`bvhq_core::scene::MAX_COORDINATE`], indices in range, at least one triangle.
 
+#![forbid(unsafe_code)]
+
 pub mod gltf;
 pub mod obj;
 pub mod ply;

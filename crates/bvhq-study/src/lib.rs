@@ -7,6 +7,7 @@
 //! - [`store`]: the result store keyed by everything that determines a cell,
 //! - [`identity`]: the build identity (code, executable, SIMD ISA) every cell is keyed by,
 //! - [`summary`]: the paper's tables computed from rows alone,
+//! - [`validation`]: out-of-sample statistics (leave-one-out, bootstrap intervals, NNLS fits),
 //! - [`report`]: report.md, report.html (self-contained), results.csv, results.json,
 //! - [`images`]: Figure 2 leaf-count images,
 //! - [`layout_test`]: the node-permutation test (§6).
@@ -22,3 +23,4 @@ pub mod report;
 pub mod runner;
 pub mod store;
 pub mod summary;
+pub mod validation;

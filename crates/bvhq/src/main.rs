@@ -2,6 +2,8 @@
 //! only parses and dispatches, and turns errors into messages and exit codes
 //! (2 for bad input or parameters, 1 for anything else).
 
+#![forbid(unsafe_code)]
+
 mod cmd_build;
 mod cmd_scenes;
 mod cmd_study;
