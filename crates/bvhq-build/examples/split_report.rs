@@ -2,8 +2,8 @@
 //!
 //! `cargo run --release -p bvhq-build --example split_report -- [N] [KIND] [REPEATS]`:
 //! KIND `slivers` (N short thin random triangles), `soup` (bvhq_core::testing::random_soup,
-//! edge 0.02), `diag` (N parallel diagonal slivers) or a path to a binary PLY as in
-//! shared/scenes (N is then ignored).
+//! edge 0.02), `diag` (N parallel diagonal slivers), `identical` (N copies of one triangle)
+//! or a path to a binary PLY as in shared/scenes (N is then ignored).
 use bvhq_build::make_builder;
 use bvhq_core::{rng::Rng, Scene, Vec3};
 use std::time::Instant;
@@ -66,6 +66,10 @@ fn main() {
             }
             let idx = (0..n as u32).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect();
             Scene::new("diag", "example:diag", p, idx).unwrap()
+        }
+        "identical" => {
+            let p = vec![Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 1.0)];
+            Scene::new("identical", "example:identical", p, vec![[0, 1, 2]; n]).unwrap()
         }
         "slivers" => slivers(n, 1),
         path => read_ply(path),

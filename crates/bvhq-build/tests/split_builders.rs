@@ -213,6 +213,104 @@ fn sbvh_reference_budget_is_respected() {
     assert_eq!(zero.refs.len(), free.refs.len());
 }
 
+/// `copies` copies of each of `tris`, in turn.
+fn copies_of(tris: &[[Vec3; 3]], copies: usize) -> Scene {
+    let p: Vec<Vec3> = tris.iter().flatten().copied().collect();
+    let idx = (0..copies).flat_map(|_| (0..tris.len() as u32).map(|t| [3 * t, 3 * t + 1, 3 * t + 2])).collect();
+    Scene::new("copies", "test", p, idx).unwrap()
+}
+
+/// Identical triangles: every spatial split would give both sides a copy of every reference,
+/// and again below; SBVH makes none (it made 64 references per triangle, the old hidden guard).
+#[test]
+fn sbvh_on_identical_triangles_makes_no_duplicates() {
+    let tri = [Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 1.0)];
+    let scene = copies_of(&[tri], 3000);
+    for alpha in ["1e-5", "0"] {
+        let b = check_tree(sbvh(&[("alpha", alpha)]).as_ref(), &scene);
+        assert_eq!(b.refs.len(), scene.triangle_count(), "alpha {alpha}");
+    }
+}
+
+/// Groups of coincident triangles (long slivers, segments, points and a flat one, crossing
+/// each other): spatial splits separate the groups but never multiply the copies of one
+/// group alone, and every budget holds.
+#[test]
+fn sbvh_on_coincident_groups_stays_within_its_budget() {
+    let tris = [
+        [Vec3::ZERO, Vec3::ONE, Vec3::new(1.0, 1.0, 0.99)],
+        [Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 1.0), Vec3::new(0.0, 1.0, 0.98)],
+        [Vec3::new(0.0, 0.5, 0.0), Vec3::new(0.5, 0.5, 0.5), Vec3::new(1.0, 0.5, 1.0)],
+        [Vec3::splat(0.3); 3],
+        [Vec3::new(0.0, 0.0, 0.5), Vec3::new(1.0, 0.0, 0.5), Vec3::new(0.0, 1.0, 0.5)],
+    ];
+    let scene = copies_of(&tris, 600);
+    let n = scene.triangle_count();
+    let free = check_tree(sbvh(&[("alpha", "0")]).as_ref(), &scene);
+    assert!(free.refs.len() > n, "the groups should still be split apart");
+    assert!(free.refs.len() <= 64 * n);
+    assert_fragments_partition(&scene, &free.refs);
+    for cap in ["1", "1.5", "4"] {
+        let b = check_tree(sbvh(&[("alpha", "0"), ("max_references_per_triangle", cap)]).as_ref(), &scene);
+        let limit = (n as f64 * cap.parse::<f64>().unwrap()).floor() as usize;
+        assert!(b.refs.len() <= limit, "cap {cap}: {} > {limit}", b.refs.len());
+        assert_fragments_partition(&scene, &b.refs);
+    }
+    assert_eq!(sbvh(&[]).params()["max_references_per_triangle"], 64.0);
+}
+
+/// A hash of a tree's nodes and references (not its recorded parameters).
+fn topology_hash(bvh: &Bvh) -> String {
+    let mut bytes = Vec::new();
+    let push_box = |bytes: &mut Vec<u8>, b: &Aabb| {
+        for v in b.min.to_array().iter().chain(b.max.to_array().iter()) {
+            bytes.extend(v.to_bits().to_le_bytes());
+        }
+    };
+    for n in &bvh.nodes {
+        push_box(&mut bytes, &n.bounds);
+        let (a, b, leaf) = match n.kind {
+            bvhq_core::NodeKind::Inner { left, right } => (left, right, 0u8),
+            bvhq_core::NodeKind::Leaf { first, count } => (first, count, 1u8),
+        };
+        bytes.push(leaf);
+        bytes.extend(a.to_le_bytes());
+        bytes.extend(b.to_le_bytes());
+    }
+    for r in &bvh.refs {
+        bytes.extend(r.tri.to_le_bytes());
+        push_box(&mut bytes, &r.bounds);
+    }
+    bvhq_core::hash::content_hash(&[&bytes])
+}
+
+/// Zoo scenes: the reference budget, the coincident-fragment rule and the shared clipper
+/// leave the trees of ordinary scenes exactly as they were (hashes of the trees `bvhq build`
+/// wrote before those changes), heavy-overlap hair with 44 references per triangle included.
+#[test]
+fn zoo_trees_are_unchanged_by_the_budget_and_the_clipper() {
+    let expected = [
+        ("hair", 12000, 1, "sbvh", "257cb85baddf7970d13f42138d5f8afc"),
+        ("hair", 12000, 1, "streelet", "e021a45cff81eeca57ea94b7b8f1f2fb"),
+        ("vegetation", 12000, 2, "sbvh", "8c9b5960e9e458e2636fa03c39a7b2e0"),
+        ("city", 12000, 3, "sbvh", "0757316d2d96943fc6eb5d362db18a0f"),
+        ("car", 12000, 6, "sbvh", "21035dc55fc5ad38e0c27772efb20c5c"),
+        ("conference", 12000, 4, "sbvh", "e98b1b1d91842f7dc1a544137bc1f9d8"),
+        ("conference", 12000, 4, "streelet", "d6720a854de15a6812c87769f33921c2"),
+        ("scanned", 12000, 5, "streelet", "415b5db9c32c67f31f4ff6a029993bff"),
+    ];
+    let mut wrong = Vec::new();
+    for (kind, budget, seed, builder, want) in expected {
+        let scene = bvhq_scenes::zoo::generate(kind, budget, seed).unwrap();
+        let bvh = make_builder(builder, &[]).unwrap().build(&scene).unwrap();
+        let got = topology_hash(&bvh);
+        if got != want {
+            wrong.push(format!("{kind}:{budget}:{seed} {builder}: {got}"));
+        }
+    }
+    assert!(wrong.is_empty(), "changed trees:\n{}", wrong.join("\n"));
+}
+
 #[test]
 fn degenerate_and_coincident_triangles_never_crash() {
     // points, collinear triangles, axis-flat triangles and many coincident long triangles,
@@ -276,6 +374,9 @@ fn bad_parameters_are_rejected_by_name() {
         ("sbvh", "max_leaf_size", "0"),
         ("sbvh", "max_duplicates_fraction", "-0.5"),
         ("sbvh", "max_references", "-3"),
+        ("sbvh", "max_references_per_triangle", "0.5"),
+        ("sbvh", "max_references_per_triangle", "65"),
+        ("sbvh", "max_references_per_triangle", "NaN"),
         ("sbvh", "c_inn", "0"),
         ("streelet", "split_quota", "1.5"),
         ("streelet", "split_quota", "-0.1"),

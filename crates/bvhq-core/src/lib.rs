@@ -12,6 +12,7 @@
 
 pub mod aabb;
 pub mod bvh;
+pub mod clip;
 pub mod error;
 pub mod hash;
 pub mod output;

@@ -215,7 +215,7 @@ pub fn node_overlap_areas(bvh: &Bvh, scene: &Scene, progress: Option<Progress>) 
     let frag = fragment_areas(bvh, scene);
     let own = subtree_areas(bvh, &frag);
     let foreign = match NestedTree::of(bvh) {
-        Some(tree) => foreign_areas_by_fragment(bvh, scene, &frag, &tree, progress),
+        Some(tree) => foreign_areas_by_fragment(bvh, scene, &frag, &tree, progress, true).0,
         None => foreign_areas_by_node(bvh, scene, &frag, &own, progress),
     };
     NodeOverlapAreas { foreign, own }
@@ -268,26 +268,34 @@ fn foreign_areas_by_node(bvh: &Bvh, scene: &Scene, frag: &[f64], own: &[f64], pr
 }
 
 /// The reachable part of a tree whose boxes nest (child box ⊆ parent box, reference box ⊆
-/// leaf box), as the per-fragment walk needs it: parents and the reachable leaves.
+/// leaf box), as the per-fragment walk needs it: parents, the reachable leaves and each
+/// node's core box.
 struct NestedTree {
     /// Parent of every reachable node (`u32::MAX` for the root and unreachable nodes).
     parent: Vec<u32>,
     /// The reachable leaves, in depth-first order.
     leaves: Vec<u32>,
+    /// The reachable nodes, parents before children.
+    top_down: Vec<u32>,
+    /// Per node, the intersection of the boxes of every node of its subtree: a fragment inside
+    /// it is inside every box of the subtree, which then takes its whole area at once.
+    core: Vec<Aabb>,
 }
 
 impl NestedTree {
     /// `None` when some box is not inside its parent's, or a node is reached twice.
     fn of(bvh: &Bvh) -> Option<NestedTree> {
         if bvh.nodes.is_empty() {
-            return Some(NestedTree { parent: Vec::new(), leaves: Vec::new() });
+            return Some(NestedTree { parent: Vec::new(), leaves: Vec::new(), top_down: Vec::new(), core: Vec::new() });
         }
         let mut parent = vec![u32::MAX; bvh.nodes.len()];
         let mut seen = vec![false; bvh.nodes.len()];
         let mut leaves = Vec::new();
+        let mut top_down = Vec::new();
         let mut stack = vec![0u32];
         seen[0] = true;
         while let Some(i) = stack.pop() {
+            top_down.push(i);
             let node = &bvh.nodes[i as usize];
             match node.kind {
                 NodeKind::Inner { left, right } => {
@@ -310,7 +318,13 @@ impl NestedTree {
                 }
             }
         }
-        Some(NestedTree { parent, leaves })
+        let mut core: Vec<Aabb> = bvh.nodes.iter().map(|n| n.bounds).collect();
+        for &i in top_down.iter().rev() {
+            if let Some([l, r]) = bvh.nodes[i as usize].children() {
+                core[i as usize] = core[i as usize].intersection(&core[l as usize]).intersection(&core[r as usize]);
+            }
+        }
+        Some(NestedTree { parent, leaves, top_down, core })
     }
 }
 
@@ -336,22 +350,31 @@ const LEAVES_PER_BLOCK: usize = 64;
 /// the fragment clipped to each visited box (children's boxes lie inside their parent's, so
 /// the part inside a child is the parent's clipped polygon clipped again, usually by one or two
 /// planes). Contributions are summed as integers (fixed point, 2⁻⁶¹ of the total fragment
-/// area): exact and order-free, so any thread count gives the same bits. Memory: one
-/// accumulator per worker thread, independent of the overlap.
+/// area): exact and order-free, so any thread count gives the same bits. Memory: two
+/// accumulators per worker thread, independent of the overlap.
+///
+/// With `subtree_adds`, a fragment inside the core box of a visited node (the intersection of
+/// every box below it, [`NestedTree::core`]) adds its area to the whole subtree at once, in a
+/// second accumulator pushed down to every node at the end: the same integers are added, so
+/// the result is the same to the bit, but a fragment no longer visits every node of a subtree
+/// whose boxes all hold it. Without this, trees of coincident geometry (identical triangles:
+/// every box holds every fragment) cost a visit per fragment and node, quadratic in the size.
+/// Also returns the number of node visits, for tests.
 fn foreign_areas_by_fragment(
     bvh: &Bvh,
     scene: &Scene,
     frag: &[f64],
     tree: &NestedTree,
     progress: Option<Progress>,
-) -> Vec<f64> {
+    subtree_adds: bool,
+) -> (Vec<f64>, u64) {
     let node_count = bvh.nodes.len();
     let fragment_total: f64 = frag.iter().sum();
     if node_count == 0 || fragment_total <= 0.0 || !fragment_total.is_finite() {
         if let Some(cb) = progress {
             cb(node_count as u64, node_count as u64);
         }
-        return vec![0.0; node_count];
+        return (vec![0.0; node_count], 0);
     }
     // Each node's sum is at most the total fragment area (each fragment adds at most its own
     // area), so 2^61 quanta (plus half a quantum per contribution) fit a u64.
@@ -373,18 +396,18 @@ fn foreign_areas_by_fragment(
         }
     };
     let workers = rayon::current_num_threads().max(1);
-    let partials: Vec<Vec<u64>> = (0..workers)
+    let partials: Vec<(Vec<u64>, Vec<u64>, u64)> = (0..workers)
         .into_par_iter()
         .map(|_| {
-            let mut acc: Vec<u64> = Vec::new();
-            let mut walk = FragmentWalk::default();
+            let mut acc = Accumulators::default();
+            let mut walk = FragmentWalk { core: subtree_adds.then_some(&tree.core[..]), ..FragmentWalk::default() };
             loop {
                 let b = next_block.fetch_add(1, Ordering::Relaxed);
                 if b >= blocks {
                     break;
                 }
-                if acc.is_empty() {
-                    acc = vec![0u64; node_count];
+                if acc.node.is_empty() {
+                    acc.node = vec![0u64; node_count];
                 }
                 let leaves = &tree.leaves[b * LEAVES_PER_BLOCK..((b + 1) * LEAVES_PER_BLOCK).min(tree.leaves.len())];
                 let mut refs_done = 0u64;
@@ -393,19 +416,40 @@ fn foreign_areas_by_fragment(
                 }
                 report(done.fetch_add(refs_done, Ordering::Relaxed) + refs_done);
             }
-            acc
+            (acc.node, acc.subtree, walk.visits)
         })
         .collect();
     if work_total == 0 {
         report(0);
     }
     let mut sums = vec![0u64; node_count];
-    for p in partials.iter().filter(|p| !p.is_empty()) {
-        for (s, &x) in sums.iter_mut().zip(p) {
+    let mut subtree = vec![0u64; node_count];
+    let mut visits = 0u64;
+    for (node, sub, v) in &partials {
+        visits += v;
+        for (s, &x) in sums.iter_mut().zip(node) {
+            *s = s.wrapping_add(x);
+        }
+        for (s, &x) in subtree.iter_mut().zip(sub) {
             *s = s.wrapping_add(x);
         }
     }
-    sums.iter().map(|&q| q as f64 * quantum).collect()
+    // push the subtree adds down: every node takes those of its ancestors and its own
+    for &i in &tree.top_down {
+        let p = tree.parent[i as usize];
+        if p != u32::MAX {
+            subtree[i as usize] = subtree[i as usize].wrapping_add(subtree[p as usize]);
+        }
+        sums[i as usize] = sums[i as usize].wrapping_add(subtree[i as usize]);
+    }
+    (sums.iter().map(|&q| q as f64 * quantum).collect(), visits)
+}
+
+/// One worker's fixed-point sums: per node, and per subtree (added to every node below).
+#[derive(Default)]
+struct Accumulators {
+    node: Vec<u64>,
+    subtree: Vec<u64>,
 }
 
 /// The plane of a triangle, n·x = d (n = (b − a) × (c − a), not normalised), in f64.
@@ -436,7 +480,11 @@ impl Plane {
 
 /// Scratch space of one worker for [`foreign_areas_by_fragment`].
 #[derive(Default)]
-struct FragmentWalk {
+struct FragmentWalk<'a> {
+    /// The core boxes ([`NestedTree::core`]) when subtree adds are on.
+    core: Option<&'a [Aabb]>,
+    /// Nodes visited so far.
+    visits: u64,
     /// Sibling subtrees along the current leaf's root path whose boxes meet the leaf's box.
     siblings: Vec<u32>,
     /// (node, index of its parent's clipped fragment in `clipped`) still to visit.
@@ -445,7 +493,7 @@ struct FragmentWalk {
     clipped: Vec<ClippedFragment>,
 }
 
-impl FragmentWalk {
+impl FragmentWalk<'_> {
     /// Adds the contributions of every fragment of `leaf` to `acc`; returns the fragment count.
     #[allow(clippy::too_many_arguments)]
     fn leaf(
@@ -456,7 +504,7 @@ impl FragmentWalk {
         parent: &[u32],
         leaf: u32,
         scale: f64,
-        acc: &mut [u64],
+        acc: &mut Accumulators,
     ) -> u64 {
         let node = &bvh.nodes[leaf as usize];
         let Some(range) = node.ref_range() else { return 0 };
@@ -484,7 +532,7 @@ impl FragmentWalk {
     }
 
     /// Adds A(f ∩ box(m)) for the fragment f of `r` to every node m of the sibling subtrees.
-    fn fragment(&mut self, bvh: &Bvh, scene: &Scene, r: &Reference, whole: f64, scale: f64, acc: &mut [u64]) {
+    fn fragment(&mut self, bvh: &Bvh, scene: &Scene, r: &Reference, whole: f64, scale: f64, acc: &mut Accumulators) {
         let tri = scene.triangle(r.tri as usize);
         let tri_box = Aabb::from_points(&tri);
         let frag_box = tri_box.intersection(&r.bounds);
@@ -511,6 +559,7 @@ impl FragmentWalk {
         // Slot k + 1 of `clipped` holds the polygon clipped by a node whose parent's polygon is
         // in slot k; when a node of slot k is popped, every descent through slot k + 1 is over.
         while let Some((m, k)) = self.stack.pop() {
+            self.visits += 1;
             let k = k as usize;
             let node = &bvh.nodes[m as usize];
             let (blo, bhi) = (node.bounds.min.as_dvec3(), node.bounds.max.as_dvec3());
@@ -519,6 +568,20 @@ impl FragmentWalk {
                 continue;
             }
             let (area, here) = if blo.cmple(c.lo).all() && c.hi.cmple(bhi).all() {
+                if let Some(core) = self.core {
+                    let b = &core[m as usize];
+                    if b.min.as_dvec3().cmple(c.lo).all() && c.hi.cmple(b.max.as_dvec3()).all() {
+                        // inside every box of the subtree: the same area for each of its nodes
+                        if c.area > 0.0 {
+                            if acc.subtree.is_empty() {
+                                acc.subtree = vec![0u64; acc.node.len()];
+                            }
+                            acc.subtree[m as usize] =
+                                acc.subtree[m as usize].wrapping_add((c.area * scale + 0.5) as u64);
+                        }
+                        continue;
+                    }
+                }
                 (c.area, k) // inside the box: the same polygon
             } else {
                 if plane.misses(blo, bhi) {
@@ -541,7 +604,7 @@ impl FragmentWalk {
                 continue; // the boxes below lie inside this one: nothing there either
             }
             // area · scale ≥ 0: adding ½ and truncating rounds to nearest
-            acc[m as usize] = acc[m as usize].wrapping_add((area * scale + 0.5) as u64);
+            acc.node[m as usize] = acc.node[m as usize].wrapping_add((area * scale + 0.5) as u64);
             if let NodeKind::Inner { left, right } = node.kind {
                 self.stack.push((right, here as u32));
                 self.stack.push((left, here as u32));
@@ -876,6 +939,32 @@ mod tests {
                 assert_eq!(one, e, "{name}: {t} threads");
             }
         }
+    }
+
+    /// Identical triangles: every box holds every fragment. Subtree adds make the walk's node
+    /// visits at most one per fragment and sibling on its root path (without them, a visit
+    /// per fragment and node: quadratic), with the same sums to the bit.
+    #[test]
+    fn coincident_geometry_visits_stay_linear_in_the_path_length() {
+        let n = 1500;
+        let p = vec![Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 1.0)];
+        let scene = Scene::new("identical", "test", p, vec![[0, 1, 2]; n]).unwrap();
+        for name in ["lbvh", "sweep_sah"] {
+            let bvh = build(name, &scene);
+            let tree = NestedTree::of(&bvh).unwrap();
+            let frag = fragment_areas(&bvh, &scene);
+            let (fast, visits) = foreign_areas_by_fragment(&bvh, &scene, &frag, &tree, None, true);
+            let (slow, slow_visits) = foreign_areas_by_fragment(&bvh, &scene, &frag, &tree, None, false);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&fast), bits(&slow), "{name}");
+            assert!(fast.iter().any(|&a| a > 0.0), "{name}: no overlap, nothing tested");
+            let bound = bvh.refs.len() as u64 * bvh.max_depth() as u64;
+            assert!(visits <= bound, "{name}: {visits} visits > {bound}");
+            assert!(slow_visits > bound, "{name}: the walk without subtree adds visits {slow_visits}");
+        }
+        // equal Morton codes are split by position: the LBVH stays balanced
+        let lbvh = build("lbvh", &scene);
+        assert!(lbvh.max_depth() <= 2 + (n as f64).log2().ceil() as u32, "lbvh depth {}", lbvh.max_depth());
     }
 
     /// A child box reaching outside its parent's: not nested, so the per-node formulation runs

@@ -2,8 +2,10 @@
 //!
 //! - [`sah`]: surface area heuristic cost (C_inn = 1.2, C_tri = 1.0), and tree statistics,
 //! - [`epo`]: end-point overlap (Eq. 3), exact, with split references, plus a Monte Carlo
-//!   estimate; built on [`clip`] (triangle ∩ box area),
+//!   estimate; built on [`clip`] (triangle ∩ box area, the core's clipper),
 //! - [`lcv`]: leaf count variability, the standard deviation of leaves visited per ray.
+
+#![forbid(unsafe_code)]
 
 pub mod clip;
 pub mod epo;

@@ -4,15 +4,34 @@
 //!
 //! with A the box surface area and T_l the distinct triangle ids in leaf l (split references
 //! of one triangle in one leaf count once). The root counts as an inner node (a root leaf
-//! costs C_tri·T). Defaults C_inn = 1.2, C_tri = 1.0. Accumulated in f64.
+//! costs C_tri·T). Defaults C_inn = 1.2, C_tri = 1.0. Accumulated in f64, box areas included
+//! ([`box_area`]): a box spanning more than f32's range (corners near ±3e38) has a finite
+//! area, so the SAH of any scene Scene::new accepts is a number, never NaN.
+//!
+//! T_l is also what the trace layout puts in a leaf (it drops repeated references of a
+//! triangle within a leaf), so it equals the triangle tests of the counted kernels per leaf
+//! visit, and what the builders' SAH, leaf-size limits and the SAH leaf collapse count.
 //!
 //! Also [`TreeStats`]: node, leaf and reference counts, leaf sizes and depth.
 
 use crate::CostModel;
-use bvhq_core::{Bvh, NodeKind};
+use bvhq_core::{Aabb, Bvh, NodeKind};
 use serde::{Deserialize, Serialize};
 
-/// Distinct triangle ids among a leaf's references.
+/// Surface area of a box in f64. The extent is taken in f32 as [`Aabb::surface_area_f64`]
+/// does (so results are that function's, bit for bit) unless it overflows f32, when it is
+/// taken in f64; 0 for an empty box.
+pub fn box_area(b: &Aabb) -> f64 {
+    if b.is_empty() {
+        return 0.0;
+    }
+    let d32 = b.max - b.min;
+    let d = if d32.is_finite() { d32.as_dvec3() } else { b.max.as_dvec3() - b.min.as_dvec3() };
+    2.0 * (d.x * d.y + d.y * d.z + d.z * d.x)
+}
+
+/// Distinct triangle ids among a leaf's references: the triangles the trace layout gives the
+/// leaf, and so the triangle tests of one visit.
 pub fn distinct_triangles(bvh: &Bvh, first: u32, count: u32) -> usize {
     let refs = &bvh.refs[first as usize..(first + count) as usize];
     if count <= 16 {
@@ -40,10 +59,10 @@ pub struct SahParts {
 }
 
 pub fn sah_parts(bvh: &Bvh, cost: CostModel) -> SahParts {
-    let root_area = bvh.root().bounds.surface_area_f64();
+    let root_area = box_area(&bvh.root().bounds);
     let (mut inner, mut leaf) = (0.0f64, 0.0f64);
     for n in &bvh.nodes {
-        let a = n.bounds.surface_area_f64();
+        let a = box_area(&n.bounds);
         match n.kind {
             NodeKind::Inner { .. } => inner += a,
             NodeKind::Leaf { first, count } => leaf += a * distinct_triangles(bvh, first, count) as f64,
@@ -103,7 +122,7 @@ pub fn tree_stats(bvh: &Bvh) -> TreeStats {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bvhq_core::{Aabb, BuildInfo, Node, Reference, Scene, Vec3};
+    use bvhq_core::{BuildInfo, Node, Reference, Scene, Vec3};
 
     /// Hand-worked: two unit triangles in unit-ish boxes under a root of area 6·(2·1·1)…
     #[test]

@@ -5,9 +5,16 @@
 //! triangle, in leaf order, so a leaf is a contiguous run).
 //!
 //! Converted from the core [`Bvh`]: nodes in depth-first order from the root (siblings in
-//! adjacent slots, the left subtree first), every reference becomes its triangle (a split reference tests the whole triangle;
-//! several references to one triangle in a leaf are kept, as in the tree's own counts), and
-//! child boxes are the core node boxes unchanged, so the counters measure the tree as built.
+//! adjacent slots, the left subtree first), every reference becomes its triangle (a split
+//! reference tests the whole triangle), and child boxes are the core node boxes unchanged, so
+//! the counters measure the tree as built.
+//!
+//! Split references: a leaf holding several references to one triangle (SBVH, STreelet) gets
+//! that triangle once, at its first reference, as production tracers do: testing it again
+//! cannot change the hit. So a leaf costs what the metrics count (SAH and EPO take C_tri per
+//! *distinct* triangle of a leaf, `bvhq_metrics::sah::distinct_triangles`), what the
+//! builders' own SAH, their leaf-size limits and the SAH leaf collapse count, and the counted
+//! kernels' triangle tests per leaf visit equal that count.
 
 use crate::triangle::TraceTri;
 use bvhq_core::{Aabb, Bvh, InputError, NodeKind, Scene};
@@ -96,7 +103,9 @@ impl TraceLayout {
         let mut tris: Vec<TraceTri> = Vec::with_capacity(bvh.refs.len());
         let mut max_depth = 0u32;
 
-        let gather = |leaf: usize, tris: &mut Vec<TraceTri>| -> Result<ChildRef, InputError> {
+        // last_leaf[t]: the last leaf that took triangle t (linear in the leaf size, whatever it is)
+        let mut last_leaf = vec![u32::MAX; ntri];
+        let mut gather = |leaf: usize, tris: &mut Vec<TraceTri>| -> Result<ChildRef, InputError> {
             let node = &bvh.nodes[leaf];
             let range = node.ref_range().expect("leaf");
             if range.end > bvh.refs.len() {
@@ -110,6 +119,9 @@ impl TraceLayout {
                         format!("node {leaf}"),
                         format!("reference to triangle {} but the scene has {ntri}", r.tri),
                     ));
+                }
+                if std::mem::replace(&mut last_leaf[r.tri as usize], leaf as u32) == leaf as u32 {
+                    continue; // the triangle is already in this leaf
                 }
                 let [a, b, c] = scene.triangle(r.tri as usize);
                 tris.push(TraceTri { v: [a.to_array(), b.to_array(), c.to_array()], id: r.tri });

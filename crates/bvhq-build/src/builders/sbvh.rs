@@ -19,12 +19,21 @@
 //! and a straddler is duplicated only when its triangle reaches strictly beyond the plane on
 //! both sides, so the fragments (triangle ∩ reference box) of each triangle partition it.
 //!
-//! Reference budget: none by default, as in the paper; `max_references` and
-//! `max_duplicates_fraction` cap the total. The allowance of duplicates is shared between
-//! children in proportion to their reference counts (deterministic under any thread count);
-//! a node with no allowance left uses object splits only. As a guard against memory blow-up
-//! on pathological input (e.g. α = 0 and many coincident triangles), no tree ever holds more
-//! than [`GUARD_REFERENCES_PER_TRIANGLE`] references per triangle.
+//! Reference budget: the paper bounds duplicates only through α; here the total is also
+//! capped, explicitly and recorded with the tree: at most `max_references_per_triangle`
+//! (default 64, at most [`MAX_REFERENCES_PER_TRIANGLE`]) references per triangle, and
+//! optionally `max_references` and `max_duplicates_fraction`. The default does not bind on
+//! ordinary scenes (heavy-overlap scenes such as the zoo's small hair scenes reach 30–45
+//! references per triangle, others stay below 2), so their trees are those of the uncapped
+//! algorithm; it bounds memory and time on pathological input. The allowance of duplicates
+//! is shared between children in proportion to their reference counts (deterministic under
+//! any thread count); a node with no allowance left uses object splits only.
+//!
+//! No reference is split unless both its boxes shrink: a straddler's plane lies strictly
+//! inside its box, so each side's box is strictly smaller than the reference's. And a node
+//! whose references are all copies of one fragment (coincident triangles: the same corners
+//! and the same box) takes no spatial split: every plane would give both sides a copy of
+//! every reference, and the same again below, multiplying references without separating any.
 
 use crate::builders::sweep_sah::{check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
@@ -35,8 +44,12 @@ use bvhq_core::{Aabb, Bvh, Node, Reference, Scene};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-/// The most references per triangle any SBVH holds, whatever the budget parameters say.
-pub const GUARD_REFERENCES_PER_TRIANGLE: u64 = 64;
+/// The largest `max_references_per_triangle` accepted (a bound on memory).
+pub const MAX_REFERENCES_PER_TRIANGLE: f64 = 64.0;
+
+fn default_max_references_per_triangle() -> f64 {
+    MAX_REFERENCES_PER_TRIANGLE
+}
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -61,6 +74,9 @@ pub struct SbvhParams {
     pub max_references: Option<u64>,
     /// Cap on references / triangles − 1 (null: no cap; ≥ 0).
     pub max_duplicates_fraction: Option<f64>,
+    /// Cap on references per triangle (1..=64; default 64).
+    #[serde(default = "default_max_references_per_triangle")]
+    pub max_references_per_triangle: f64,
 }
 
 impl Default for SbvhParams {
@@ -75,6 +91,7 @@ impl Default for SbvhParams {
             max_depth: 64,
             max_references: None,
             max_duplicates_fraction: None,
+            max_references_per_triangle: default_max_references_per_triangle(),
         }
     }
 }
@@ -95,6 +112,10 @@ impl Params for SbvhParams {
                 return Err(invalid(builder, "max_duplicates_fraction", f, "must be finite and ≥ 0 (or null)"));
             }
         }
+        let m = self.max_references_per_triangle;
+        if !(1.0..=MAX_REFERENCES_PER_TRIANGLE).contains(&m) {
+            return Err(invalid(builder, "max_references_per_triangle", m, "must be in 1..=64"));
+        }
         check_sah_params(builder, self.max_leaf_size, self.c_inn, self.c_tri, self.max_depth)
     }
 }
@@ -103,7 +124,8 @@ impl SbvhParams {
     /// The most references a tree over `triangles` triangles may hold.
     pub fn reference_limit(&self, triangles: usize) -> u64 {
         let n = triangles as u64;
-        let mut limit = n.saturating_mul(GUARD_REFERENCES_PER_TRIANGLE);
+        let per_triangle = self.max_references_per_triangle.clamp(1.0, MAX_REFERENCES_PER_TRIANGLE);
+        let mut limit = (n as f64 * per_triangle).floor() as u64;
         if let Some(m) = self.max_references.filter(|&m| m > 0) {
             limit = limit.min(m);
         }
@@ -401,7 +423,7 @@ impl SpatialBins {
                 continue;
             }
             let tri = scene.triangle(r.tri as usize);
-            let poly = Polygon::triangle(&tri).clip_to_box(&r.bounds);
+            let poly = Polygon::triangle(&tri).try_clip_to_box(&r.bounds);
             for (a, planes) in axes.iter().enumerate() {
                 let Some(planes) = planes else { continue };
                 let (first, last) = ranges[a];
@@ -507,6 +529,9 @@ fn spatial_partition(
             straddlers.push(*r);
         }
     }
+    if left.is_empty() && right.is_empty() && coincident(ctx.scene, &straddlers) {
+        return None; // copies of one fragment on both sides: no split
+    }
     let (left_kept, right_kept) = (left.len(), right.len());
     let area = |b: Aabb| b.half_area() as f64;
     let mut duplicates = 0u64;
@@ -564,6 +589,19 @@ fn spatial_partition(
     };
     let (lo, ro) = (child_orders(&left, left_kept, true), child_orders(&right, right_kept, false));
     Some((NodeRefs { refs: left, orders: lo }, lb, NodeRefs { refs: right, orders: ro }, rb, duplicates))
+}
+
+/// True when every reference is a copy of the first one's fragment: the same box and a
+/// triangle with the same corners (in any order).
+fn coincident(scene: &Scene, refs: &[Reference]) -> bool {
+    let corners = |r: &Reference| {
+        let mut c = scene.triangle(r.tri as usize).map(|v| v.to_array().map(f32::to_bits));
+        c.sort_unstable();
+        c
+    };
+    let Some(first) = refs.first() else { return false };
+    let want = corners(first);
+    refs.iter().all(|r| r.bounds == first.bounds && (r.tri == first.tri || corners(r) == want))
 }
 
 /// Merges two runs of positions of `refs`, each sorted by (key on `axis`, position), where

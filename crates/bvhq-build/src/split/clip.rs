@@ -2,7 +2,8 @@
 //! (SBVH: Stich, Friedrich & Dietrich 2009; the STreelet pre-pass: Karras & Aila 2013).
 //!
 //! A split reference stands for the *fragment* triangle ∩ reference box. Splitting a fragment
-//! at a plane clips the actual triangle (Sutherland–Hodgman in f64, not just the box), takes
+//! at a plane clips the actual triangle (the core's Sutherland–Hodgman clipper in f64,
+//! [`bvhq_core::clip`], the one the metrics use; not just the box), takes
 //! the bounds of each side's polygon, rounds them outward to f32 and intersects them with the
 //! side's half of the old box, so every new box is conservative, lies inside its old box and
 //! inside the triangle's box.
@@ -16,134 +17,17 @@
 use bvhq_core::{Aabb, Vec3};
 use glam::DVec3;
 
+pub use bvhq_core::clip::{round_down, round_up};
+
 /// Vertex capacity of a clipped polygon. A triangle clipped by k planes has at most 3 + k
 /// vertices; every caller clips by at most 8, so this is never reached in practice. When it
 /// would be, clipping reports `None` and callers fall back to box-only bounds (still
 /// conservative).
 pub const MAX_POLYGON: usize = 16;
 
-/// A convex polygon in f64 (the part of a triangle inside some box).
-#[derive(Clone, Copy, Debug)]
-pub struct Polygon {
-    points: [DVec3; MAX_POLYGON],
-    len: usize,
-}
-
-impl Polygon {
-    pub fn triangle(tri: &[Vec3; 3]) -> Polygon {
-        let mut points = [DVec3::ZERO; MAX_POLYGON];
-        for (p, v) in points.iter_mut().zip(tri) {
-            *p = v.as_dvec3();
-        }
-        Polygon { points, len: 3 }
-    }
-
-    #[inline]
-    pub fn points(&self) -> &[DVec3] {
-        &self.points[..self.len]
-    }
-
-    #[inline]
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-
-    /// The part with coordinate `axis` ≤ `pos` (`keep_below`) or ≥ `pos` (closed half-spaces).
-    /// New vertices get exactly `pos` on `axis`. `None` only if the capacity would overflow.
-    pub fn clip_half_space(&self, axis: usize, pos: f64, keep_below: bool) -> Option<Polygon> {
-        let inside = |p: &DVec3| if keep_below { p[axis] <= pos } else { p[axis] >= pos };
-        let pts = self.points();
-        if pts.iter().all(inside) {
-            return Some(*self);
-        }
-        let mut out = Polygon { points: [DVec3::ZERO; MAX_POLYGON], len: 0 };
-        let n = pts.len();
-        for i in 0..n {
-            let cur = pts[i];
-            let prev = pts[(i + n - 1) % n];
-            let (cur_in, prev_in) = (inside(&cur), inside(&prev));
-            if cur_in != prev_in && cur[axis] != pos && prev[axis] != pos {
-                // the edge crosses the plane strictly (an end on the plane is itself kept)
-                let t = (pos - prev[axis]) / (cur[axis] - prev[axis]);
-                let mut x = prev + (cur - prev) * t;
-                x[axis] = pos;
-                out.push(x)?;
-            }
-            if cur_in {
-                out.push(cur)?;
-            }
-        }
-        Some(out)
-    }
-
-    /// The part inside the closed box `b` (six half-space clips).
-    /// Half-spaces that hold every vertex are skipped without copying, so clipping a
-    /// triangle to a box that contains it costs 18 comparisons.
-    pub fn clip_to_box(&self, b: &Aabb) -> Option<Polygon> {
-        let mut poly = *self;
-        for axis in 0..3 {
-            for (pos, keep_below) in [(b.min[axis] as f64, false), (b.max[axis] as f64, true)] {
-                let pts = poly.points();
-                if pts.is_empty() {
-                    return Some(poly);
-                }
-                let all_inside =
-                    if keep_below { pts.iter().all(|p| p[axis] <= pos) } else { pts.iter().all(|p| p[axis] >= pos) };
-                if !all_inside {
-                    poly = poly.clip_half_space(axis, pos, keep_below)?;
-                }
-            }
-        }
-        Some(poly)
-    }
-
-    #[inline]
-    fn push(&mut self, p: DVec3) -> Option<()> {
-        if self.len == MAX_POLYGON {
-            return None;
-        }
-        self.points[self.len] = p;
-        self.len += 1;
-        Some(())
-    }
-
-    /// The f64 bounds, rounded outward to f32 and intersected with `within`
-    /// (empty if the polygon is).
-    pub fn conservative_bounds(&self, within: &Aabb) -> Aabb {
-        if self.is_empty() {
-            return Aabb::EMPTY;
-        }
-        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-        for p in self.points() {
-            lo = lo.min(*p);
-            hi = hi.max(*p);
-        }
-        let b = Aabb::new(
-            Vec3::new(round_down(lo.x), round_down(lo.y), round_down(lo.z)),
-            Vec3::new(round_up(hi.x), round_up(hi.y), round_up(hi.z)),
-        );
-        b.intersection(within)
-    }
-
-    /// Area by fan triangulation (f64).
-    pub fn area(&self) -> f64 {
-        let pts = self.points();
-        if pts.len() < 3 {
-            return 0.0;
-        }
-        let mut twice = DVec3::ZERO;
-        for i in 1..pts.len() - 1 {
-            twice += (pts[i] - pts[0]).cross(pts[i + 1] - pts[0]);
-        }
-        0.5 * twice.length()
-    }
-
-    /// True when some vertex lies strictly below (`below`) or above `pos` on `axis`.
-    #[inline]
-    fn reaches_beyond(&self, axis: usize, pos: f64, below: bool) -> bool {
-        self.points().iter().any(|p| if below { p[axis] < pos } else { p[axis] > pos })
-    }
-}
+/// A convex polygon in f64 (the part of a triangle inside some box): the core's clipper
+/// ([`bvhq_core::clip`]), the one the metrics use.
+pub type Polygon = bvhq_core::clip::ConvexPolygon<MAX_POLYGON>;
 
 /// A box in f64: chopped bins accumulate the exact f64 points of the polygon pieces and are
 /// rounded outward to f32 once, when read ([`WideAabb::to_aabb`]).
@@ -205,7 +89,7 @@ pub fn chop_into_slabs(
     let (lo, hi) = (within.min.as_dvec3(), within.max.as_dvec3());
     let inner = &planes[first + 1..=last];
     let bins = &mut bins[first..=last];
-    let pts = poly.points();
+    let pts = poly.vertices();
     for &v in pts {
         let s = inner.partition_point(|&q| q as f64 <= v[axis]);
         let c = v.max(lo).min(hi);
@@ -236,36 +120,9 @@ pub fn chop_into_slabs(
     }
 }
 
-/// The largest f32 ≤ `x`. Branch-free (the nearest f32 is above `x` about half the time, a
-/// badly predicted branch in the chopping loop).
-#[inline]
-pub fn round_down(x: f64) -> f32 {
-    let f = x as f32;
-    let bits = f.to_bits();
-    // the next f32 toward −∞ of a finite or infinite f (−0 and +0 step to the −tiny)
-    let stepped = if f > 0.0 {
-        bits - 1
-    } else if f < 0.0 {
-        bits + 1
-    } else {
-        0x8000_0001
-    };
-    if f as f64 > x {
-        f32::from_bits(stepped)
-    } else {
-        f
-    }
-}
-
-/// The smallest f32 ≥ `x`.
-#[inline]
-pub fn round_up(x: f64) -> f32 {
-    -round_down(-x)
-}
-
 /// The tight (conservative) box of `tri ∩ b`, or `Aabb::EMPTY` when they do not meet.
 pub fn clip_triangle_to_box(tri: &[Vec3; 3], b: &Aabb) -> Aabb {
-    match Polygon::triangle(tri).clip_to_box(b) {
+    match Polygon::triangle(tri).try_clip_to_box(b) {
         Some(p) => p.conservative_bounds(b),
         None => b.intersection(&Aabb::from_points(tri)),
     }
@@ -276,7 +133,7 @@ pub fn fragment_area(tri: &[Vec3; 3], b: &Aabb) -> f64 {
     if b.is_empty() {
         return 0.0;
     }
-    Polygon::triangle(tri).clip_to_box(b).map_or(0.0, |p| p.area())
+    Polygon::triangle(tri).try_clip_to_box(b).map_or(0.0, |p| p.area())
 }
 
 /// The two sides of a fragment split at a plane: the box of each side's part, `None` for a
@@ -302,7 +159,7 @@ pub fn split_fragment(tri: &[Vec3; 3], fragment_box: &Aabb, axis: usize, pos: f3
     let mut above_box = *fragment_box;
     above_box.min[axis] = above_box.min[axis].max(pos);
     let p = pos as f64;
-    let Some(poly) = Polygon::triangle(tri).clip_to_box(fragment_box) else {
+    let Some(poly) = Polygon::triangle(tri).try_clip_to_box(fragment_box) else {
         // capacity overflow (not expected): box-only bounds, still conservative
         return FragmentSplit {
             below: (fragment_box.min[axis] < pos).then_some(below_box),
@@ -313,7 +170,7 @@ pub fn split_fragment(tri: &[Vec3; 3], fragment_box: &Aabb, axis: usize, pos: f3
         if !poly.reaches_beyond(axis, p, below) {
             return None;
         }
-        let b = match poly.clip_half_space(axis, p, below) {
+        let b = match poly.try_clip_half_space(axis, p, below) {
             Some(part) => part.conservative_bounds(within),
             None => *within,
         };
@@ -328,41 +185,6 @@ mod tests {
 
     fn tri() -> [Vec3; 3] {
         [Vec3::ZERO, Vec3::new(2.0, 0.0, 0.0), Vec3::new(0.0, 2.0, 1.0)]
-    }
-
-    #[test]
-    fn rounding_is_outward() {
-        for x in [0.1f64, -0.1, 1e-30, -1e-30, 3.0, 1.0 / 3.0, -7.7e20] {
-            assert!((round_down(x) as f64) <= x && (round_up(x) as f64) >= x, "{x}");
-            assert!(round_up(x) as f64 - round_down(x) as f64 <= 2.0 * x.abs() * f32::EPSILON as f64 + 1e-44);
-        }
-        assert_eq!(round_down(2.0), 2.0);
-        assert_eq!(round_up(2.0), 2.0);
-    }
-
-    /// The next f32 toward +∞ (reference for the rounding test).
-    fn next_up(f: f32) -> f32 {
-        if f == 0.0 {
-            return f32::from_bits(1);
-        }
-        let b = f.to_bits();
-        f32::from_bits(if f > 0.0 { b + 1 } else { b - 1 })
-    }
-
-    #[test]
-    fn rounding_gives_the_nearest_f32_on_the_outer_side() {
-        let mut r = bvhq_core::rng::Rng::new(17);
-        let mut xs = vec![0.0, -0.0, 1e-46, -1e-46, 1e-300, -1e-300, f32::MAX as f64, -(f32::MAX as f64), 1e39, -1e39];
-        for _ in 0..20_000 {
-            let m = (r.f32() as f64 - 0.5) * 2.0 + (r.f32() as f64) * 1e-9;
-            xs.push(m * 10f64.powi((r.f32() * 80.0) as i32 - 40));
-        }
-        for x in xs {
-            let d = round_down(x);
-            assert!(d as f64 <= x && next_up(d) as f64 > x, "round_down({x:e}) = {d:e}");
-            let u = round_up(x);
-            assert!(u as f64 >= x && (-next_up(-u) as f64) < x, "round_up({x:e}) = {u:e}");
-        }
     }
 
     #[test]
