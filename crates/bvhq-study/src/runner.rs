@@ -179,7 +179,10 @@ pub fn check_study(cfg: &StudyConfig) -> Result<(), String> {
     cfg.rays.check()?;
     for spec in &scenes {
         let scene = bvhq_scenes::open_scene(spec).map_err(|e| e.to_string())?;
-        select_viewpoints(scene, &cfg.viewpoints).map_err(|e| format!("{spec}: {e}"))?;
+        let scene = select_viewpoints(scene, &cfg.viewpoints).map_err(|e| format!("{spec}: {e}"))?;
+        if scene.viewpoints.is_empty() {
+            return Err(format!("{spec}: the scene has no viewpoint to generate rays from"));
+        }
     }
     Ok(())
 }
