@@ -97,16 +97,19 @@ pub(crate) fn collapse_one_per_leaf(tree: Bvh, c_inn: f64, c_tri: f64, max_leaf_
 }
 
 /// The clustering distance: half the area of the union box (orders pairs like the full area).
+/// An area beyond f32 is +∞, and so is the NaN of an infinite extent times a zero one (boxes
+/// near ±3e38), so that distances are totally ordered in [0, ∞].
 #[inline]
 pub fn cluster_distance(a: &Aabb, b: &Aabb) -> f32 {
-    a.union(b).half_area()
+    // `min` returns the non-NaN operand: NaN → +∞, every other value unchanged.
+    a.union(b).half_area().min(f32::INFINITY)
 }
 
 /// A lower bound of `cluster_distance(q, x)` over every non-empty box `x` inside `node`: the
-/// smallest box holding `q` and one point of `node`.
+/// smallest box holding `q` and one point of `node` (NaN taken as +∞, as in the distance).
 #[inline]
 fn distance_lower_bound(q: &Aabb, node: &Aabb) -> f32 {
-    Aabb::new(q.min.min(node.max), q.max.max(node.min)).half_area()
+    Aabb::new(q.min.min(node.max), q.max.max(node.min)).half_area().min(f32::INFINITY)
 }
 
 /// The greedy agglomerative clustering of `boxes`: the merge sequence in the order the greedy
@@ -184,13 +187,17 @@ impl ClusterTree {
 
     /// The nearest active cluster to the cluster in `own_slot` with box `q`, other than itself:
     /// `start` (with its distance) unless a strictly closer one exists; ties go to the first
-    /// found, nearer subtrees first. `stack` is scratch space.
+    /// found, nearer subtrees first. Without a `start` (`NONE`) the first cluster found is taken
+    /// whatever its distance, so that one is found even when every distance is +∞. `stack` is
+    /// scratch space.
     fn nearest(&self, q: &Aabb, own_slot: u32, start: (u32, f32), stack: &mut Vec<(u32, f32)>) -> (u32, f32) {
         let (mut best, mut best_d) = start;
+        // a subtree or cluster at `d` cannot beat the best so far
+        let beaten = |d: f32, best: u32, best_d: f32| best != NONE && d >= best_d;
         stack.clear();
         stack.push((1, distance_lower_bound(q, &self.boxes[1])));
         while let Some((node, bound)) = stack.pop() {
-            if bound >= best_d {
+            if beaten(bound, best, best_d) {
                 continue;
             }
             let node = node as usize;
@@ -201,7 +208,7 @@ impl ClusterTree {
                     continue;
                 }
                 let d = cluster_distance(q, &self.boxes[node]);
-                if d < best_d {
+                if !beaten(d, best, best_d) {
                     best_d = d;
                     best = cluster;
                 }
@@ -210,15 +217,19 @@ impl ClusterTree {
             let (l, r) = (2 * node, 2 * node + 1);
             let lb = &self.boxes[l];
             let rb = &self.boxes[r];
-            let dl = if lb.is_empty() { f32::INFINITY } else { distance_lower_bound(q, lb) };
-            let dr = if rb.is_empty() { f32::INFINITY } else { distance_lower_bound(q, rb) };
+            // empty subtrees hold no cluster and are never searched
+            let dl = if lb.is_empty() { None } else { Some(distance_lower_bound(q, lb)) };
+            let dr = if rb.is_empty() { None } else { Some(distance_lower_bound(q, rb)) };
             // push the farther child first so that the nearer one is searched first
-            let (near, dn, far, df) = if dl <= dr { (l, dl, r, dr) } else { (r, dr, l, dl) };
-            if df < best_d {
-                stack.push((far as u32, df));
-            }
-            if dn < best_d {
-                stack.push((near as u32, dn));
+            let (near, dn, far, df) = match (dl, dr) {
+                (Some(a), Some(b)) if a <= b => (l, dl, r, dr),
+                (Some(_), Some(_)) | (None, _) => (r, dr, l, dl),
+                (Some(_), None) => (l, dl, r, dr),
+            };
+            for (child, d) in [(far, df), (near, dn)] {
+                if let Some(d) = d.filter(|&d| !beaten(d, best, best_d)) {
+                    stack.push((child as u32, d));
+                }
             }
         }
         (best, best_d)
@@ -262,7 +273,7 @@ fn nearest_neighbour_chain(boxes: &[Aabb]) -> Vec<ChainMerge> {
             (previous, cluster_distance(&cluster_box[a as usize], &cluster_box[previous as usize]))
         };
         let (b, distance) = tree.nearest(&cluster_box[a as usize], cluster_slot[a as usize], start, &mut stack);
-        debug_assert_ne!(b, NONE, "an active cluster always has a neighbour");
+        assert_ne!(b, NONE, "an active cluster always has a neighbour (another cluster is active)");
         if b != previous {
             chain.push(b);
             continue;

@@ -152,6 +152,16 @@ fn nearest_in_chunk(boxes: &[LaneBox], radius: usize, chunk_start: usize, out: &
             ring[row + (j - i - 1)] = d;
             consider(j, d);
         }
+        if best == usize::MAX {
+            // Every distance is NaN (an infinite box extent times a zero one, boxes near
+            // ±3e38): NaN ranks above every number, so the first pair in the tie order wins,
+            // an adjacent cluster. This keeps the order on pairs total, so passes still merge.
+            for j in [i.wrapping_sub(1), i + 1] {
+                if j < count && (best == usize::MAX || pair_before(i, j, best)) {
+                    best = j;
+                }
+            }
+        }
         *slot = best as u32;
     }
 }
