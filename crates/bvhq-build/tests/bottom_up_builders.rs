@@ -403,3 +403,59 @@ fn leaf_cap_is_respected_and_recorded() {
     let uncapped = make_builder("agglo", &[]).unwrap().build(&scene).unwrap();
     assert_eq!(uncapped.info.max_leaf_size, None);
 }
+
+/// A random soup scaled by `scale` (planar triangles on every third one, so that box extents
+/// of zero meet infinite ones), built with `Scene::new`, which does not bound coordinates.
+fn huge_soup(n: usize, scale: f32, seed: u64) -> Scene {
+    let s = random_soup(n, 0.3, seed);
+    let positions: Vec<Vec3> = s
+        .positions
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let q = (*p * 2.0 - Vec3::ONE).clamp(-Vec3::ONE, Vec3::ONE) * scale;
+            if (i / 3) % 3 == 0 {
+                Vec3::new(q.x, q.y, scale * 0.5)
+            } else {
+                q
+            }
+        })
+        .collect();
+    Scene::new(format!("huge{scale:e}"), "test:huge", positions, s.indices.clone()).unwrap()
+}
+
+/// `n` triangles in the plane z = 0, each from x = −3e38 to 3e38: every union box has an
+/// infinite x extent and a zero z extent, so every clustering distance is NaN.
+fn nan_plane(n: usize) -> Scene {
+    let mut positions = Vec::new();
+    let mut indices = Vec::new();
+    for k in 0..n as u32 {
+        let y = k as f32;
+        positions.extend([Vec3::new(-3e38, y, 0.0), Vec3::new(3e38, y, 0.0), Vec3::new(0.0, y + 0.5, 0.0)]);
+        indices.push([3 * k, 3 * k + 1, 3 * k + 2]);
+    }
+    Scene::new(format!("nan-plane-{n}"), "test:nan-plane", positions, indices).unwrap()
+}
+
+#[test]
+fn bottom_up_builders_take_coordinates_whose_areas_overflow_f32() {
+    // Near 1e30 every box area overflows f32 (∞); near ±3e38 box extents overflow too, and a
+    // zero extent times an infinite one gives NaN areas. The clustering still ends in one tree.
+    let scenes = [1e30f32, 3e38]
+        .into_iter()
+        .flat_map(|scale| [2, 3, 50, 300].map(|n| huge_soup(n, scale, 5)))
+        .chain([2, 3, 40].map(nan_plane));
+    for scene in scenes {
+        let n = scene.triangle_count();
+        let boxes: Vec<Aabb> = (0..scene.triangle_count()).map(|t| scene.triangle_bounds(t)).collect();
+        assert_eq!(agglomerate(&boxes).len(), n - 1, "agglo merges on {}", scene.name);
+        assert_eq!(ploc_merges(&boxes, 4).len(), n - 1, "ploc merges on {}", scene.name);
+        for name in ["agglo", "ploc", "reinsertion"] {
+            for kv in [vec![], vec![("max_leaf_size".to_string(), "1".to_string())]] {
+                let bvh = make_builder(name, &kv).unwrap().build(&scene).unwrap();
+                bvh.validate(&scene).unwrap_or_else(|e| panic!("{name} {kv:?} on {} n {n}: {e}", scene.name));
+                assert_eq!(bvh.refs.len(), n);
+            }
+        }
+    }
+}

@@ -1,9 +1,11 @@
 //! The tree optimisers (SAH leaf collapse, hill_climb, anneal, treelet, bittner): valid trees,
 //! never worse than the collapsed LBVH start, brute-force checks, determinism, parameters.
 
-use bvhq_build::builders::lbvh::{Lbvh, LbvhParams};
+use bvhq_build::builders::lbvh::{lbvh_from_refs, Lbvh, LbvhParams};
+use bvhq_build::builders::streelet::StreeletParams;
 use bvhq_build::optimize::leaf_collapse::collapse_leaves;
 use bvhq_build::optimize::treelet::{optimize_treelets, TreeletParams};
+use bvhq_build::split::presplit::presplit_references;
 use bvhq_build::{make_builder, Builder};
 use bvhq_core::rng::Rng;
 use bvhq_core::testing::{awkward_soup, clustered, icosphere, random_soup};
@@ -88,6 +90,66 @@ fn optimisers_clearly_improve_lbvh() {
             let sah = test_sah(&build(name, &[], &scene));
             eprintln!("{}: {name} {sah:.3} vs collapsed lbvh {baseline:.3}", scene.name);
             assert!(sah < 0.99 * baseline, "{name} on {}: SAH {sah} vs collapsed lbvh {baseline}", scene.name);
+        }
+    }
+}
+
+/// The collapsed start tree of `name` with its default parameters (C_inn 1.2, C_tri 1.0, no
+/// leaf-size cap), built independently of the optimiser.
+fn collapsed_start(name: &str, scene: &Scene) -> Bvh {
+    match name {
+        "streelet" => {
+            let p = StreeletParams::default();
+            let refs = presplit_references(scene, &p.presplit());
+            let start = lbvh_from_refs(scene, refs, &p.lbvh(), "lbvh", serde_json::json!({}), true);
+            collapse_leaves(&start, 1.2, 1.0, None)
+        }
+        "reinsertion" => build("ploc", &[], scene),
+        _ => collapse_leaves(&lbvh(scene), 1.2, 1.0, None),
+    }
+}
+
+/// `key=value` overrides of a builder's defaults.
+type Params = &'static [(&'static str, &'static str)];
+
+/// Each optimiser's own result, not the start tree it falls back to: on generated scenes where
+/// every optimiser helps, the result is not the start tree (`kept_start_tree` false) and its SAH
+/// is below the collapsed start tree's by a margin. Fails when an optimiser stops improving.
+#[test]
+fn each_optimiser_improves_its_own_start_tree() {
+    let scenes = [
+        bvhq_scenes::zoo::generate("scanned", 2000, 1).unwrap(),
+        bvhq_scenes::zoo::generate("sizes", 2000, 2).unwrap(),
+        bvhq_scenes::zoo::generate("hair", 1000, 3).unwrap(),
+        bvhq_scenes::zoo::generate("city", 3000, 1).unwrap(),
+    ];
+    // (builder, extra parameters, least relative SAH decrease); PLOC starts leave reinsertion
+    // little to do, and nothing on the sizes scene (its few large triangles decide the SAH).
+    let cases: [(&str, Params, f64); 7] = [
+        ("bittner", &[], 0.05),
+        ("hill_climb", &[], 0.05),
+        ("anneal", &[], 0.05),
+        ("treelet", &[], 0.05),
+        ("streelet", &[], 0.05),
+        ("reinsertion", &[], 0.02),
+        ("reinsertion", &[("start", "lbvh")], 0.05),
+    ];
+    for scene in &scenes {
+        for (name, kv, margin) in cases {
+            if name == "reinsertion" && kv.is_empty() && scene.name.starts_with("sizes") {
+                continue;
+            }
+            let start = if kv.is_empty() { collapsed_start(name, scene) } else { collapsed_start("lbvh", scene) };
+            let bvh = build(name, kv, scene);
+            bvh.validate(scene).unwrap();
+            let (sah, baseline) = (test_sah(&bvh), test_sah(&start));
+            eprintln!("{}: {name} {kv:?} {sah:.4} vs start {baseline:.4} ({:.4})", scene.name, sah / baseline);
+            assert!(!bvh.info.kept_start_tree, "{name} {kv:?} on {}: kept its start tree", scene.name);
+            assert!(
+                sah < (1.0 - margin) * baseline,
+                "{name} {kv:?} on {}: SAH {sah} not {margin} below the collapsed start's {baseline}",
+                scene.name
+            );
         }
     }
 }

@@ -67,3 +67,46 @@ pub(crate) fn optimise_from_start(
     out.info.kept_start_tree = kept_start_tree;
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::builders::agglo::bvh_from_merges;
+    use crate::builders::lbvh::{Lbvh, LbvhParams};
+    use crate::Builder;
+    use bvhq_core::testing::random_soup;
+
+    /// A caterpillar over `start`'s references in their order (merge k joins the tree so far
+    /// and reference k + 1): far worse than the LBVH on a random soup.
+    fn caterpillar(start: &Bvh) -> Bvh {
+        let n = start.refs.len() as u32;
+        let merges: Vec<(u32, u32)> = (0..n - 1).map(|k| (if k == 0 { 0 } else { n + k - 1 }, k + 1)).collect();
+        bvh_from_merges(start.refs.clone(), &merges, start.info.clone())
+    }
+
+    #[test]
+    fn the_start_tree_is_returned_and_recorded_only_when_the_optimised_tree_is_worse() {
+        let scene = random_soup(400, 0.05, 3);
+        let start = Lbvh::new(LbvhParams::default()).build(&scene).unwrap();
+        let collapse = LeafCollapse::capped(1.2, 1.0, 0);
+        let collapsed_start = collapse_leaves(&start, 1.2, 1.0, None);
+        let params = serde_json::json!({"k": 1});
+
+        let worse = caterpillar(&start);
+        assert!(sah_sum(&collapse.apply(worse.clone()), 1.2, 1.0) > 1.5 * sah_sum(&collapsed_start, 1.2, 1.0));
+        let kept = optimise_from_start(&scene, "opt", params.clone(), start.clone(), collapse, |_| worse.clone());
+        kept.validate(&scene).unwrap();
+        assert!(kept.info.kept_start_tree);
+        assert_eq!((&kept.nodes, &kept.refs), (&collapsed_start.nodes, &collapsed_start.refs));
+        assert_eq!((kept.info.builder.as_str(), &kept.info.params), ("opt", &params));
+
+        // A tie keeps the optimiser's own tree.
+        let same = optimise_from_start(&scene, "opt", params.clone(), start.clone(), collapse, |s| s.clone());
+        assert!(!same.info.kept_start_tree);
+
+        // A better tree (the start as the worse tree's optimisation) is returned as it is.
+        let better = optimise_from_start(&scene, "opt", params, worse.clone(), collapse, |_| start.clone());
+        assert!(!better.info.kept_start_tree);
+        assert_eq!(better.nodes, collapsed_start.nodes);
+    }
+}
