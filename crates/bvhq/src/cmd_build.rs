@@ -214,6 +214,12 @@ pub fn build(a: BuildArgs) -> Result<(), CliError> {
         scene.triangle_count() as f64 / secs / 1e6,
         a.out.display()
     );
+    if bvh.info.kept_start_tree {
+        println!(
+            "{}: kept start tree (the optimised tree's SAH was higher than the collapsed start tree's)",
+            a.builder
+        );
+    }
     Ok(())
 }
 
@@ -358,8 +364,12 @@ pub fn compare(a: CompareArgs) -> Result<(), CliError> {
             header[10]
         );
     }
+    let mut kept_start_tree = Vec::new();
     for name in names {
         let (bvh, secs) = build_one(&scene, &name, &[])?;
+        if bvh.info.kept_start_tree {
+            kept_start_tree.push(name.clone());
+        }
         let t0 = Instant::now();
         let m = tree_metrics(&bvh, &scene, CostModel::default());
         let metric_secs = t0.elapsed().as_secs_f64();
@@ -384,6 +394,9 @@ pub fn compare(a: CompareArgs) -> Result<(), CliError> {
                 name, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
             );
         }
+    }
+    if !kept_start_tree.is_empty() {
+        println!("kept start tree (optimised tree worse than the collapsed start): {}", kept_start_tree.join(", "));
     }
     Ok(())
 }
