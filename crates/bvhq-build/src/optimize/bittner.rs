@@ -18,8 +18,8 @@
 //! inner nodes instead (0 = M only, the plain reading of the paper). The best tree seen (by
 //! SAH before the collapse) is kept.
 //!
-//! Stopping (the paper: "when the cost no longer improves for a few iterations"; the count is
-//! not given, algorithms.md [U]). A batch is 1% of the nodes and one iteration moves the cost
+//! Stopping (the paper: "when the cost no longer improves for a few iterations"; it does not
+//! give the count, so we chose one as follows). A batch is 1% of the nodes and one iteration moves the cost
 //! by up to ~1% either way, so a new best is a rare event long before convergence: the best
 //! tree of zoo:scanned:100000:1 keeps improving for thousands of iterations (SAH 49.59 after
 //! stopping at patience 10, 47.03 at 30, 45.83 at 300 with 3000 iterations; sweep SAH 45.58).

@@ -13,14 +13,16 @@
 //! the SAH of the one-triangle-per-leaf tree never rises. Iterations stop after
 //! `max_iterations` or when one lowers the inner-node area sum by less than `min_improvement`
 //! (relative).
-//! Finally the SAH leaf collapse; if the collapsed result is not cheaper than the collapsed
-//! start tree, the start tree is returned (reinsertion never makes a tree worse).
+//! Finally the SAH leaf collapse; if the collapsed result is costlier than the collapsed start
+//! tree, the start tree is returned and `BuildInfo::kept_start_tree` says so
+//! (`optimize::optimise_from_start`).
 //!
 //! The search is parallel (rayon); moves are applied in one fixed order, so the result does
-//! not depend on the thread count. Defaults [U]: `start = ploc` (radius 14), every node a
-//! candidate (`batch_ratio = 1`, as in the paper; madmann91/bvh and obvhs take the 5% largest),
-//! at most `max_iterations = 16`, stopping below `min_improvement = 1e-3`; C_inn = 1.2,
-//! C_tri = 1.0, no leaf-size cap.
+//! not depend on the thread count. Defaults: every node a candidate (`batch_ratio = 1`, as in
+//! the paper; madmann91/bvh and obvhs take the 5% largest); C_inn = 1.2, C_tri = 1.0, no
+//! leaf-size cap. The paper does not fix the start tree, the iteration count or the stopping
+//! threshold; our choices are `start = ploc` (radius 14), `max_iterations = 16` and
+//! `min_improvement = 1e-3`.
 
 use crate::builders::agglo::check_collapse_params;
 use crate::builders::lbvh::{lbvh_from_refs, LbvhParams};

@@ -3,14 +3,14 @@
 //! started from LBVH and ended with the SAH leaf collapse. C_inn = 1.2, C_tri = 1.0.
 //!
 //! A rotation at node n swaps one child with one grandchild on the other side (L↔RL, L↔RR,
-//! R↔LL, R↔LR), or two grandchildren (LL↔RL, LL↔RR; `grandchild_swaps`, on by default). Which
-//! of the two sets Aila et al. 2013 used is not stated (algorithms.md: [U]); their Table 3 says
-//! all six: on the Stanford dragon (871K triangles, LBVH start equal to theirs: 71.99 vs
-//! 71.97) hill climbing ends at SAH 62.40 with six rotations and 64.74 with four (paper:
-//! 62.04), annealing at 61.89 with six and 64.17 with four (paper: 63.28); the same holds
-//! whatever the pass order (top-down passes: 61.91 vs 65.22). (Kopta et al. 2012, who build on
-//! Kensler's rotations, also use the grandchild swaps, from memory.) Only the boxes of n's children change, so ΔSAH = C_inn·(ΣA_new − ΣA_old)/A_root
-//! is computed from the affected boxes alone.
+//! R↔LL, R↔LR), or two grandchildren (LL↔RL, LL↔RR; `grandchild_swaps`, on by default). Aila
+//! et al. 2013 do not say which of the two sets they used; we use all six because that
+//! reproduces their Table 3: on the Stanford dragon (871K triangles, LBVH start equal to
+//! theirs: 71.99 vs 71.97) hill climbing ends at SAH 62.40 with six rotations and 64.74 with
+//! four (paper: 62.04), annealing at 61.89 with six and 64.17 with four (paper: 63.28); the
+//! same holds whatever the pass order (top-down passes: 61.91 vs 65.22). Only the boxes of n's
+//! children change, so ΔSAH = C_inn·(ΣA_new − ΣA_old)/A_root is computed from the affected
+//! boxes alone.
 //!
 //! Hill climbing: passes over the nodes bottom-up; at each node the rotation of largest SAH
 //! decrease is applied; until a pass improves nothing (or `max_passes`).
@@ -25,7 +25,8 @@
 //! optimum (chosen on soups, clusters and spheres of 2K triangles: hotter starts end worse
 //! than the LBVH start within this budget, colder ones are barely better than hill climbing).
 //! Deterministic for a fixed seed. Both builders return the LBVH start (collapsed) instead of
-//! the result in the rare case that the collapse makes the rotated tree the costlier one.
+//! the result in the rare case that the collapse makes the rotated tree the costlier one, and
+//! record that in `BuildInfo::kept_start_tree` (`optimize::optimise_from_start`).
 
 use crate::builders::lbvh::{Lbvh, LbvhParams};
 use crate::optimize::treelet::check_costs;

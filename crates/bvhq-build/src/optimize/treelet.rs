@@ -1,7 +1,8 @@
 //! Treelet restructuring: Karras & Aila, *Fast Parallel Construction of High-Quality Bounding
 //! Volume Hierarchies* (HPG 2013), "TRBVH". Defaults: treelets of 7 leaves, 3 rounds, γ = 7
 //! doubling each round, C_inn = 1.2, C_tri = 1.0; the `treelet` builder starts from LBVH and
-//! ends with the SAH leaf collapse.
+//! ends with the SAH leaf collapse (returning the collapsed LBVH, with
+//! `BuildInfo::kept_start_tree` set, should the restructured tree come out costlier).
 //!
 //! A treelet at root R is grown from R's two children by repeatedly expanding the treelet
 //! leaf of largest surface area (tree leaves are never expanded: a multi-reference leaf is an
