@@ -362,7 +362,8 @@ const CSS: &str = "body{font-family:system-ui,sans-serif;max-width:1100px;margin
 table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}\
 th:first-child,td:first-child{text-align:left}h2{border-bottom:1px solid #ddd;margin-top:2em}\
 .fig{display:flex;gap:1em;flex-wrap:wrap;align-items:flex-end}.img{display:inline-block;margin:3px;text-align:center;font-size:11px}\
-.img img{image-rendering:pixelated;border:1px solid #ccc}";
+.img img{image-rendering:pixelated;border:1px solid #ccc}\
+.warning{background:#fde8e8;border-left:5px solid #c02020;padding:0.5em 0.8em}";
 
 /// A minimal Markdown-table-to-HTML conversion for the report's own Markdown (headings,
 /// paragraphs and pipe tables only).
@@ -400,6 +401,8 @@ fn md_to_html(md: &str) -> String {
             let _ = writeln!(out, "<h2>{}</h2>", esc(h));
         } else if let Some(h) = t.strip_prefix("# ") {
             let _ = writeln!(out, "<h1>{}</h1>", esc(h));
+        } else if let Some(w) = t.strip_prefix("**Warning:** ") {
+            let _ = writeln!(out, "<p class=\"warning\"><strong>Warning:</strong> {}</p>", esc(w));
         } else if !t.is_empty() {
             let _ = writeln!(out, "<p>{}</p>", esc(t));
         }
@@ -578,5 +581,7 @@ mod tests {
         assert!(h.contains("<h1>T</h1>"));
         assert!(h.contains("<th>a</th>") && h.contains("<td>2</td>"));
         assert!(h.contains("<p>text</p>"));
+        let w = md_to_html("**Warning:** rows <mixed>");
+        assert_eq!(w.trim(), "<p class=\"warning\"><strong>Warning:</strong> rows &lt;mixed&gt;</p>");
     }
 }
