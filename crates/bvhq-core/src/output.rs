@@ -7,9 +7,10 @@
 //!   contents in place; an existing file's permissions are kept;
 //! - a symbolic link is followed: the file it points to is replaced (atomically, beside that
 //!   file) and the link itself stays a link;
-//! - a special file (a character device such as `/dev/stdout` or `/dev/null`, a FIFO, a
-//!   socket) is opened and written directly, because renaming over it would replace the device
-//!   node with a regular file;
+//! - a special file (a character device such as `/dev/null`, a FIFO, a socket) is opened and
+//!   written directly, because renaming over it would replace the device node with a regular
+//!   file; so is a path to an open descriptor (`/dev/stdout`, `/dev/fd/N`, `/proc/…`), whose
+//!   links the kernel resolves (to a pipe, a terminal, or the file the shell redirected to);
 //! - a directory is refused.
 //!
 //! Every error names the path. [`refuse_input_as_output`] is the check commands make before
@@ -45,6 +46,15 @@ pub fn resolve_links(path: &Path) -> io::Result<PathBuf> {
     Err(io::Error::other(format!("{}: more than {MAX_LINKS} symbolic links to follow", path.display())))
 }
 
+/// Paths that name an open descriptor rather than a file: `/dev/stdout`, `/dev/stderr`,
+/// `/dev/fd/N`, anything under `/proc`.
+fn is_descriptor_path(path: &Path) -> bool {
+    path.starts_with("/proc")
+        || path.starts_with("/dev/fd")
+        || path.starts_with("/dev/stdout")
+        || path.starts_with("/dev/stderr")
+}
+
 static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// Writes `bytes` to `path`: atomically for regular files (through symbolic links), directly
@@ -53,8 +63,8 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> io::Result<()> {
     if path.as_os_str().is_empty() {
         return Err(io::Error::new(io::ErrorKind::InvalidInput, "empty output path"));
     }
-    let target = resolve_links(path)?;
-    let existing = match fs::metadata(&target) {
+    // the kernel's view first: it also resolves /proc's links to pipes and terminals
+    let existing = match fs::metadata(path) {
         Ok(m) => Some(m),
         Err(e) if e.kind() == io::ErrorKind::NotFound => None,
         Err(e) => return Err(named(path, "cannot write", e)),
@@ -66,12 +76,22 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> io::Result<()> {
                 format!("{}: cannot write: is a directory", path.display()),
             ));
         }
-        if !m.is_file() {
-            // a device, FIFO or socket: write into it, never replace it
-            let mut f = fs::OpenOptions::new().write(true).open(&target).map_err(|e| named(path, "cannot open", e))?;
+        if !m.is_file() || is_descriptor_path(path) {
+            // a device, FIFO, socket or open descriptor: write into it, never replace it
+            let mut f = fs::OpenOptions::new()
+                .write(true)
+                .truncate(m.is_file())
+                .open(path)
+                .map_err(|e| named(path, "cannot open", e))?;
             return f.write_all(bytes).and_then(|()| f.flush()).map_err(|e| named(path, "cannot write", e));
         }
     }
+    // an existing file through its links as the kernel resolves them; a new one (perhaps
+    // behind a dangling link) by following the links by hand
+    let target = match &existing {
+        Some(_) => fs::canonicalize(path).map_err(|e| named(path, "cannot resolve", e))?,
+        None => resolve_links(path)?,
+    };
     let dir = match target.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
@@ -133,6 +153,7 @@ pub fn refuse_input_as_output(output: &Path, inputs: &[&Path]) -> Result<(), Inp
     if fs::metadata(output).map(|m| !m.is_file() && !m.is_dir()).unwrap_or(false) {
         return Ok(());
     }
+    // `/dev/stdout` redirected to an input file is caught by the inode comparison below
     for input in inputs {
         if same_file(output, input) {
             return Err(InputError::new(

@@ -1,4 +1,10 @@
 //! `bvhq builders`, `build`, `metrics`, `validate`, `export`, `compare`, `bench`.
+//!
+//! Every command that reads a tree file checks it in full before using it: the reader checks
+//! the structure ([`treefile::from_bytes`]), [`load_tree_and_scene`] checks it against its
+//! scene ([`Bvh::validate`]), so a corrupt or hand-edited file is bad input (exit 2, naming the
+//! file and the node) and never a panic or a runaway walk. Outputs are never one of the
+//! command's inputs ([`refuse_overwrite`]).
 
 use crate::error::CliError;
 use bvhq_build::{params::split_kv, registry};
@@ -24,8 +30,8 @@ pub struct BuildArgs {
     /// Parameter override `key=value` (repeatable); see `bvhq builders`.
     #[arg(long = "param", value_name = "K=V")]
     pub params: Vec<String>,
-    /// SAH leaf collapse as a post-pass (algorithms.md §3): `none` (default), `uncapped`, or a
-    /// maximum leaf size `N`. Recorded in the tree's parameters.
+    /// SAH leaf collapse as a post-pass: `none` (default), `uncapped`, or a maximum leaf size
+    /// `N`. Recorded in the tree's parameters.
     #[arg(long, default_value = "none")]
     pub collapse: String,
     #[arg(long)]
@@ -176,9 +182,71 @@ fn parse_collapse(s: &str) -> Result<Option<Option<u32>>, CliError> {
     }
 }
 
-/// Writes an output file atomically; a failure names the file.
-fn write_output(path: &Path, bytes: &[u8]) -> Result<(), CliError> {
-    treefile::write_atomic(path, bytes).map_err(|e| CliError::other(format!("{}: cannot write: {e}", path.display())))
+/// Writes an output file atomically (through links, directly into devices and FIFOs); a
+/// failure is exit 2 naming the file.
+pub fn write_output(path: &Path, bytes: &[u8]) -> Result<(), CliError> {
+    bvhq_core::output::write_file(path, bytes).map_err(|e| CliError::write(path, e))
+}
+
+/// The files a scene argument reads: the mesh and the `NAME.views.json` beside it; none for a
+/// zoo spec.
+pub fn scene_files(spec: &str) -> Vec<PathBuf> {
+    if matches!(bvhq_scenes::zoo::parse_spec(spec), Ok(Some(_))) {
+        return Vec::new();
+    }
+    let p = PathBuf::from(spec);
+    let views = p.with_extension("views.json");
+    vec![p, views]
+}
+
+/// Refuses to write `output` when it is one of `inputs` (by path, link or inode): exit 2,
+/// naming both.
+pub fn refuse_overwrite(output: &Path, inputs: &[PathBuf]) -> Result<(), CliError> {
+    let refs: Vec<&Path> = inputs.iter().map(|p| p.as_path()).collect();
+    bvhq_core::output::refuse_input_as_output(output, &refs)?;
+    Ok(())
+}
+
+/// The scene source recorded in a tree file: a zoo spec as given, a file as an absolute path
+/// so that the tree can be used from any folder.
+fn recorded_source(spec: &str) -> String {
+    if scene_files(spec).is_empty() {
+        return spec.to_string();
+    }
+    match std::fs::canonicalize(spec) {
+        Ok(p) => p.display().to_string(),
+        Err(_) => spec.to_string(),
+    }
+}
+
+/// The scene a tree file names: a zoo spec, an absolute path, or (in files written before
+/// paths were made absolute) a path relative to the tree's folder or to the current one. A
+/// missing file is bad input naming the scene file and the tree.
+fn recorded_scene(tree: &Path, extra: &serde_json::Value) -> Result<String, CliError> {
+    let spec = extra["scene_source"]
+        .as_str()
+        .ok_or_else(|| CliError::usage(format!("{}: no scene recorded; pass --scene", tree.display())))?;
+    if scene_files(spec).is_empty() {
+        return Ok(spec.to_string());
+    }
+    let p = Path::new(spec);
+    if p.is_absolute() {
+        if p.exists() {
+            return Ok(spec.to_string());
+        }
+    } else {
+        let beside = tree.parent().unwrap_or(Path::new("")).join(p);
+        if beside.exists() {
+            return Ok(beside.display().to_string());
+        }
+        if p.exists() {
+            return Ok(spec.to_string());
+        }
+    }
+    Err(CliError::usage(format!(
+        "{spec}: scene file named by the tree file {} does not exist; pass --scene",
+        tree.display()
+    )))
 }
 
 pub fn build(a: BuildArgs) -> Result<(), CliError> {
@@ -187,6 +255,7 @@ pub fn build(a: BuildArgs) -> Result<(), CliError> {
     let collapse = parse_collapse(&a.collapse)?;
     // make the builder first so that bad parameters fail before a scene is loaded
     bvhq_build::make_builder(&a.builder, &kv)?;
+    refuse_overwrite(&a.out, &scene_files(&a.scene))?;
     let scene = bvhq_scenes::open_scene(&a.scene)?;
     let (mut bvh, mut secs) = build_one(&scene, &a.builder, &kv)?;
     if let Some(cap) = collapse {
@@ -202,7 +271,7 @@ pub fn build(a: BuildArgs) -> Result<(), CliError> {
         bvh = collapsed;
     }
     let m = tree_metrics(&bvh, &scene, CostModel::default());
-    let extra = serde_json::json!({"scene_source": a.scene, "metrics": m, "build_seconds": secs});
+    let extra = serde_json::json!({"scene_source": recorded_source(&a.scene), "metrics": m, "build_seconds": secs});
     write_output(&a.out, &treefile::to_bytes(&bvh, extra))?;
     println!(
         "{}: {} nodes, {} leaves, SAH {:.3}, built in {:.3} s ({:.2} Mtris/s) -> {}",
@@ -223,16 +292,38 @@ pub fn build(a: BuildArgs) -> Result<(), CliError> {
     Ok(())
 }
 
+/// A tree file, checked in full against its scene, with the scene and the scene argument used.
+pub struct LoadedTree {
+    pub bvh: Bvh,
+    pub scene: Scene,
+    pub extra: serde_json::Value,
+    /// The scene spec or path the scene was opened from (`--scene` or the tree's record).
+    pub scene_spec: String,
+}
+
+impl LoadedTree {
+    /// The files this tree's command reads: the tree and its scene's files.
+    pub fn input_files(&self, tree: &Path) -> Vec<PathBuf> {
+        let mut v = vec![tree.to_path_buf()];
+        v.extend(scene_files(&self.scene_spec));
+        v
+    }
+}
+
 /// Loads a tree and its scene (from `--scene` or the source recorded in the file), checking
-/// that the scene is the one the tree was built for.
+/// that the scene is the one the tree was built for and that the tree is valid for it.
 pub fn load_tree_and_scene(tree: &Path, scene: &Option<String>) -> Result<(Bvh, Scene, serde_json::Value), CliError> {
+    let t = load_tree(tree, scene, true)?;
+    Ok((t.bvh, t.scene, t.extra))
+}
+
+/// [`load_tree_and_scene`] returning the scene argument too; `validate` = false leaves the
+/// check against the scene to the caller (`bvhq validate` reports it itself).
+pub fn load_tree(tree: &Path, scene: &Option<String>, validate: bool) -> Result<LoadedTree, CliError> {
     let (bvh, extra) = treefile::read(tree)?;
     let spec = match scene {
         Some(s) => s.clone(),
-        None => extra["scene_source"]
-            .as_str()
-            .ok_or_else(|| CliError::usage(format!("{}: no scene recorded; pass --scene", tree.display())))?
-            .to_string(),
+        None => recorded_scene(tree, &extra)?,
     };
     let scene = bvhq_scenes::open_scene(&spec)?;
     if scene.hash() != bvh.info.scene_hash {
@@ -245,7 +336,10 @@ pub fn load_tree_and_scene(tree: &Path, scene: &Option<String>) -> Result<(Bvh, 
             scene.hash()
         )));
     }
-    Ok((bvh, scene, extra))
+    if validate {
+        bvh.validate(&scene).map_err(|e| CliError::usage(format!("{}: invalid tree: {e}", tree.display())))?;
+    }
+    Ok(LoadedTree { bvh, scene, extra, scene_spec: spec })
 }
 
 fn print_metrics(m: &TreeMetrics) {
@@ -278,18 +372,20 @@ pub fn metrics(a: MetricsArgs) -> Result<(), CliError> {
 }
 
 pub fn validate(a: ValidateArgs) -> Result<(), CliError> {
-    let (bvh, scene, _) = load_tree_and_scene(&a.tree, &a.scene)?;
+    let LoadedTree { bvh, scene, .. } = load_tree(&a.tree, &a.scene, false)?;
     match bvh.validate(&scene) {
         Ok(()) => {
             println!("{}: valid ({} nodes, {} references)", a.tree.display(), bvh.nodes.len(), bvh.refs.len());
             Ok(())
         }
-        Err(e) => Err(CliError { code: 1, message: format!("{}: invalid: {e}", a.tree.display()) }),
+        Err(e) => Err(CliError::usage(format!("{}: invalid: {e}", a.tree.display()))),
     }
 }
 
 pub fn export(a: ExportArgs) -> Result<(), CliError> {
-    let (bvh, scene, _) = load_tree_and_scene(&a.tree, &a.scene)?;
+    let t = load_tree(&a.tree, &a.scene, true)?;
+    refuse_overwrite(&a.json, &t.input_files(&a.tree))?;
+    let (bvh, scene) = (t.bvh, t.scene);
     let m = tree_metrics(&bvh, &scene, CostModel::default());
     let json = export_json(&bvh, &m);
     let bytes = serde_json::to_vec_pretty(&json).map_err(|e| CliError::other(e.to_string()))?;

@@ -1,7 +1,11 @@
 //! `bvhq rays`, `bvhq trace`, `bvhq bench-trace`: ray files, measured ns/ray with counters,
 //! SIMD utilisation and LCV, and interleaved comparisons of several trees.
+//!
+//! Trees are checked in full before tracing ([`load_tree`]); no output may be one of the
+//! command's inputs (tree, rays, scene) or another output of the same run, and every output
+//! error names its path (exit 2).
 
-use crate::cmd_build::load_tree_and_scene;
+use crate::cmd_build::{load_tree, refuse_overwrite, scene_files, write_output};
 use crate::error::CliError;
 use bvhq_trace::simd::WIDTHS;
 use bvhq_trace::{
@@ -38,7 +42,8 @@ pub struct RaysArgs {
     /// AO ray length as a fraction of the scene diagonal.
     #[arg(long, default_value_t = 0.1)]
     pub ao_length: f32,
-    /// Builder for the tree that finds primary hits (the rays do not depend on it).
+    /// Builder for the tree that finds primary hits (a registered name; the rays do not depend
+    /// on it).
     #[arg(long, default_value = "sweep_sah")]
     pub builder: String,
     #[arg(long)]
@@ -121,7 +126,7 @@ impl TimingArgs {
         if !(1..=1000).contains(&self.reps) || self.warmup > 100 {
             return Err(CliError::usage("--reps must be in 1..=1000 and --warmup in 0..=100"));
         }
-        Ok(TimingParams { warmup: self.warmup, reps: self.reps, pin: !self.no_pin })
+        Ok(TimingParams { warmup: self.warmup, reps: self.reps, pin: !self.no_pin, ..TimingParams::default() })
     }
 }
 
@@ -178,15 +183,13 @@ pub fn rays(a: RaysArgs) -> Result<(), CliError> {
         ao_fraction: a.ao_length,
     };
     params.check().map_err(CliError::usage)?;
+    let builder = bvhq_build::make_builder(&a.builder, &[])?;
+    refuse_overwrite(&a.out, &scene_files(&a.scene))?;
     let scene = bvhq_scenes::open_scene(&a.scene)?;
-    // Any valid tree gives the same rays; use the named builder when it is registered.
-    let bvh = match bvhq_build::make_builder(&a.builder, &[]) {
-        Ok(b) => b.build(&scene)?,
-        Err(bvhq_build::BuildError::UnknownBuilder(_)) => bvhq_trace::brute::median_split_tree(&scene),
-        Err(e) => return Err(e.into()),
-    };
+    // Any valid tree gives the same rays (ties go to the smallest triangle id).
+    let bvh = builder.build(&scene)?;
     let set = RaySet::generate(&scene, &bvh, &params)?;
-    set.write(&a.out)?;
+    write_output(&a.out, &set.to_bytes())?;
     println!(
         "{}: {} {} rays from {} viewpoints ({} of {} primary rays hit), scene {} ({})",
         a.out.display(),
@@ -273,7 +276,11 @@ fn counters_json(r: &TraceResult) -> (CounterSummary, f64) {
 pub fn trace(a: TraceArgs) -> Result<(), CliError> {
     let ks = kernels(&a.kernel, &a.simd)?;
     let tp = a.timing.params()?;
-    let (bvh, scene, _) = load_tree_and_scene(&a.tree, &a.scene)?;
+    let loaded = load_tree(&a.tree, &a.scene, true)?;
+    let mut inputs = loaded.input_files(&a.tree);
+    inputs.push(a.rays.clone());
+    check_outputs(&[&a.hits, &a.json], &inputs)?;
+    let (bvh, scene) = (loaded.bvh, loaded.scene);
     let rays = load_rays(&a.rays, &scene)?;
     let layout = TraceLayout::from_bvh(&bvh, &scene)?;
     let machine = machine_info();
@@ -350,10 +357,28 @@ pub fn trace(a: TraceArgs) -> Result<(), CliError> {
     if let Some(h) = &a.hits {
         let extra =
             serde_json::json!({"rays_file": a.rays.display().to_string(), "tree": a.tree.display().to_string()});
-        bvhq_trace::hitfile::write(h, &rays, &counted.hits, extra)?;
+        write_output(h, &bvhq_trace::hitfile::to_bytes(&rays, &counted.hits, extra))?;
     }
     if let Some(j) = &a.json {
-        bvhq_core::treefile::write_atomic(j, serde_json::to_string_pretty(&report).unwrap().as_bytes())?;
+        write_output(j, serde_json::to_string_pretty(&report).unwrap().as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Refuses outputs that are inputs, or that name the same file twice.
+fn check_outputs(outputs: &[&Option<PathBuf>], inputs: &[PathBuf]) -> Result<(), CliError> {
+    let outs: Vec<&PathBuf> = outputs.iter().filter_map(|o| o.as_ref()).collect();
+    for (i, o) in outs.iter().enumerate() {
+        refuse_overwrite(o, inputs)?;
+        for other in &outs[..i] {
+            if bvhq_core::output::same_file(o, other) && std::fs::metadata(o).map(|m| m.is_file()).unwrap_or(true) {
+                return Err(CliError::usage(format!(
+                    "{}: named for two outputs (also as {})",
+                    o.display(),
+                    other.display()
+                )));
+            }
+        }
     }
     Ok(())
 }
@@ -362,10 +387,13 @@ pub fn bench_trace(a: BenchTraceArgs) -> Result<(), CliError> {
     let ks = kernels(&a.kernel, &a.simd)?;
     let tp = a.timing.params()?;
     let mut loaded = Vec::new();
+    let mut inputs = vec![a.rays.clone()];
     for t in &a.trees {
-        let (bvh, scene, _) = load_tree_and_scene(t, &a.scene)?;
-        loaded.push((bvh, scene));
+        let l = load_tree(t, &a.scene, true)?;
+        inputs.extend(l.input_files(t));
+        loaded.push((l.bvh, l.scene));
     }
+    check_outputs(&[&a.json], &inputs)?;
     let scene = &loaded[0].1;
     for (t, (_, s)) in a.trees.iter().zip(&loaded) {
         if s.hash() != scene.hash() {
@@ -406,7 +434,7 @@ pub fn bench_trace(a: BenchTraceArgs) -> Result<(), CliError> {
     if let Some(j) = &a.json {
         let report =
             serde_json::json!({"rays_file": a.rays.display().to_string(), "machine": machine_info(), "results": rows});
-        bvhq_core::treefile::write_atomic(j, serde_json::to_string_pretty(&report).unwrap().as_bytes())?;
+        write_output(j, serde_json::to_string_pretty(&report).unwrap().as_bytes())?;
     }
     Ok(())
 }

@@ -1,4 +1,9 @@
-//! CLI errors: a message and an exit code (2 = bad input or parameters, 1 = other failures).
+//! CLI errors: a message and an exit code (2 = bad input, bad parameters or an output that
+//! cannot be written; 1 = other failures).
+//!
+//! An I/O error without the path it happened on is no use to the person reading it, so each
+//! call site names the file ([`CliError::write`] for outputs; readers report through
+//! `InputError`) rather than passing `std::io::Error` up with `?`.
 
 pub struct CliError {
     pub code: i32,
@@ -11,6 +16,13 @@ impl CliError {
     }
     pub fn other(message: impl Into<String>) -> Self {
         CliError { code: 1, message: message.into() }
+    }
+    /// An output that cannot be written (missing or read-only folder, a directory in the way):
+    /// exit 2, with the path. `bvhq_core::output` errors already start with the path.
+    pub fn write(path: &std::path::Path, e: std::io::Error) -> Self {
+        let m = e.to_string();
+        let p = path.display().to_string();
+        CliError::usage(if m.starts_with(&p) { m } else { format!("{p}: cannot write: {m}") })
     }
 }
 
@@ -31,6 +43,8 @@ impl From<bvhq_build::BuildError> for CliError {
     }
 }
 
+/// Kept only for `bvhq study` / `report`, which still pass some I/O errors up with `?`; the
+/// other commands name the path of every I/O error instead. Remove once nothing needs it.
 impl From<std::io::Error> for CliError {
     fn from(e: std::io::Error) -> Self {
         CliError::other(e.to_string())
