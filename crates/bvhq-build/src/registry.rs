@@ -112,3 +112,36 @@ pub fn make_builder(name: &str, kv: &[(String, String)]) -> Result<Box<dyn Build
         registry().iter().find(|e| e.name == name).ok_or_else(|| BuildError::UnknownBuilder(name.to_string()))?;
     (entry.make)(kv)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_entry_makes_the_builder_of_its_name() {
+        let scene = bvhq_core::testing::random_soup(50, 0.2, 1);
+        for (i, e) in registry().iter().enumerate() {
+            assert!(registry()[..i].iter().all(|o| o.name != e.name), "{} registered twice", e.name);
+            let b = (e.make)(&[]).unwrap();
+            assert_eq!(b.name(), e.name);
+            let bvh = b.build(&scene).unwrap();
+            assert_eq!(bvh.info.builder, e.name);
+            assert_eq!(bvh.info.params, b.params());
+        }
+        for name in PAPER_BUILDERS {
+            assert!(make_builder(name, &[]).is_ok(), "{name}");
+        }
+        assert!(matches!(make_builder("nope", &[]), Err(BuildError::UnknownBuilder(_))));
+    }
+
+    #[test]
+    fn builders_made_directly_check_their_parameters_before_building() {
+        let scene = bvhq_core::testing::random_soup(20, 0.2, 1);
+        let lbvh = lbvh::Lbvh::new(lbvh::LbvhParams { morton_bits: 12 });
+        assert!(lbvh.build(&scene).unwrap_err().to_string().contains("morton_bits"));
+        let bad = bittner::BittnerParams { patience: 0, ..Default::default() };
+        assert!(bittner::Bittner::new(bad).build(&scene).unwrap_err().to_string().contains("patience"));
+        let bad = rotations::AnnealParams { cooling: 0.0, ..Default::default() };
+        assert!(rotations::Anneal::new(bad).build(&scene).unwrap_err().to_string().contains("cooling"));
+    }
+}
