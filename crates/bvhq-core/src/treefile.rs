@@ -324,6 +324,163 @@ mod tests {
         assert!(from_bytes(&crafted, "c.bvhq").unwrap_err().to_string().contains("triangle id 1"));
     }
 
+    /// A tree of `n` triangles in a row (a few levels, so that mutations hit inner nodes).
+    fn row_tree(n: u32) -> Bvh {
+        let mut p = Vec::new();
+        let mut tris = Vec::new();
+        for i in 0..n {
+            let x = i as f32 * 2.0;
+            let k = p.len() as u32;
+            p.extend([Vec3::new(x, 0.0, 0.0), Vec3::new(x + 1.0, 0.0, 0.0), Vec3::new(x, 1.0, 0.0)]);
+            tris.push([k, k + 1, k + 2]);
+        }
+        let s = Scene::new("row", "<test>", p, tris).unwrap();
+        let refs: Vec<Reference> =
+            (0..n).map(|t| Reference { tri: t, bounds: s.triangle_bounds(t as usize) }).collect();
+        let mut nodes = Vec::new();
+        fn split(nodes: &mut Vec<Node>, refs: &[Reference], first: u32, count: u32) -> u32 {
+            let me = nodes.len() as u32;
+            let mut b = Aabb::EMPTY;
+            for r in &refs[first as usize..(first + count) as usize] {
+                b.grow_aabb(&r.bounds);
+            }
+            nodes.push(Node::leaf(b, first, count));
+            if count > 1 {
+                let half = count / 2;
+                let l = split(nodes, refs, first, half);
+                let r = split(nodes, refs, first + half, count - half);
+                nodes[me as usize] = Node::inner(b, l, r);
+            }
+            me
+        }
+        split(&mut nodes, &refs, 0, n);
+        let b = Bvh { nodes, refs, info: BuildInfo::manual(&s) };
+        assert_eq!(b.validate(&s), Ok(()));
+        b
+    }
+
+    fn reseal(mut b: Vec<u8>) -> Vec<u8> {
+        let n = b.len() - 16;
+        let h = blake3::hash(&b[..n]);
+        b[n..].copy_from_slice(&h.as_bytes()[..16]);
+        b
+    }
+
+    #[derive(Clone, Debug)]
+    enum Mutation {
+        Flip {
+            at: usize,
+            bit: u8,
+        },
+        Truncate {
+            len: usize,
+        },
+        Append {
+            n: usize,
+        },
+        /// a byte of the body changed with the checksum recomputed
+        Sealed {
+            at: usize,
+            value: u8,
+        },
+        /// a node or reference word replaced by an extreme value, checksum recomputed
+        Word {
+            at: usize,
+            value: u32,
+        },
+        /// a header field replaced by an extreme value, checksum recomputed
+        Header {
+            field: usize,
+            value: usize,
+        },
+    }
+
+    const EXTREME_U32: [u32; 7] = [0, 1, 2, u32::MAX, LEAF_BIT, LEAF_BIT | 1, 0x7fc0_0000];
+    const FIELDS: [&str; 4] = ["nodes", "refs", "info", "extra"];
+
+    fn extreme_json(v: usize) -> serde_json::Value {
+        match v {
+            0 => serde_json::json!(u64::MAX),
+            1 => serde_json::json!(0),
+            2 => serde_json::json!(-1),
+            3 => serde_json::Value::Null,
+            4 => serde_json::json!(1u64 << 40),
+            5 => serde_json::json!("x"),
+            _ => serde_json::json!({"scene_triangles": 1}),
+        }
+    }
+
+    fn mutation() -> impl proptest::strategy::Strategy<Value = Mutation> {
+        use proptest::prelude::*;
+        prop_oneof![
+            (any::<usize>(), 0u8..8).prop_map(|(at, bit)| Mutation::Flip { at, bit }),
+            any::<usize>().prop_map(|len| Mutation::Truncate { len }),
+            (1usize..64).prop_map(|n| Mutation::Append { n }),
+            (any::<usize>(), any::<u8>()).prop_map(|(at, value)| Mutation::Sealed { at, value }),
+            (any::<usize>(), 0usize..7).prop_map(|(at, v)| Mutation::Word { at, value: EXTREME_U32[v] }),
+            (0usize..4, 0usize..7).prop_map(|(field, value)| Mutation::Header { field, value }),
+        ]
+    }
+
+    fn apply(bytes: &[u8], m: &Mutation) -> Vec<u8> {
+        let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        let body = 16 + hlen;
+        let mut b = bytes.to_vec();
+        let n = b.len();
+        match *m {
+            Mutation::Flip { at, bit } => b[at % n] ^= 1 << bit,
+            Mutation::Truncate { len } => b.truncate(len % n),
+            Mutation::Append { n } => b.extend(std::iter::repeat_n(0x5a, n)),
+            Mutation::Sealed { at, value } => {
+                b[body + at % (n - 16 - body)] = value;
+                b = reseal(b);
+            }
+            Mutation::Word { at, value } => {
+                let at = body + (at % ((n - 16 - body) / 4)) * 4;
+                b[at..at + 4].copy_from_slice(&value.to_le_bytes());
+                b = reseal(b);
+            }
+            Mutation::Header { field, value } => {
+                let mut h: serde_json::Value = serde_json::from_slice(&b[16..body]).unwrap();
+                let v = extreme_json(value);
+                match FIELDS[field] {
+                    "info" => h["info"]["scene_triangles"] = v,
+                    f => h[f] = v,
+                }
+                let hj = serde_json::to_vec(&h).unwrap();
+                let mut out = b[..12].to_vec();
+                out.extend_from_slice(&(hj.len() as u32).to_le_bytes());
+                out.extend_from_slice(&hj);
+                out.extend_from_slice(&b[body..]);
+                b = reseal(out);
+            }
+        }
+        b
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config {
+            cases: 1000, failure_persistence: None, ..proptest::test_runner::Config::default()
+        })]
+
+        /// Every mutated file is read as a tree that passes the structural check, or refused
+        /// naming the file; never a panic, never an allocation beyond the file's size.
+        #[test]
+        fn mutated_tree_files_are_read_or_refused_naming_the_file(m in mutation()) {
+            let bytes = to_bytes(&row_tree(13), serde_json::json!({"scene_source": "zoo:x"}));
+            let b = apply(&bytes, &m);
+            match from_bytes(&b, "m.bvhq") {
+                Ok((t, _)) => {
+                    proptest::prop_assert_eq!(t.validate_structure(), Ok(()));
+                    proptest::prop_assert!(t.nodes.len() * 32 + t.refs.len() * 28 <= b.len());
+                    // walks from the root terminate and stay in range
+                    proptest::prop_assert_eq!(t.bottom_up_order().len(), t.nodes.len());
+                }
+                Err(e) => proptest::prop_assert!(e.to_string().starts_with("m.bvhq: "), "{}", e),
+            }
+        }
+    }
+
     #[test]
     fn atomic_write_then_read() {
         let (_, b) = tree();

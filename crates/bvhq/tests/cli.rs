@@ -464,7 +464,7 @@ fn validate_names_the_broken_invariant_of_an_edited_tree() {
 
     let o = bvhq(d.path(), &["validate", "edited.bvhq"]);
     never_panics(&o, "validate edited tree");
-    assert!(!o.status.success(), "an edited tree validates: {}", stdout(&o));
+    assert_eq!(o.status.code(), Some(2), "an edited tree is not bad input: {}{}", stdout(&o), stderr(&o));
     let e = stderr(&o);
     // the message names the file, the parent, the child and the invariant (containment)
     assert!(e.contains("edited.bvhq") && e.contains("node 0") && e.contains(&format!("child {left}")), "{e}");
