@@ -10,6 +10,8 @@
 //!
 //! Nothing here knows about builders, metrics or tracing; they all depend on this crate.
 
+#![forbid(unsafe_code)]
+
 pub mod aabb;
 pub mod bvh;
 pub mod clip;
@@ -18,6 +20,7 @@ pub mod hash;
 pub mod output;
 pub mod rng;
 pub mod scene;
+pub mod stats;
 pub mod testing;
 pub mod treefile;
 pub mod validate;

@@ -58,7 +58,7 @@ fn centred(v: &[f64]) -> Vec<f64> {
 
 /// Solves the small symmetric system `a·w = b` by Gaussian elimination with partial pivoting;
 /// `None` when singular.
-fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
+pub(crate) fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
     let k = b.len();
     let scale = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-300);
     for col in 0..k {

@@ -12,13 +12,13 @@
 //! - [`leave_one_out`]: each sample predicted by the fit on all the others (leave one builder
 //!   out), scored by the correlation of predictions with measurements and the mean absolute
 //!   percentage error;
-//! - [`bootstrap_interval`]: a percentile bootstrap interval of any statistic of the samples,
-//!   deterministic for a seed;
+//! - [`bootstrap_interval`] (from `bvhq_core::stats`): a percentile bootstrap interval of any
+//!   statistic of the samples, deterministic for a seed;
 //! - [`ols`]: unconstrained least squares, for the step from counted work to time
 //!   (ns ≈ a·inner visits + b·leaf visits + c·triangle tests + d).
 
-use crate::analysis::pearson;
-use bvhq_core::rng::Rng;
+use crate::analysis::{pearson, solve};
+pub use bvhq_core::stats::bootstrap_interval;
 use serde::{Deserialize, Serialize};
 
 /// A linear model y ≈ intercept + Σ coef_j · x_j.
@@ -67,41 +67,14 @@ fn least_squares(y: &[f64], columns: &[&[f64]], idx: &[usize], active: &[usize],
         }
     }
     let w = solve(a, b)?;
+    if !w.iter().all(|v| v.is_finite()) {
+        return None;
+    }
     let mut coef = vec![0.0; columns.len()];
     for (&j, &v) in active.iter().zip(&w) {
         coef[j] = v;
     }
     Some(LinearFit { coef, intercept: if intercept { w[k - 1] } else { 0.0 } })
-}
-
-/// Gaussian elimination with partial pivoting; `None` when (numerically) singular.
-fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
-    let k = b.len();
-    let scale = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
-    if !(scale > 0.0 && scale.is_finite()) {
-        return None;
-    }
-    for col in 0..k {
-        let piv = (col..k).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
-        if a[piv][col].abs() <= 1e-12 * scale {
-            return None;
-        }
-        a.swap(col, piv);
-        b.swap(col, piv);
-        for r in col + 1..k {
-            let f = a[r][col] / a[col][col];
-            for c in col..k {
-                a[r][c] -= f * a[col][c];
-            }
-            b[r] -= f * b[col];
-        }
-    }
-    let mut w = vec![0.0; k];
-    for r in (0..k).rev() {
-        let s: f64 = (r + 1..k).map(|c| a[r][c] * w[c]).sum();
-        w[r] = (b[r] - s) / a[r][r];
-    }
-    w.iter().all(|v| v.is_finite()).then_some(w)
 }
 
 /// Non-negative least squares of `y` on `columns` over the samples `idx` (the intercept, when
@@ -160,39 +133,10 @@ pub fn leave_one_out(
     Some(CrossValidation { correlation: pearson(&predictions, y), predictions, mape })
 }
 
-/// A percentile bootstrap interval: `stat` on `reps` resamples (with replacement) of the
-/// sample indices 0..n, the `(1 − level)/2` and `(1 + level)/2` quantiles of the values it
-/// returns (resamples where it returns `None` are dropped). Deterministic for `seed`. `None`
-/// when fewer than half the resamples give a value.
-pub fn bootstrap_interval(
-    n: usize,
-    reps: usize,
-    level: f64,
-    seed: u64,
-    stat: impl Fn(&[usize]) -> Option<f64>,
-) -> Option<(f64, f64)> {
-    let mut rng = Rng::new(seed);
-    let mut values = Vec::with_capacity(reps);
-    let mut idx = vec![0usize; n];
-    for _ in 0..reps {
-        for v in idx.iter_mut() {
-            *v = rng.below(n as u64) as usize;
-        }
-        if let Some(s) = stat(&idx) {
-            values.push(s);
-        }
-    }
-    if values.len() * 2 < reps.max(1) {
-        return None;
-    }
-    values.sort_by(f64::total_cmp);
-    let q = |p: f64| values[((p * (values.len() - 1) as f64).round() as usize).min(values.len() - 1)];
-    Some((q((1.0 - level) / 2.0), q((1.0 + level) / 2.0)))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use bvhq_core::rng::Rng;
 
     fn all(n: usize) -> Vec<usize> {
         (0..n).collect()
@@ -274,7 +218,8 @@ mod tests {
         let leaves: Vec<f64> = (0..n).map(|i| 1.0 + (i * 11 % 7) as f64).collect();
         let tris: Vec<f64> = (0..n).map(|i| 3.0 + (i * 5 % 13) as f64).collect();
         let e = noise(5, n);
-        let y: Vec<f64> = (0..n).map(|i| 1.7 * inner[i] + 0.4 * leaves[i] + 0.9 * tris[i] + 20.0 + 0.01 * e[i]).collect();
+        let y: Vec<f64> =
+            (0..n).map(|i| 1.7 * inner[i] + 0.4 * leaves[i] + 0.9 * tris[i] + 20.0 + 0.01 * e[i]).collect();
         let f = ols(&y, &[&inner, &leaves, &tris], &all(n), true).unwrap();
         for (got, want) in f.coef.iter().zip([1.7, 0.4, 0.9]) {
             assert!((got - want).abs() < 0.01, "{f:?}");

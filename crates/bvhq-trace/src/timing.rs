@@ -55,15 +55,42 @@ impl Kernel {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TimingParams {
     pub warmup: usize,
+    /// Measured runs per layout (the minimum when the repetitions adapt).
     pub reps: usize,
     /// Pin the timing thread to one CPU (single-threaded kernels only).
     pub pin: bool,
+    /// Adaptive repetitions: after `reps` runs, layouts whose median's bootstrap 95% interval
+    /// is wider than ± this fraction of the median get more runs (interleaved among them)
+    /// until it is not, or until `max_reps`. 0 turns adapting off.
+    #[serde(default)]
+    pub target_ci: f64,
+    /// The cap on measured runs per layout when adapting (at least `reps`).
+    #[serde(default)]
+    pub max_reps: usize,
 }
 
 impl Default for TimingParams {
     fn default() -> Self {
-        TimingParams { warmup: 2, reps: 10, pin: true }
+        TimingParams { warmup: 2, reps: 10, pin: true, target_ci: 0.0, max_reps: 10 }
     }
+}
+
+/// Bootstrap resamples for the interval of a median, and their seed (fixed: the interval is a
+/// deterministic function of the samples).
+pub const CI_RESAMPLES: usize = 400;
+const CI_SEED: u64 = 0x5eed;
+
+/// The bootstrap 95% interval of the median of `samples`.
+pub fn median_ci(samples: &[f64]) -> (f64, f64) {
+    bvhq_core::stats::median_interval(samples, CI_RESAMPLES, 0.95, CI_SEED).unwrap_or((0.0, 0.0))
+}
+
+/// Whether `samples` meet the interval target: half the interval's width at most `target`
+/// times the median.
+fn converged(samples: &[f64], target: f64) -> bool {
+    let m = bvhq_core::stats::median(samples);
+    let (lo, hi) = median_ci(samples);
+    m > 0.0 && (hi - lo) * 0.5 <= target * m
 }
 
 /// The timing of one tree: ns per ray of every measured run, and their summary.
@@ -79,6 +106,14 @@ pub struct Timing {
     pub min_ns_per_ray: f64,
     pub max_ns_per_ray: f64,
     pub samples_ns_per_ray: Vec<f64>,
+    /// The bootstrap 95% interval of the median ([`median_ci`]).
+    #[serde(default)]
+    pub ci_low_ns_per_ray: f64,
+    #[serde(default)]
+    pub ci_high_ns_per_ray: f64,
+    /// Whether the interval met the target (always true when not adapting).
+    #[serde(default)]
+    pub converged: bool,
     /// Whether the thread was pinned to a CPU.
     pub pinned: bool,
 }
@@ -101,19 +136,12 @@ impl Timing {
     }
 }
 
-/// Quantile with linear interpolation of sorted values.
-pub fn quantile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return 0.0;
-    }
-    let x = q * (sorted.len() - 1) as f64;
-    let i = x.floor() as usize;
-    let j = (i + 1).min(sorted.len() - 1);
-    sorted[i] + (sorted[j] - sorted[i]) * (x - i as f64)
-}
+pub use bvhq_core::stats::quantile;
 
 /// Times `kernel` on every layout, interleaved: `warmup` rounds, then `reps` measured rounds
-/// of one run per layout each. Returns one [`Timing`] per layout, in order.
+/// of one run per layout each; when adapting (`target_ci` > 0), further rounds over the layouts
+/// whose median is not yet known to ± `target_ci` (bootstrap 95% interval), up to `max_reps`.
+/// Returns one [`Timing`] per layout, in order.
 pub fn measure_interleaved(
     layouts: &[&TraceLayout],
     rays: &RaySet,
@@ -123,15 +151,24 @@ pub fn measure_interleaved(
     let pinned = params.pin && kernel != Kernel::ScalarParallel && affinity::pin_current();
     let n = rays.len().max(1) as f64;
     let mut samples = vec![Vec::with_capacity(params.reps); layouts.len()];
-    for round in 0..params.warmup + params.reps {
-        for (i, layout) in layouts.iter().enumerate() {
+    let mut active: Vec<usize> = (0..layouts.len()).collect();
+    let cap = params.max_reps.max(params.reps);
+    let mut round = 0usize;
+    while !active.is_empty() {
+        for &i in &active {
             let start = Instant::now();
-            let r = kernel.run(layout, rays);
+            let r = kernel.run(layouts[i], rays);
             let ns = start.elapsed().as_nanos() as f64;
             std::hint::black_box(&r);
             if round >= params.warmup {
                 samples[i].push(ns / n);
             }
+        }
+        round += 1;
+        if round >= params.warmup + params.reps {
+            active.retain(|&i| {
+                params.target_ci > 0.0 && samples[i].len() < cap && !converged(&samples[i], params.target_ci)
+            });
         }
     }
     if pinned {
@@ -143,7 +180,11 @@ pub fn measure_interleaved(
         .map(|(layout, s)| {
             let mut sorted = s.clone();
             sorted.sort_by(|a, b| a.total_cmp(b));
+            let (ci_low_ns_per_ray, ci_high_ns_per_ray) = median_ci(&s);
             Timing {
+                ci_low_ns_per_ray,
+                ci_high_ns_per_ray,
+                converged: params.target_ci <= 0.0 || converged(&s, params.target_ci),
                 builder: layout.builder.clone(),
                 kernel: kernel.name(),
                 rays: rays.len(),
@@ -254,6 +295,35 @@ mod affinity {
 #[cfg(test)]
 mod tests {
     use super::*;
+    #[test]
+    fn adaptive_repetitions_stop_at_the_target_or_the_cap() {
+        let scene = bvhq_core::testing::random_soup(200, 0.1, 1);
+        let bvh = crate::brute::median_split_tree(&scene);
+        let layout = TraceLayout::from_bvh(&bvh, &scene).unwrap();
+        let rays =
+            RaySet::generate(&scene, &bvh, &crate::RayParams { width: 16, height: 12, ..Default::default() }).unwrap();
+        let layouts = [&layout, &layout];
+        let base = TimingParams { warmup: 0, reps: 4, pin: false, target_ci: 0.0, max_reps: 9 };
+        // Not adapting: exactly `reps` runs, whatever the cap.
+        for t in measure_interleaved(&layouts, &rays, Kernel::Scalar, &base) {
+            assert_eq!(t.samples_ns_per_ray.len(), 4);
+            assert!(t.converged);
+            assert!(t.ci_low_ns_per_ray <= t.median_ns_per_ray && t.median_ns_per_ray <= t.ci_high_ns_per_ray);
+        }
+        // A loose target is met at once; an impossible one runs to the cap (unless the runs are
+        // all equal, when the interval has zero width and the target is met).
+        let loose = TimingParams { target_ci: 10.0, ..base };
+        for t in measure_interleaved(&layouts, &rays, Kernel::Scalar, &loose) {
+            assert_eq!(t.samples_ns_per_ray.len(), 4);
+        }
+        let tight = TimingParams { target_ci: 1e-12, ..base };
+        for t in measure_interleaved(&layouts, &rays, Kernel::Scalar, &tight) {
+            let n = t.samples_ns_per_ray.len();
+            assert!(n == 9 || (t.converged && t.ci_low_ns_per_ray == t.ci_high_ns_per_ray), "{n} runs");
+            assert_eq!(t.converged, t.ci_high_ns_per_ray - t.ci_low_ns_per_ray <= 2e-12 * t.median_ns_per_ray);
+        }
+    }
+
     #[test]
     fn quantiles_hand_worked() {
         let v = [1.0, 2.0, 3.0, 4.0, 5.0];
