@@ -188,15 +188,19 @@ pub fn write_output(path: &Path, bytes: &[u8]) -> Result<(), CliError> {
     bvhq_core::output::write_file(path, bytes).map_err(|e| CliError::write(path, e))
 }
 
-/// The files a scene argument reads: the mesh and the `NAME.views.json` beside it; none for a
-/// zoo spec.
+/// The files a scene argument reads: the mesh and the `NAME.views.json` beside it when there
+/// is one; none for a zoo spec.
 pub fn scene_files(spec: &str) -> Vec<PathBuf> {
     if matches!(bvhq_scenes::zoo::parse_spec(spec), Ok(Some(_))) {
         return Vec::new();
     }
     let p = PathBuf::from(spec);
     let views = p.with_extension("views.json");
-    vec![p, views]
+    if views.exists() {
+        vec![p, views]
+    } else {
+        vec![p]
+    }
 }
 
 /// Refuses to write `output` when it is one of `inputs` (by path, link or inode): exit 2,

@@ -1,6 +1,7 @@
 //! The `bvhq` command line. Each group of subcommands lives in its own `cmd_*.rs`; this file
 //! only parses and dispatches, and turns errors into messages and exit codes
-//! (2 for bad input or parameters, 1 for anything else).
+//! (2 for bad input, bad parameters or an output that cannot be written, each message naming
+//! the file; 1 for anything else).
 
 #![forbid(unsafe_code)]
 
