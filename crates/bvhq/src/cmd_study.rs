@@ -125,7 +125,8 @@ fn expand_scenes(items: Vec<String>) -> Result<Vec<String>, CliError> {
     for it in items {
         let p = Path::new(&it);
         if p.is_dir() {
-            let mut files: Vec<String> = std::fs::read_dir(p)?
+            let mut files: Vec<String> = std::fs::read_dir(p)
+                .map_err(|e| CliError::usage(format!("{it}: cannot list the folder: {e}")))?
                 .filter_map(|e| e.ok().map(|e| e.path()))
                 .filter(|f| matches!(f.extension().and_then(|e| e.to_str()), Some("ply" | "obj" | "gltf" | "glb")))
                 .map(|f| f.display().to_string())

@@ -1,9 +1,9 @@
 //! CLI errors: a message and an exit code (2 = bad input, bad parameters or an output that
 //! cannot be written; 1 = other failures).
 //!
-//! An I/O error without the path it happened on is no use to the person reading it, so each
-//! call site names the file ([`CliError::write`] for outputs; readers report through
-//! `InputError`) rather than passing `std::io::Error` up with `?`.
+//! There is deliberately no conversion from `std::io::Error`: an I/O error without the path it
+//! happened on is no use to the person reading it, so each call site names the file
+//! ([`CliError::write`] for outputs; readers report through `InputError`).
 
 pub struct CliError {
     pub code: i32,
@@ -40,13 +40,5 @@ impl From<bvhq_build::BuildError> for CliError {
             Other(_) => 1,
         };
         CliError { code, message: e.to_string() }
-    }
-}
-
-/// Kept only for `bvhq study` / `report`, which still pass some I/O errors up with `?`; the
-/// other commands name the path of every I/O error instead. Remove once nothing needs it.
-impl From<std::io::Error> for CliError {
-    fn from(e: std::io::Error) -> Self {
-        CliError::other(e.to_string())
     }
 }
