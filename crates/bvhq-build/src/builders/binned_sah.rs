@@ -23,10 +23,9 @@
 //! unions of the chosen axis's bins (exact); the partition is out of place into a second
 //! array, stable and branch-free (a conditional move of the destination, the left count
 //! known from the bins), so the children's items alternate between the two arrays and each
-//! leaf writes its references out when it is made. (Tried and dropped: 32-byte SIMD items
-//! with a separate id array; Hoare's in-place partition, with a branch per item or with bit
-//! scans — more instructions or more mispredicted branches.) The same topology and boxes as
-//! the first version; inside a leaf made by SAH splits the references are in input order.
+//! leaf writes its references out when it is made; inside a leaf made by SAH splits the
+//! references are in input order. (docs/performance.md keeps the measurements behind these
+//! choices and the variants that were tried and dropped.)
 
 use super::sweep_sah::{append_subtree, check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
@@ -44,9 +43,9 @@ pub struct BinnedSahParams {
     pub bins: u32,
     /// The largest leaf, in references (1..=64).
     pub max_leaf_size: u32,
-    /// SAH cost of an inner node (the seed's C_inn).
+    /// SAH cost of an inner node (the paper's C_inn).
     pub c_inn: f64,
-    /// SAH cost of one triangle test (the seed's C_tri).
+    /// SAH cost of one triangle test (the paper's C_tri).
     pub c_tri: f64,
     /// Depth from which nodes are no longer split by the SAH (0..=1024).
     pub max_depth: u32,

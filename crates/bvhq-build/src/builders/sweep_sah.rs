@@ -1,4 +1,5 @@
-//! Full-sweep SAH builder: the seed paper's BBVH (MacDonald & Booth, *Heuristics for Ray
+//! Full-sweep SAH builder: the BBVH of Aila, Karras & Laine (HPG 2013), after MacDonald &
+//! Booth, *Heuristics for Ray
 //! Tracing Using Space Subdivision*, 1990; as in NVIDIA's ray-traversal framework).
 //!
 //! Per node and axis, references are ordered by centroid (ties by reference index, which is
@@ -6,7 +7,7 @@
 //! every prefix split k is priced C_inn·A + C_tri·(A_L·N_L + A_R·N_R), against the leaf cost
 //! C_tri·A·N. A node becomes a leaf when N ≤ 1, or when the leaf is cheapest and
 //! N ≤ max_leaf_size; otherwise it is split at the cheapest split. Defaults: max_leaf_size 8,
-//! C_inn 1.2 (per inner node: the seed's constant, not NVIDIA's 2 × per-box cost), C_tri 1.0,
+//! C_inn 1.2 (per inner node: the paper's constant, not NVIDIA's 2 × per-box cost), C_tri 1.0,
 //! max_depth 64. At max_depth, and in nodes whose box has zero area, nodes larger than
 //! max_leaf_size are split at the object median of their largest axis, so every leaf
 //! respects max_leaf_size and recursion stays bounded.
@@ -42,9 +43,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 pub struct SweepSahParams {
     /// The largest leaf, in references (1..=64).
     pub max_leaf_size: u32,
-    /// SAH cost of an inner node (the seed's C_inn).
+    /// SAH cost of an inner node (the paper's C_inn).
     pub c_inn: f64,
-    /// SAH cost of one triangle test (the seed's C_tri).
+    /// SAH cost of one triangle test (the paper's C_tri).
     pub c_tri: f64,
     /// Depth from which nodes are no longer split by the SAH (0..=1024).
     pub max_depth: u32,
