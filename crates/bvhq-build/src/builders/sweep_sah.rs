@@ -1,6 +1,6 @@
 //! Full-sweep SAH builder: the BBVH of Aila, Karras & Laine (HPG 2013), after MacDonald &
-//! Booth, *Heuristics for Ray
-//! Tracing Using Space Subdivision*, 1990; as in NVIDIA's ray-traversal framework).
+//! Booth, *Heuristics for Ray Tracing Using Space Subdivision* (1990), as in NVIDIA's
+//! ray-traversal framework.
 //!
 //! Per node and axis, references are ordered by centroid (ties by reference index, which is
 //! the triangle id for plain triangle references); suffix boxes are swept right to left and
