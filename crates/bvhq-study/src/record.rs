@@ -28,6 +28,13 @@ pub struct ResultRow {
     #[serde(default)]
     pub kept_start_tree: bool,
     pub sah: f64,
+    /// SAH's inner-node part (C_inn · Σ inner-node area ÷ root area); empty in rows written
+    /// before it was recorded. `sah = sah_inner + sah_leaf`.
+    #[serde(default)]
+    pub sah_inner: Option<f64>,
+    /// SAH's leaf part (C_tri · Σ leaf area × triangles ÷ root area).
+    #[serde(default)]
+    pub sah_leaf: Option<f64>,
     pub epo: f64,
     pub epo_inner: f64,
     pub epo_leaf: f64,
@@ -39,10 +46,14 @@ pub struct ResultRow {
     pub duplicate_fraction: f64,
     /// `depth_first` (the builder's layout, renumbered depth-first) or `permuted` (§6).
     pub layout: String,
-    /// `scalar` or `simd`.
+    /// `scalar`, `simd` or `throughput`.
     pub kernel: String,
-    /// Lanes per packet (1 for scalar).
+    /// Lanes per packet (1 for scalar and throughput).
     pub simd_width: u32,
+    /// Rays traced interleaved by one thread (the throughput kernel's `rays_in_flight`; 1 for
+    /// scalar and SIMD).
+    #[serde(default = "one")]
+    pub rays_in_flight: u32,
     /// `primary`, `diffuse`, ...
     pub ray_kind: String,
     /// The ray generation parameters (JSON text).
@@ -57,6 +68,15 @@ pub struct ResultRow {
     pub ns_per_ray_q1: f64,
     pub ns_per_ray_q3: f64,
     pub repetitions: u32,
+    /// Bootstrap 95% interval of the median ns/ray (empty in rows written before it existed).
+    #[serde(default)]
+    pub ci_low_ns_per_ray: Option<f64>,
+    #[serde(default)]
+    pub ci_high_ns_per_ray: Option<f64>,
+    /// The interval met the study's `target_ci` (always true when the repetitions do not
+    /// adapt; false when `max_reps` was reached first).
+    #[serde(default = "yes")]
+    pub timing_converged: bool,
     pub mean_inner_visited: f64,
     pub mean_leaves_visited: f64,
     pub mean_triangles_tested: f64,
@@ -74,6 +94,10 @@ pub struct ResultRow {
 
 fn one() -> u32 {
     1
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// A JSON object's fields in the order they appear in the text.
@@ -141,6 +165,8 @@ impl ResultRow {
             build_seconds: 0.0,
             kept_start_tree: false,
             sah: 1.0,
+            sah_inner: Some(0.5),
+            sah_leaf: Some(0.5),
             epo: 1.0,
             epo_inner: 0.5,
             epo_leaf: 0.5,
@@ -152,6 +178,7 @@ impl ResultRow {
             layout: "depth_first".into(),
             kernel: "scalar".into(),
             simd_width: 1,
+            rays_in_flight: 1,
             ray_kind: "diffuse".into(),
             ray_params: "{}".into(),
             ray_stride: 1,
@@ -160,6 +187,9 @@ impl ResultRow {
             ns_per_ray_q1: 1.0,
             ns_per_ray_q3: 1.0,
             repetitions: 1,
+            ci_low_ns_per_ray: Some(1.0),
+            ci_high_ns_per_ray: Some(1.0),
+            timing_converged: true,
             mean_inner_visited: 1.0,
             mean_leaves_visited: 1.0,
             mean_triangles_tested: 1.0,

@@ -35,7 +35,7 @@ pub struct StudyConfig {
     /// Scene files or zoo specs (`zoo:KIND:BUDGET:SEED`).
     pub scenes: Vec<String>,
     pub builders: Vec<String>,
-    /// `scalar`, `simd` (or both).
+    /// `scalar`, `simd`, `throughput` (any of them; see [`KERNELS`]).
     pub kernels: Vec<String>,
     /// Viewpoint names to use (empty = all).
     pub viewpoints: Vec<String>,
@@ -70,6 +70,24 @@ pub struct StudyConfig {
 
 fn one() -> u32 {
     1
+}
+
+/// The kernels a study can measure: `scalar` (one ray at a time), `simd` (lockstep packets of
+/// `simd_width` rays) and `throughput` (one thread tracing [`THROUGHPUT_RAYS_IN_FLIGHT`] rays
+/// interleaved, hiding memory latency; it equals the scalar kernel ray by ray, so its counters
+/// are the scalar kernel's).
+pub const KERNELS: [&str; 3] = ["scalar", "simd", "throughput"];
+
+/// Rays in flight of the study's throughput kernel.
+pub const THROUGHPUT_RAYS_IN_FLIGHT: usize = 4;
+
+/// Rays one thread traces interleaved with `kernel` (the row's `rays_in_flight`).
+pub fn rays_in_flight(kernel: &str) -> u32 {
+    if kernel == "throughput" {
+        THROUGHPUT_RAYS_IN_FLIGHT as u32
+    } else {
+        1
+    }
 }
 
 /// What was stored for one built tree.
@@ -166,12 +184,22 @@ pub fn check_study(cfg: &StudyConfig) -> Result<(), String> {
         bvhq_build::make_builder(b, &[]).map_err(|e| e.to_string())?;
     }
     if cfg.kernels.is_empty() {
-        return Err("no kernel given (scalar, simd)".into());
+        return Err(format!("no kernel given ({})", KERNELS.join(", ")));
     }
     for k in cfg.kernels.iter().chain(&cfg.rotated_kernels) {
-        if k != "scalar" && k != "simd" {
-            return Err(format!("unknown kernel '{k}' (scalar, simd)"));
+        if !KERNELS.contains(&k.as_str()) {
+            return Err(format!("unknown kernel '{k}' ({})", KERNELS.join(", ")));
         }
+    }
+    let t = &cfg.timing;
+    if !(t.target_ci.is_finite() && (0.0..1.0).contains(&t.target_ci)) {
+        return Err(format!("target_ci {}: must be 0 (off) or a fraction in (0, 1)", t.target_ci));
+    }
+    if t.reps == 0 || t.reps > 1000 || t.max_reps > 10_000 || (t.target_ci > 0.0 && t.max_reps < t.reps) {
+        return Err(format!(
+            "timing: reps {} and max_reps {}: need 1 ≤ reps ≤ 1000, max_reps ≤ 10000 and, when adapting, max_reps ≥ reps",
+            t.reps, t.max_reps
+        ));
     }
     if !bvhq_trace::simd::WIDTHS.contains(&cfg.simd_width) {
         return Err(format!("SIMD width {}: must be one of {:?}", cfg.simd_width, bvhq_trace::simd::WIDTHS));
@@ -350,6 +378,7 @@ fn run_scene(
                     rays.len(),
                     kernel,
                     cfg.simd_width,
+                    rays_in_flight(kernel),
                     lname,
                     cfg.layout_seed,
                     &cfg.timing,
@@ -391,10 +420,10 @@ fn run_scene(
         let group: Vec<&Job> = jobs.iter().filter(|(l, j)| *l == li && j.kernel == kernel).map(|(_, j)| j).collect();
         let pb = bar(group.len() as u64, format!("{} {kernel} {}", scene.name, layouts[li].0));
         let lay: Vec<&TraceLayout> = group.iter().map(|j| &layouts[li].1[j.tree]).collect();
-        let k = if kernel == "scalar" {
-            Kernel::Scalar
-        } else {
-            Kernel::Simd { width: cfg.simd_width, variant: SimdVariant::WhileWhile, isa: bvhq_trace::Isa::best() }
+        let k = match kernel.as_str() {
+            "scalar" => Kernel::Scalar,
+            "throughput" => Kernel::Throughput { rays_in_flight: THROUGHPUT_RAYS_IN_FLIGHT },
+            _ => Kernel::Simd { width: cfg.simd_width, variant: SimdVariant::WhileWhile, isa: bvhq_trace::Isa::best() },
         };
         let timings = measure_interleaved(&lay, &rays, k, &cfg.timing);
         for (j, t) in group.iter().zip(timings) {
@@ -407,7 +436,7 @@ fn run_scene(
                 counters[j.tree] = Some(CounterSummary::of(c));
             }
             let c = counters[j.tree].as_ref().unwrap();
-            let simd = if kernel == "scalar" {
+            let simd = if kernel != "simd" {
                 None
             } else {
                 let (_, stats) = trace_simd(&layouts[li].1[j.tree], &rays, cfg.simd_width, SimdVariant::WhileWhile);
@@ -426,6 +455,8 @@ fn run_scene(
                 build_seconds: cell.build_seconds,
                 kept_start_tree: cell.kept_start_tree,
                 sah: cell.metrics.sah,
+                sah_inner: Some(cell.metrics.sah_inner),
+                sah_leaf: Some(cell.metrics.sah_leaf),
                 epo: cell.epo,
                 epo_inner: cell.epo_inner,
                 epo_leaf: cell.epo_leaf,
@@ -436,7 +467,8 @@ fn run_scene(
                 duplicate_fraction: cell.metrics.stats.duplicate_fraction,
                 layout: j.layout.clone(),
                 kernel: kernel.clone(),
-                simd_width: if kernel == "scalar" { 1 } else { cfg.simd_width as u32 },
+                simd_width: if kernel == "simd" { cfg.simd_width as u32 } else { 1 },
+                rays_in_flight: rays_in_flight(&kernel),
                 ray_kind: format!("{:?}", cfg.rays.kind).to_lowercase(),
                 ray_params: serde_json::to_string(&cfg.rays).unwrap_or_default(),
                 ray_stride,
@@ -445,6 +477,9 @@ fn run_scene(
                 ns_per_ray_q1: t.q1_ns_per_ray,
                 ns_per_ray_q3: t.q3_ns_per_ray,
                 repetitions: t.samples_ns_per_ray.len() as u32,
+                ci_low_ns_per_ray: Some(t.ci_low_ns_per_ray),
+                ci_high_ns_per_ray: Some(t.ci_high_ns_per_ray),
+                timing_converged: t.converged,
                 mean_inner_visited: c.inner.mean,
                 mean_leaves_visited: c.leaves.mean,
                 mean_triangles_tested: c.tris.mean,

@@ -22,7 +22,7 @@ pub struct StudyArgs {
     /// Comma-separated builders (default: all registered).
     #[arg(long)]
     pub builders: Option<String>,
-    /// Comma-separated kernels: scalar, simd.
+    /// Comma-separated kernels: scalar, simd, throughput (one thread, 4 rays in flight).
     #[arg(long, default_value = "scalar,simd")]
     pub kernels: String,
     /// Comma-separated viewpoint names (default: all of each scene).
@@ -37,6 +37,14 @@ pub struct StudyArgs {
     /// Timed repetitions per cell (median reported; default: the preset's).
     #[arg(long)]
     pub reps: Option<u32>,
+    /// Adaptive repetitions: after --reps runs, cells whose median's bootstrap 95% interval is
+    /// wider than ± this fraction of the median get more runs, up to --max-reps (e.g. 0.02;
+    /// default 0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub target_ci: f64,
+    /// The cap on timed repetitions per cell when --target-ci adapts them (default: 4 × reps).
+    #[arg(long)]
+    pub max_reps: Option<u32>,
     /// Lanes of the SIMD kernel (8, 16 or 32).
     #[arg(long, default_value_t = 32)]
     pub simd_width: usize,
@@ -146,13 +154,14 @@ fn expand_scenes(items: Vec<String>) -> Result<Vec<String>, CliError> {
 pub fn study(a: StudyArgs) -> Result<(), CliError> {
     let builders = crate::cmd_build::builder_names(&a.builders)?;
     let kernels = list(&a.kernels);
+    let known = bvhq_study::runner::KERNELS;
     for k in &kernels {
-        if k != "scalar" && k != "simd" {
-            return Err(CliError::usage(format!("--kernels: unknown kernel '{k}' (scalar, simd)")));
+        if !known.contains(&k.as_str()) {
+            return Err(CliError::usage(format!("--kernels: unknown kernel '{k}' ({})", known.join(", "))));
         }
     }
     if kernels.is_empty() {
-        return Err(CliError::usage("--kernels: give at least one of scalar, simd"));
+        return Err(CliError::usage(format!("--kernels: give at least one of {}", known.join(", "))));
     }
     if let Some(r) = &a.rotated_kernels {
         let rk = list(r);
@@ -226,7 +235,23 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
     let rays =
         RayParams { kind: RayKind::Diffuse, width: res.0, height: res.1, spp, seed: a.seed, ..RayParams::default() };
     rays.check().map_err(CliError::usage)?;
-    let timing = TimingParams { reps: reps as usize, warmup, ..TimingParams::default() };
+    if !(a.target_ci.is_finite() && (0.0..1.0).contains(&a.target_ci)) {
+        return Err(CliError::usage(format!("--target-ci {}: must be 0 (off) or a fraction in (0, 1)", a.target_ci)));
+    }
+    let max_reps = a.max_reps.unwrap_or(if a.target_ci > 0.0 { 4 * reps } else { reps });
+    if max_reps < reps || max_reps > 10_000 {
+        return Err(CliError::usage(format!("--max-reps {max_reps}: must be in {reps}..=10000 (at least --reps)")));
+    }
+    if a.max_reps.is_some() && a.target_ci == 0.0 {
+        return Err(CliError::usage("--max-reps needs --target-ci (the repetitions adapt only to a target)"));
+    }
+    let timing = TimingParams {
+        reps: reps as usize,
+        warmup,
+        target_ci: a.target_ci,
+        max_reps: max_reps as usize,
+        ..TimingParams::default()
+    };
     let cfg = StudyConfig {
         scenes,
         builders,
@@ -294,15 +319,25 @@ fn notes(cfg: &StudyConfig) -> String {
         String::new()
     };
     format!(
-        "Rays: {} {}×{} × {} spp, seed {}; SIMD width {}; {} timed repetitions per cell after {} warm-up round(s) (median, interleaved across builders); C_inn {}, C_tri {}.{rotated}",
+        "Rays: {} {}×{} × {} spp, seed {}; SIMD width {}; throughput kernel {} rays in flight; {} timed repetitions per cell after {} warm-up round(s) (median, interleaved across builders){}; C_inn {}, C_tri {}.{rotated}",
         cfg.rays.kind.name(),
         cfg.rays.width,
         cfg.rays.height,
         cfg.rays.spp,
         cfg.rays.seed,
         cfg.simd_width,
+        bvhq_study::runner::THROUGHPUT_RAYS_IN_FLIGHT,
         cfg.timing.reps,
         cfg.timing.warmup,
+        if cfg.timing.target_ci > 0.0 {
+            format!(
+                ", adapted until the median's bootstrap 95% interval is within ±{}% or {} repetitions",
+                100.0 * cfg.timing.target_ci,
+                cfg.timing.max_reps
+            )
+        } else {
+            String::new()
+        },
         cfg.cost.c_inn,
         cfg.cost.c_tri
     )
