@@ -1,0 +1,716 @@
+"""bvhq from Python: scenes, BVH builders, the quality metrics of Aila, Karras & Laine
+("On Quality Metrics of Bounding Volume Hierarchies", HPG 2013: SAH, EPO, LCV), rays and
+the trace kernels, with NumPy arrays in and out.
+
+The compiled module ``bvhq._bvhq`` does the work (the same Rust crates as the ``bvhq`` CLI,
+so a tree saved here is byte-for-byte the format the CLI reads and writes); this module
+checks array dtypes and shapes, packs trees into the structured dtypes :data:`NODE_DTYPE`
+and :data:`REF_DTYPE`, and turns the records into dicts.
+
+Errors: bad input (arrays, parameters, malformed files, invalid trees) raises ``ValueError``
+with a message naming the place (``vertex 3``, ``node 5``, ``reference 2``); a file that
+cannot be read or written raises ``OSError``. Building, metrics, ray generation and tracing
+release the GIL.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any, Dict, List, Mapping, NamedTuple, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from . import _bvhq
+
+__all__ = [
+    "C_INN",
+    "C_TRI",
+    "MISS",
+    "NODE_DTYPE",
+    "REF_DTYPE",
+    "Counters",
+    "Hits",
+    "Rays",
+    "Scene",
+    "TraceResult",
+    "Tree",
+    "build",
+    "builders",
+    "load_rays",
+    "load_scene",
+    "load_tree",
+    "open_scene",
+    "rays",
+    "zoo",
+    "zoo_kinds",
+]
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+#: Default cost of an inner node in the SAH and EPO (the paper's 1.2).
+C_INN: float = _bvhq.C_INN
+#: Default cost of a triangle test in the SAH and EPO (the paper's 1.0).
+C_TRI: float = _bvhq.C_TRI
+#: The triangle id of a ray that hits nothing.
+MISS: int = 0xFFFFFFFF
+
+#: One tree node. ``min``/``max``: the box. Inner nodes (``is_leaf`` False) use ``left`` and
+#: ``right`` (child node indices); leaves use ``first`` and ``count`` (a range of the reference
+#: array). The unused pair is 0 in arrays bvhq returns and ignored in arrays given to it.
+NODE_DTYPE = np.dtype(
+    [
+        ("min", "<f4", (3,)),
+        ("max", "<f4", (3,)),
+        ("is_leaf", "?"),
+        ("left", "<u4"),
+        ("right", "<u4"),
+        ("first", "<u4"),
+        ("count", "<u4"),
+    ]
+)
+
+#: One reference: a triangle id and the box of the (part of the) triangle a leaf holds.
+REF_DTYPE = np.dtype([("tri", "<u4"), ("min", "<f4", (3,)), ("max", "<f4", (3,))])
+
+_U32_MAX = 0xFFFFFFFF
+_MAX_COORDINATE = 1e12
+
+
+def _path(path: PathLike, what: str) -> str:
+    try:
+        return os.fspath(path)
+    except TypeError:
+        raise ValueError(f"{what}: expected a path, got {type(path).__name__}") from None
+
+
+def _uint(name: str, value: Any, bits: int = 32) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name}: expected an integer, got {value!r}")
+    v = int(value)
+    if not 0 <= v < 1 << bits:
+        raise ValueError(f"{name}: {v} is out of range (0 ..= {(1 << bits) - 1})")
+    return v
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+# ---------------------------------------------------------------------------------------------
+# Scenes
+
+
+def _vertices(vertices: Any) -> np.ndarray:
+    v = np.asarray(vertices)
+    if v.dtype.kind != "f":
+        raise ValueError(f"vertices: dtype {v.dtype}, expected float32 (or another float type)")
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"vertices: shape {v.shape}, expected (N, 3)")
+    if v.dtype != np.float32:
+        # Beyond ±1e12 would be refused anyway; say so before the cast turns it into inf.
+        with np.errstate(invalid="ignore"):
+            big = np.isfinite(v) & (np.abs(v) > _MAX_COORDINATE)
+        if big.any():
+            i = int(np.argwhere(big)[0][0])
+            raise ValueError(
+                f"<numpy>: vertex {i}: coordinate {v[i].tolist()} is beyond ±1e12 (bvhq's bound that keeps "
+                "box areas and SAH sums finite in f32)"
+            )
+    return np.ascontiguousarray(v, dtype=np.float32)
+
+
+def _indices(indices: Any) -> np.ndarray:
+    i = np.asarray(indices)
+    if i.dtype.kind not in "iu":
+        raise ValueError(f"indices: dtype {i.dtype}, expected uint32 (or another integer type)")
+    if i.ndim != 2 or i.shape[1] != 3:
+        raise ValueError(f"indices: shape {i.shape}, expected (M, 3)")
+    if i.size and i.dtype.kind == "i" and i.min() < 0:
+        t = int(np.argwhere(i < 0)[0][0])
+        raise ValueError(f"<numpy>: triangle {t}: vertex index {int(i[t][(i[t] < 0).argmax()])} is negative")
+    if i.size and i.max() > _U32_MAX:
+        t = int(np.argwhere(i > _U32_MAX)[0][0])
+        raise ValueError(f"<numpy>: triangle {t}: vertex index {int(i[t].max())} is out of range")
+    return np.ascontiguousarray(i, dtype=np.uint32)
+
+
+class Scene:
+    """A checked triangle mesh: float32 vertices (N, 3), uint32 triangle indices (M, 3),
+    named viewpoints (generated around the bounds unless the file has them) and a content
+    hash that trees and ray sets record.
+
+    ``Scene(vertices, indices, name="numpy")`` checks the mesh with ``Scene::try_new``:
+    finite coordinates within ±1e12, every index in range, at least one triangle. A bad
+    mesh raises ``ValueError`` naming the first bad vertex or triangle. Float64 vertices are
+    rounded to float32 and any integer index type is accepted (negative indices are refused).
+    """
+
+    __slots__ = ("_s", "_vertices", "_indices")
+
+    def __init__(self, vertices: Any, indices: Any, name: str = "numpy") -> None:
+        if not isinstance(name, str):
+            raise ValueError(f"name: expected a string, got {name!r}")
+        self._s = _bvhq.Scene(_vertices(vertices), _indices(indices), name)
+        self._vertices: Optional[np.ndarray] = None
+        self._indices: Optional[np.ndarray] = None
+
+    @classmethod
+    def _wrap(cls, raw: Any) -> "Scene":
+        s = cls.__new__(cls)
+        s._s = raw
+        s._vertices = None
+        s._indices = None
+        return s
+
+    @property
+    def vertices(self) -> np.ndarray:
+        """The vertices, float32 (N, 3), read-only."""
+        if self._vertices is None:
+            self._vertices = _readonly(self._s.vertices())
+        return self._vertices
+
+    @property
+    def indices(self) -> np.ndarray:
+        """The triangles' vertex indices, uint32 (M, 3), read-only."""
+        if self._indices is None:
+            self._indices = _readonly(self._s.indices())
+        return self._indices
+
+    @property
+    def triangle_count(self) -> int:
+        """Number of triangles (M)."""
+        return self._s.triangle_count
+
+    @property
+    def vertex_count(self) -> int:
+        """Number of vertices (N)."""
+        return self._s.vertex_count
+
+    @property
+    def name(self) -> str:
+        """Short name (``stanford-dragon``, ``city``, or the name given)."""
+        return self._s.name
+
+    @property
+    def source(self) -> str:
+        """Where the scene came from: a file path, ``zoo:KIND:BUDGET:SEED`` or ``<numpy>``."""
+        return self._s.source
+
+    @property
+    def hash(self) -> str:
+        """Content hash of the mesh (blake3 of positions and indices, 32 hex digits)."""
+        return self._s.hash
+
+    @property
+    def info(self) -> Dict[str, Any]:
+        """Metadata as ``bvhq scenes info`` prints it (counts, bounds, total area, viewpoints)."""
+        return json.loads(self._s.info_json())
+
+    @property
+    def viewpoints(self) -> List[Dict[str, Any]]:
+        """The cameras: name, eye, target, up, fov_y_deg."""
+        return json.loads(self._s.viewpoints_json())
+
+    def __repr__(self) -> str:
+        return f"Scene({self.name!r}, {self.triangle_count} triangles, hash {self.hash})"
+
+
+def load_scene(path: PathLike) -> Scene:
+    """Loads a scene file (binary/ASCII PLY, OBJ, glTF/GLB; ``NAME.views.json`` beside it
+    gives the viewpoints). ``OSError`` when it cannot be read, ``ValueError`` (naming the
+    file and the place) when it is malformed."""
+    return Scene._wrap(_bvhq.load_scene(_path(path, "path")))
+
+
+def open_scene(spec: PathLike) -> Scene:
+    """A scene from a file path or a ``zoo:KIND[:BUDGET[:SEED]]`` spec, as the CLI opens it."""
+    return Scene._wrap(_bvhq.open_scene(_path(spec, "spec")))
+
+
+def zoo_kinds() -> List[Dict[str, Any]]:
+    """The procedural zoo scene kinds: name, family, summary, default_budget."""
+    return json.loads(_bvhq.zoo_kinds_json())
+
+
+def zoo(kind: str, budget: Optional[int] = None, seed: int = 1) -> Scene:
+    """Generates the zoo scene ``zoo:KIND:BUDGET:SEED`` (about ``budget`` triangles, default
+    the kind's own; deterministic in ``seed``)."""
+    if not isinstance(kind, str):
+        raise ValueError(f"kind: expected a string, got {kind!r}")
+    if budget is None:
+        known = {k["name"]: k["default_budget"] for k in zoo_kinds()}
+        if kind not in known:
+            raise ValueError(f"unknown zoo kind '{kind}' (kinds: {', '.join(known)})")
+        budget = known[kind]
+    budget = _uint("budget", budget, 63)
+    seed = _uint("seed", seed, 64)
+    return Scene._wrap(_bvhq.open_scene(f"zoo:{kind}:{budget}:{seed}"))
+
+
+# ---------------------------------------------------------------------------------------------
+# Builders and trees
+
+
+def builders() -> List[Dict[str, Any]]:
+    """Every registered builder: ``name``, ``summary``, ``paper`` and ``params`` (its full
+    default parameter set), as ``bvhq builders --json`` prints them."""
+    return json.loads(_bvhq.builders_json())
+
+
+def _param_value(v: Any) -> str:
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (bool, np.bool_)):
+        return "true" if v else "false"
+    if v is None:
+        return "null"
+    if isinstance(v, (int, float, np.integer, np.floating)):
+        return json.dumps(v.item() if isinstance(v, np.generic) else v)
+    raise ValueError(f"parameter value {v!r}: expected a string, number, bool or None")
+
+
+def build(scene: Scene, builder: str, collapse: Union[None, str, int] = None, **params: Any) -> "Tree":
+    """Builds a tree of ``scene`` with a registered builder (see :func:`builders`).
+
+    ``params`` override the builder's defaults (``max_leaf_size=4``); each is passed to
+    ``bvhq_build::make_builder`` as a ``key=value`` string, so values are what the CLI's
+    ``--param`` takes. ``collapse``: the SAH leaf collapse post-pass (None, ``"uncapped"``
+    or a maximum leaf size), recorded in the tree's parameters as ``post_collapse``. An
+    unknown builder, parameter or bad value raises ``ValueError``. The tree is validated.
+    """
+    if not isinstance(scene, Scene):
+        raise ValueError(f"scene: expected a bvhq.Scene, got {type(scene).__name__}")
+    if not isinstance(builder, str):
+        raise ValueError(f"builder: expected a name, got {builder!r}")
+    kv = [(str(k), _param_value(v)) for k, v in params.items()]
+    if collapse is not None:
+        if isinstance(collapse, (int, np.integer)) and not isinstance(collapse, bool):
+            collapse = str(int(collapse))
+        elif not isinstance(collapse, str):
+            raise ValueError(f"collapse {collapse!r}: expected None, 'uncapped' or a leaf size")
+    return Tree._wrap(_bvhq.build(scene._s, builder, kv, collapse), scene)
+
+
+def _field(arr: np.ndarray, what: str, name: str, kind: str) -> np.ndarray:
+    names = arr.dtype.names or ()
+    if name not in names:
+        raise ValueError(f"{what}: no field '{name}' (fields: {', '.join(names)}; use bvhq.{what.upper()[:-1]}_DTYPE)")
+    col = arr[name]
+    ft = arr.dtype.fields[name][0]
+    if kind == "box":
+        if ft.base != np.float32 or ft.shape != (3,):
+            raise ValueError(f"{what}: field '{name}' has dtype {ft}, expected ('<f4', (3,))")
+    elif kind == "bool":
+        if ft != np.bool_:
+            raise ValueError(f"{what}: field '{name}' has dtype {ft}, expected bool")
+    elif kind == "index":
+        if ft.kind not in "iu" or ft.shape != ():
+            raise ValueError(f"{what}: field '{name}' has dtype {ft}, expected uint32")
+    return col
+
+
+def _index_column(col: np.ndarray, use: np.ndarray, what: str, item: str, name: str) -> np.ndarray:
+    """An integer column as uint32, with out-of-range values refused where they are used."""
+    if col.dtype.kind == "i" or col.dtype.itemsize > 4:
+        bad = use & ((col < 0) | (col > _U32_MAX))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"{what}: {item} {i}: {name} = {int(col[i])} is out of range (0 ..= {_U32_MAX})")
+    return np.where(use, col, 0).astype(np.uint32)
+
+
+def _structured(arr: Any, what: str) -> np.ndarray:
+    if not isinstance(arr, np.ndarray):
+        raise ValueError(f"{what}: expected a NumPy structured array, got {type(arr).__name__}")
+    if arr.dtype.names is None:
+        raise ValueError(f"{what}: dtype {arr.dtype} is not structured; use bvhq.{what.upper()[:-1]}_DTYPE")
+    if arr.ndim != 1:
+        raise ValueError(f"{what}: shape {arr.shape}, expected one dimension")
+    return arr
+
+
+def _boxes(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(np.stack([lo, hi], axis=1), dtype=np.float32)
+
+
+class Hits(NamedTuple):
+    """Closest or any hit per ray: ``tri`` uint32 (``MISS`` for none) and ``t`` float32 (0
+    for a miss)."""
+
+    tri: np.ndarray
+    t: np.ndarray
+
+
+class Counters(NamedTuple):
+    """Per-ray work of the traversal, uint32 each: inner nodes visited, leaves visited,
+    triangles tested."""
+
+    inner: np.ndarray
+    leaves: np.ndarray
+    tris: np.ndarray
+
+
+class TraceResult:
+    """What :meth:`Tree.trace` returns.
+
+    - ``hits``: :class:`Hits` (``tri``, ``t``),
+    - ``counters``: :class:`Counters` or None (``counters=False``),
+    - ``lcv``: the leaf count variability (standard deviation of leaves visited per ray),
+      or None without counters,
+    - ``ns_per_ray``: the median over the timed runs (None when ``reps=0``),
+    - ``timing``: every timed run and its summary (dict) or None,
+    - ``simd_stats``: lockstep statistics of the SIMD kernel (dict) or None,
+    - ``kernel``: the kernel's name (``scalar``, ``simd32_while_while_avx2``).
+    """
+
+    __slots__ = ("hits", "counters", "lcv", "ns_per_ray", "timing", "simd_stats", "kernel")
+
+    def __init__(self, hits: Hits, counters: Optional[Counters], lcv: Optional[float],
+                 timing: Optional[Dict[str, Any]], simd_stats: Optional[Dict[str, Any]], kernel: str) -> None:
+        self.hits = hits
+        self.counters = counters
+        self.lcv = lcv
+        self.timing = timing
+        self.ns_per_ray: Optional[float] = None if timing is None else float(timing["median_ns_per_ray"])
+        self.simd_stats = simd_stats
+        self.kernel = kernel
+
+    def __repr__(self) -> str:
+        n = len(self.hits.tri)
+        hit = int((self.hits.tri != MISS).sum())
+        return f"TraceResult({self.kernel}, {n} rays, {hit} hit, lcv={self.lcv}, ns_per_ray={self.ns_per_ray})"
+
+
+class Tree:
+    """A binary BVH over a scene: ``nodes`` (:data:`NODE_DTYPE`, root at 0) over ``refs``
+    (:data:`REF_DTYPE`), and ``info`` (builder, parameters, scene name and hash, ...).
+
+    Made by :func:`build`, :func:`load_tree` or :meth:`Tree.from_arrays`; always valid for
+    its scene (every invariant of ``Bvh::validate`` holds).
+    """
+
+    __slots__ = ("_t", "scene", "_nodes", "_refs")
+
+    def __init__(self) -> None:
+        raise TypeError("make a Tree with bvhq.build, bvhq.load_tree or bvhq.Tree.from_arrays")
+
+    @classmethod
+    def _wrap(cls, raw: Any, scene: Scene) -> "Tree":
+        t = cls.__new__(cls)
+        t._t = raw
+        t.scene = scene
+        t._nodes = None
+        t._refs = None
+        return t
+
+    @classmethod
+    def from_arrays(
+        cls,
+        scene: Scene,
+        nodes: np.ndarray,
+        refs: np.ndarray,
+        builder: str = "user",
+        params: Optional[Mapping[str, Any]] = None,
+        max_leaf_size: Optional[int] = None,
+        splits_references: bool = False,
+    ) -> "Tree":
+        """The user's own tree from structured arrays: ``nodes`` with the fields of
+        :data:`NODE_DTYPE` (``min``, ``max`` float32 (3,), ``is_leaf`` bool, ``left``,
+        ``right``, ``first``, ``count`` integers; other fields are ignored) and ``refs`` with
+        the fields of :data:`REF_DTYPE`. The root is node 0.
+
+        ``builder`` and ``params`` (a JSON-serialisable dict) are recorded in ``info`` and in
+        saved files; ``max_leaf_size`` (checked when given) and ``splits_references`` (allow
+        several references per triangle, as SBVH makes) are the limits ``validate`` applies.
+
+        Raises ``ValueError`` for a wrong dtype or shape, an index out of range, a node
+        reached twice (cycles, shared subtrees), an unreachable node, a non-finite or empty
+        box, a child outside its parent, a reference outside its leaf or its triangle, a
+        triangle missing or duplicated: the message names the node or reference.
+        """
+        if not isinstance(scene, Scene):
+            raise ValueError(f"scene: expected a bvhq.Scene, got {type(scene).__name__}")
+        nodes = _structured(nodes, "nodes")
+        refs = _structured(refs, "refs")
+        lo = _field(nodes, "nodes", "min", "box")
+        hi = _field(nodes, "nodes", "max", "box")
+        leaf = np.ascontiguousarray(_field(nodes, "nodes", "is_leaf", "bool"), dtype=np.bool_)
+        cols = {n: _field(nodes, "nodes", n, "index") for n in ("left", "right", "first", "count")}
+        left = _index_column(cols["left"], ~leaf, "nodes", "node", "left")
+        right = _index_column(cols["right"], ~leaf, "nodes", "node", "right")
+        first = _index_column(cols["first"], leaf, "nodes", "node", "first")
+        count = _index_column(cols["count"], leaf, "nodes", "node", "count")
+        a = np.where(leaf, first, left).astype(np.uint32)
+        b = np.where(leaf, count, right).astype(np.uint32)
+        rtri_col = _field(refs, "refs", "tri", "index")
+        rtri = _index_column(rtri_col, np.ones(len(refs), dtype=bool), "refs", "reference", "tri")
+        rlo = _field(refs, "refs", "min", "box")
+        rhi = _field(refs, "refs", "max", "box")
+        if params is None:
+            params = {}
+        if not isinstance(params, Mapping):
+            raise ValueError(f"params: expected a dict, got {type(params).__name__}")
+        try:
+            pjson = json.dumps(dict(params), allow_nan=False)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"params: not JSON-serialisable: {e}") from None
+        if not isinstance(builder, str):
+            raise ValueError(f"builder: expected a string, got {builder!r}")
+        mls = None if max_leaf_size is None else _uint("max_leaf_size", max_leaf_size)
+        raw = _bvhq.Tree.from_arrays(
+            scene._s, _boxes(lo, hi), leaf, a, b, np.ascontiguousarray(rtri), _boxes(rlo, rhi),
+            builder, pjson, mls, bool(splits_references),
+        )
+        return cls._wrap(raw, scene)
+
+    @property
+    def nodes(self) -> np.ndarray:
+        """The nodes as a read-only :data:`NODE_DTYPE` array (root at 0)."""
+        if self._nodes is None:
+            bounds, leaf, a, b = self._t.node_arrays()
+            out = np.zeros(len(leaf), dtype=NODE_DTYPE)
+            out["min"] = bounds[:, 0]
+            out["max"] = bounds[:, 1]
+            out["is_leaf"] = leaf
+            out["left"] = np.where(leaf, 0, a)
+            out["right"] = np.where(leaf, 0, b)
+            out["first"] = np.where(leaf, a, 0)
+            out["count"] = np.where(leaf, b, 0)
+            self._nodes = _readonly(out)
+        return self._nodes
+
+    @property
+    def refs(self) -> np.ndarray:
+        """The references as a read-only :data:`REF_DTYPE` array."""
+        if self._refs is None:
+            tri, bounds = self._t.ref_arrays()
+            out = np.zeros(len(tri), dtype=REF_DTYPE)
+            out["tri"] = tri
+            out["min"] = bounds[:, 0]
+            out["max"] = bounds[:, 1]
+            self._refs = _readonly(out)
+        return self._refs
+
+    @property
+    def info(self) -> Dict[str, Any]:
+        """What made the tree: ``builder``, ``params`` (every parameter, defaults included),
+        ``scene_name``, ``scene_hash``, ``scene_triangles``, ``max_leaf_size``,
+        ``splits_references``, ``kept_start_tree``."""
+        return json.loads(self._t.info_json())
+
+    def metrics(self, c_inn: float = C_INN, c_tri: float = C_TRI) -> Dict[str, Any]:
+        """``bvhq_metrics::tree_metrics``: ``sah`` = ``sah_inner`` + ``sah_leaf``, ``epo`` =
+        ``epo_inner`` + ``epo_leaf`` (Eq. 3, exact), ``eq2`` (Eq. 2), ``cost`` and ``stats``
+        (nodes, leaves, references, leaf sizes, depths): the ``metrics`` object that
+        ``bvhq metrics --json`` prints, value for value."""
+        return json.loads(self._t.metrics_json(float(c_inn), float(c_tri)))
+
+    def validate(self) -> None:
+        """Checks every invariant against the scene again; ``ValueError`` names the first
+        broken one and its node or reference."""
+        self._t.validate()
+
+    def save(self, path: PathLike) -> None:
+        """Writes the ``.bvhq`` file (the CLI's format, written atomically). The scene source
+        is recorded when the CLI can reopen it (a zoo spec or a scene file); otherwise pass
+        ``--scene`` to the CLI."""
+        self._t.save(_path(path, "path"))
+
+    def trace(
+        self,
+        rays: "Rays",
+        kernel: str = "scalar",
+        counters: bool = True,
+        width: int = 32,
+        variant: str = "while_while",
+        isa: Optional[str] = None,
+        reps: int = 5,
+        warmup: int = 1,
+        pin: bool = True,
+    ) -> TraceResult:
+        """Traces ``rays`` (closest hit for primary/diffuse, any hit for shadow/AO rays).
+
+        ``kernel``: ``"scalar"`` (single ray) or ``"simd"`` (``width`` 8, 16 or 32 rays in
+        lockstep, ``variant`` ``while_while`` or ``speculative``, ``isa`` ``portable`` /
+        ``avx2`` / ``avx512``, default the best this CPU runs). Both kernels give the same
+        hits. ``counters``: per-ray inner / leaf / triangle counts and the LCV. Timing:
+        ``warmup`` untimed runs, then ``reps`` timed runs without counters
+        (``bvhq_trace::measure_interleaved``, thread pinned when ``pin``); ``ns_per_ray`` is
+        their median, and ``reps=0`` skips timing.
+        """
+        if not isinstance(rays, Rays):
+            raise ValueError(f"rays: expected a bvhq.Rays, got {type(rays).__name__}")
+        if not isinstance(kernel, str) or not isinstance(variant, str):
+            raise ValueError("kernel and variant must be strings")
+        if isa is not None and not isinstance(isa, str):
+            raise ValueError(f"isa: expected a string or None, got {isa!r}")
+        w = _uint("width", width, 16)
+        r = _uint("reps", reps, 32)
+        wu = _uint("warmup", warmup, 32)
+        tri, t, ctr, lcv, timing, stats, name = self._t.trace(
+            rays._r, kernel, bool(counters), w, variant, isa, r, wu, bool(pin)
+        )
+        return TraceResult(
+            Hits(tri, t),
+            None if ctr is None else Counters(*ctr),
+            lcv,
+            None if timing is None else json.loads(timing),
+            None if stats is None else json.loads(stats),
+            name,
+        )
+
+    def __repr__(self) -> str:
+        info = self.info
+        return f"Tree({info['builder']!r} on {info['scene_name']!r}, {len(self.nodes)} nodes, {len(self.refs)} refs)"
+
+
+def load_tree(path: PathLike, scene: Scene) -> Tree:
+    """Reads a ``.bvhq`` file (as ``bvhq build`` or :meth:`Tree.save` writes it) and checks it
+    against ``scene``: the scene it was built for (by content hash) and every invariant.
+    ``OSError`` when the file cannot be read, ``ValueError`` when it is malformed or invalid."""
+    if not isinstance(scene, Scene):
+        raise ValueError(f"scene: expected a bvhq.Scene, got {type(scene).__name__}")
+    return Tree._wrap(_bvhq.load_tree(_path(path, "path"), scene._s), scene)
+
+
+# ---------------------------------------------------------------------------------------------
+# Rays
+
+
+class Rays:
+    """A ray set: ``org`` and ``dir`` float32 (N, 3), ``t_min`` and ``t_max`` float32 (N,)
+    (read-only), with its ``header`` (scene, kind, query, every parameter, the cameras) and
+    ``params``. Made by :func:`rays` or :func:`load_rays`."""
+
+    __slots__ = ("_r", "_arrays")
+
+    def __init__(self) -> None:
+        raise TypeError("make Rays with bvhq.rays or bvhq.load_rays")
+
+    @classmethod
+    def _wrap(cls, raw: Any) -> "Rays":
+        r = cls.__new__(cls)
+        r._r = raw
+        r._arrays = None
+        return r
+
+    def _get(self, i: int) -> np.ndarray:
+        if self._arrays is None:
+            self._arrays = tuple(_readonly(a) for a in self._r.arrays())
+        return self._arrays[i]
+
+    @property
+    def org(self) -> np.ndarray:
+        """Ray origins, float32 (N, 3)."""
+        return self._get(0)
+
+    @property
+    def dir(self) -> np.ndarray:
+        """Ray directions (unit length), float32 (N, 3)."""
+        return self._get(1)
+
+    @property
+    def t_min(self) -> np.ndarray:
+        """Start of each ray's interval, float32 (N,)."""
+        return self._get(2)
+
+    @property
+    def t_max(self) -> np.ndarray:
+        """End of each ray's interval (inf for primary and diffuse rays), float32 (N,)."""
+        return self._get(3)
+
+    @property
+    def header(self) -> Dict[str, Any]:
+        """The file header: scene_name, scene_hash, kind, query, params, light, ao_length,
+        viewpoints, primary_hits, rays."""
+        return json.loads(self._r.header_json())
+
+    @property
+    def params(self) -> Dict[str, Any]:
+        """Every parameter that made the rays (``RayParams``)."""
+        return self.header["params"]
+
+    @property
+    def kind(self) -> str:
+        """``primary``, ``diffuse``, ``shadow`` or ``ao``."""
+        return self.header["kind"]
+
+    @property
+    def query(self) -> str:
+        """``closest`` (primary, diffuse) or ``any`` (shadow, AO)."""
+        return self.header["query"]
+
+    def save(self, path: PathLike) -> None:
+        """Writes the ``.rays`` file (the CLI's format), atomically."""
+        self._r.save(_path(path, "path"))
+
+    def __len__(self) -> int:
+        return len(self._r)
+
+    def __repr__(self) -> str:
+        h = self.header
+        return f"Rays({h['kind']}, {h['rays']} rays, scene {h['scene_name']!r})"
+
+
+def rays(
+    scene: Scene,
+    kind: str = "diffuse",
+    res: Tuple[int, int] = (256, 192),
+    spp: int = 8,
+    seed: int = 1,
+    viewpoints: Optional[Sequence[str]] = None,
+    ao_length: float = 0.1,
+    light: Optional[Sequence[float]] = None,
+    pull_back: Optional[float] = None,
+    tree: Optional[Tree] = None,
+    builder: str = "sweep_sah",
+) -> Rays:
+    """Generates rays from the scene's viewpoints (``bvhq_trace::RaySet::generate``), as
+    ``bvhq rays`` does, with the same defaults.
+
+    ``kind``: ``primary`` (one per pixel), ``diffuse`` (``spp`` cosine-weighted bounces per
+    pixel hit), ``shadow`` (one per pixel hit, towards ``light``, default above the scene),
+    ``ao`` (``spp`` per pixel hit, ``ao_length`` × the scene diagonal long). ``res``:
+    (width, height) per viewpoint; ``viewpoints``: names (default all); ``seed``: the
+    sampling seed; ``pull_back``: None offsets secondary origins along the normal, a number
+    pulls them back along the primary ray by that fraction of the diagonal. ``tree`` (or a
+    tree built with ``builder``) finds the primary hits; every valid tree gives the same rays.
+    """
+    if not isinstance(scene, Scene):
+        raise ValueError(f"scene: expected a bvhq.Scene, got {type(scene).__name__}")
+    if not isinstance(kind, str):
+        raise ValueError(f"kind: expected a string, got {kind!r}")
+    try:
+        w, h = res
+    except (TypeError, ValueError):
+        raise ValueError(f"res {res!r}: expected (width, height)") from None
+    w, h = _uint("res width", w), _uint("res height", h)
+    spp = _uint("spp", spp)
+    seed = _uint("seed", seed, 64)
+    if viewpoints is None:
+        views: List[str] = []
+    elif isinstance(viewpoints, str):
+        views = [viewpoints]
+    else:
+        views = [str(v) for v in viewpoints]
+    lt = None
+    if light is not None:
+        lt = [float(x) for x in light]
+        if len(lt) != 3:
+            raise ValueError(f"light {light!r}: expected (x, y, z)")
+    pb = None if pull_back is None else float(pull_back)
+    if tree is not None and not isinstance(tree, Tree):
+        raise ValueError(f"tree: expected a bvhq.Tree, got {type(tree).__name__}")
+    raw = _bvhq.Rays.generate(
+        scene._s, kind, w, h, spp, seed, views, float(ao_length), lt, pb,
+        None if tree is None else tree._t, str(builder),
+    )
+    return Rays._wrap(raw)
+
+
+def load_rays(path: PathLike) -> Rays:
+    """Reads a ``.rays`` file (as ``bvhq rays`` or :meth:`Rays.save` writes it). ``OSError``
+    when it cannot be read, ``ValueError`` when it is malformed."""
+    return Rays._wrap(_bvhq.Rays.load(_path(path, "path")))
