@@ -6,6 +6,8 @@
 //!   [`Reference`] is a (triangle id, bounds) pair so that splitting builders fit too,
 //! - [`Bvh::validate`]: every structural invariant, reporting the first broken one,
 //! - [`treefile`]: the versioned binary `.bvhq` tree format,
+//! - [`output`]: how every output file is written (atomically, through symbolic links, directly
+//!   into devices and FIFOs) and the check that an output is not one of the inputs,
 //! - [`InputError`]: the one error type for bad input, naming the file and the place.
 //!
 //! Nothing here knows about builders, metrics or tracing; they all depend on this crate.
