@@ -1,9 +1,13 @@
 //! The report: `report.md`, a self-contained `report.html` (inline SVG figures, no network),
-//! `results.csv` and `results.json`, all made from stored rows alone (so `bvhq report` can
-//! redo it and merge folders).
+//! `results.csv`, `validation.csv` (the out-of-sample statistics) and `results.json`, all made
+//! from stored rows alone (so `bvhq report` can redo it and merge folders).
+//!
+//! In-sample numbers (a fit scored on the builders or scenes it was fitted on) and
+//! out-of-sample ones (scored on builders or scenes left out of the fit) are in separate
+//! tables whose titles and columns say which they are.
 
 use crate::record::ResultRow;
-use crate::summary::{summarise, SceneFit, Summary};
+use crate::summary::{summarise, CompareRow, SceneFit, Summary, ValidationRow};
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -97,7 +101,7 @@ pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str, notices: &[S
          usually 9–12): with so few samples a single noisy measurement moves them; the relative measurement \
          spread (IQR/median) is given per scene.\n"
     );
-    let _ = writeln!(out, "## Table 2: correlation with ns/ray across scenes\n");
+    let _ = writeln!(out, "## Table 2 (in-sample): correlation with ns/ray across scenes\n");
     let _ = writeln!(out, "| kernel | scenes | | SAH | SAH+EPO | SAH+EPO+LCV | mean α (SAH+EPO) |");
     let _ = writeln!(out, "|---|---:|---|---:|---:|---:|---:|");
     for a in &s.aggregates {
@@ -119,7 +123,7 @@ pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str, notices: &[S
             f(a.min_sah_epo_lcv, 3)
         );
     }
-    let _ = writeln!(out, "\nThe three fits are nested least-squares fits on the same samples (in-sample): SAH ≤ SAH+EPO ≤ SAH+EPO+LCV holds by construction in every scene, so the ordering of the columns is no evidence that EPO or LCV add predictive power; the size of the gaps, over so few samples, is what to read.\n");
+    let _ = writeln!(out, "\nThe three fits are nested least-squares fits on the same samples (in-sample): SAH ≤ SAH+EPO ≤ SAH+EPO+LCV holds by construction in every scene, so the ordering of the columns is no evidence that EPO or LCV add predictive power. The test is out of sample: see *Out of sample* below, where each builder is predicted by a fit that did not see it and each scene by fixed weights fitted on the other scenes.\n");
     let _ = writeln!(out, "Paper (22 GPU scenes): scalar average 0.915 / 0.994 / 0.996, minimum 0.652 / 0.988 / 0.988; SIMD average 0.933 / 0.979 / 0.993, minimum 0.660 / 0.907 / 0.988.\n");
     let _ = writeln!(out, "### Fixed weights shared by all scenes (§4.3)\n");
     let _ = writeln!(out, "| kernel | best fixed weights | mean correlation | with the paper's weights |");
@@ -145,7 +149,9 @@ pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str, notices: &[S
             f(a.paper_fixed_mean, 3)
         );
     }
-    let _ = writeln!(out, "\nPaper: scalar α = 0.71 (mean 0.980); SIMD α = 0.14, β = 0.76 (mean 0.981).\n");
+    let _ = writeln!(out, "\nPaper: scalar α = 0.71 (mean 0.980); SIMD α = 0.14, β = 0.76 (mean 0.981). These weights are fitted on the scenes they are scored on (in-sample); the left-out-scene column below scores each scene with weights fitted on the others.\n");
+    out.push_str(&out_of_sample_markdown(s));
+    out.push_str(&work_markdown(s));
 
     let _ = writeln!(out, "## Table 1: per scene\n");
     let _ = writeln!(
@@ -245,6 +251,205 @@ pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str, notices: &[S
     for b in builds {
         let _ = writeln!(out, "{}\n", if b.is_empty() { "(none recorded)" } else { b });
     }
+    out
+}
+
+fn pct(v: Option<f64>) -> String {
+    match v {
+        Some(x) if x.is_finite() => format!("{:.1}%", 100.0 * x),
+        _ => "–".into(),
+    }
+}
+
+/// The in-sample correlation with its bootstrap interval.
+fn with_ci(r: Option<f64>, lo: Option<f64>, hi: Option<f64>) -> String {
+    match (lo, hi) {
+        (Some(_), Some(_)) => format!("{} [{}, {}]", f(r, 3), f(lo, 3), f(hi, 3)),
+        _ => f(r, 3),
+    }
+}
+
+const OOS_HEADER: &str = "in-sample r [bootstrap 95%] | out-of-sample r, centred | out-of-sample MAPE, centred | out-of-sample r, uncentred | out-of-sample MAPE, uncentred | fixed weights, in-sample r | fixed weights, left-out scene r |";
+
+fn oos_cells(v: &ValidationRow) -> String {
+    format!(
+        "{} | {} | {} | {} | {} | {} | {} |",
+        with_ci(v.in_sample_r, v.in_sample_r_ci_low, v.in_sample_r_ci_high),
+        f(v.loo_centred_r, 3),
+        pct(v.loo_centred_mape),
+        f(v.loo_uncentred_r, 3),
+        pct(v.loo_uncentred_mape),
+        f(v.fixed_in_sample_r, 3),
+        f(v.fixed_out_of_sample_r, 3)
+    )
+}
+
+/// The out-of-sample section: means over scenes, then every scene.
+pub fn out_of_sample_markdown(s: &Summary) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "## Out of sample: predicting builders and scenes left out of the fit\n");
+    let _ = writeln!(
+        out,
+        "*Out-of-sample* columns predict each builder of a scene by a fit on the scene's other builders (leave one builder out), or each scene by fixed weights fitted on the other scenes (leave one scene out, the honest form of §4.3); *in-sample* columns repeat Table 1 and Table 2's fixed weights for comparison. Centred: ns/ray ≈ a·SAH + b·EPO + c·LCV + d with a, b, c ≥ 0 and a free d; uncentred: the same without d, which must predict the time itself. MAPE: mean |predicted − measured| ÷ measured. The bootstrap interval resamples builders ({} resamples, seed {}) and refits the blend on each; with so few builders it is wide.\n",
+        crate::summary::BOOTSTRAP_RESAMPLES,
+        crate::summary::BOOTSTRAP_SEED
+    );
+    let _ = writeln!(out, "### Means over scenes\n");
+    let _ = writeln!(out, "| kernel | model | scenes | {OOS_HEADER}");
+    let _ = writeln!(out, "|---|---|---:|{}", "---:|".repeat(7));
+    for m in &s.validation_means {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            m.kernel,
+            m.model,
+            m.scenes,
+            with_ci(m.in_sample_r, m.in_sample_r_ci_low, m.in_sample_r_ci_high),
+            f(m.loo_centred_r, 3),
+            pct(m.loo_centred_mape),
+            f(m.loo_uncentred_r, 3),
+            pct(m.loo_uncentred_mape),
+            f(m.fixed_in_sample_r, 3),
+            f(m.fixed_out_of_sample_r, 3)
+        );
+    }
+    let _ = writeln!(out, "\nThe interval of a mean is the mean of the scenes' interval ends.\n");
+    let _ = writeln!(out, "### Per scene\n");
+    let _ = writeln!(out, "| scene | kernel | model | builders | {OOS_HEADER}");
+    let _ = writeln!(out, "|---|---|---|---:|{}", "---:|".repeat(7));
+    for v in s.validation.iter().filter(|v| v.rotation_deg == 0.0) {
+        let _ = writeln!(out, "| {} | {} | {} | {} | {}", v.scene, v.kernel, v.model, v.builders, oos_cells(v));
+    }
+    out.push('\n');
+    out
+}
+
+fn verdict(d: &str) -> &'static str {
+    match d {
+        "sah_wrong_about_work" => "SAH wrong about the work",
+        "time_departs_from_work" => "time departs from the work",
+        "work_explains_time" => "SAH follows the work, the work the time",
+        _ => "–",
+    }
+}
+
+/// The time-explained-by-work section: global and per-scene fits of ns/ray on counted work.
+pub fn work_markdown(s: &Summary) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "## Time explained by work\n");
+    let _ = writeln!(
+        out,
+        "ns/ray ≈ a·(inner nodes visited) + b·(leaves visited) + c·(triangles tested) + d per ray, by least squares (counters of the scalar kernel, the same rays). In-sample: the fit scored on the builders it was fitted on; out-of-sample: each builder predicted by the fit on the others (globally: the builder's rows of every scene left out together). Counted work = C_inn·inner + C_tri·triangles with the SAH's C_inn = {}, C_tri = {}; the calibrated SAH takes C_inn / C_tri from the kernel's global fit (a ÷ c).\n",
+        bvhq_core::C_INN,
+        bvhq_core::C_TRI
+    );
+    let _ = writeln!(out, "### One fit per kernel over all scenes\n");
+    let _ = writeln!(out, "| kernel | scenes | samples | ns per inner visit | ns per leaf visit | ns per triangle test | fixed ns | in-sample r | in-sample MAPE | out-of-sample r | out-of-sample MAPE | calibrated C_inn/C_tri |");
+    let _ = writeln!(out, "|---|---:|---:|{}", "---:|".repeat(9));
+    let c = |l: &Option<crate::validation::LinearFit>, i: usize| {
+        f(l.as_ref().map(|l| if i < 3 { l.coef[i] } else { l.intercept }), 2)
+    };
+    for g in &s.work_global {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            g.kernel,
+            g.scenes,
+            g.samples,
+            c(&g.costs, 0),
+            c(&g.costs, 1),
+            c(&g.costs, 2),
+            c(&g.costs, 3),
+            f(g.fit_r, 3),
+            pct(g.fit_mape),
+            f(g.loo_r, 3),
+            pct(g.loo_mape),
+            f(g.calibrated_ratio, 2)
+        );
+    }
+    let _ = writeln!(out, "\n### Per scene\n");
+    let _ = writeln!(
+        out,
+        "A metric is wrong about the work when it correlates with the counted work below {t}; time departs from the work when the metric follows the work (≥ {t}) but the work correlates with time below {t}.\n",
+        t = crate::summary::WORK_THRESHOLD
+    );
+    let _ = writeln!(out, "| scene | kernel | ns per inner | ns per leaf | ns per triangle | in-sample r | in-sample MAPE | out-of-sample r | out-of-sample MAPE | r(work, time) | r(SAH, work) | r(EPO, work) | r(LCV, work) | r(SAH, time) | r(EPO, time) | r(LCV, time) | r(calibrated SAH, time) | verdict |");
+    let _ = writeln!(out, "|---|---|{}---|", "---:|".repeat(15));
+    for w in s.work.iter().filter(|w| w.rotation_deg == 0.0) {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            w.scene,
+            w.kernel,
+            c(&w.costs, 0),
+            c(&w.costs, 1),
+            c(&w.costs, 2),
+            f(w.fit_r, 3),
+            pct(w.fit_mape),
+            f(w.loo_r, 3),
+            pct(w.loo_mape),
+            f(w.work_time_r, 3),
+            f(w.sah_work_r, 3),
+            f(w.epo_work_r, 3),
+            f(w.lcv_work_r, 3),
+            f(w.sah_time_r, 3),
+            f(w.epo_time_r, 3),
+            f(w.lcv_time_r, 3),
+            f(w.calibrated_sah_time_r, 3),
+            verdict(&w.diagnosis)
+        );
+    }
+    out.push('\n');
+    out
+}
+
+/// `validation.csv`: one row per scene × rotation × kernel × model ([`ValidationRow`]).
+pub fn validation_csv(s: &Summary) -> String {
+    let mut csv = String::from(ValidationRow::CSV_HEADER);
+    csv.push('\n');
+    for v in &s.validation {
+        csv.push_str(&v.csv_line());
+        csv.push('\n');
+    }
+    csv
+}
+
+/// The text `bvhq report --compare A B` prints: |Δr| per scene × kernel × model between two
+/// runs, in-sample and out-of-sample (leave one builder out, centred), then the largest of each.
+pub fn compare_text(rows: &[CompareRow], a: &str, b: &str) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "|Δr| between {a} (A) and {b} (B), unrotated scenes");
+    let _ = writeln!(
+        out,
+        "{:<24} {:<10} {:<12} {:>8} {:>8} {:>8}   {:>8} {:>8} {:>8}",
+        "scene", "kernel", "model", "in A", "in B", "|Δ| in", "out A", "out B", "|Δ| out"
+    );
+    let g = |v: Option<f64>| f(v, 3);
+    for r in rows {
+        let _ = writeln!(
+            out,
+            "{:<24} {:<10} {:<12} {:>8} {:>8} {:>8}   {:>8} {:>8} {:>8}",
+            r.scene,
+            r.kernel,
+            r.model,
+            g(r.in_sample_a),
+            g(r.in_sample_b),
+            g(r.in_sample_delta),
+            g(r.loo_a),
+            g(r.loo_b),
+            g(r.loo_delta)
+        );
+    }
+    let largest = |get: &dyn Fn(&CompareRow) -> Option<f64>, what: &str| match rows
+        .iter()
+        .filter_map(|r| get(r).map(|d| (d, r)))
+        .max_by(|x, y| x.0.total_cmp(&y.0))
+    {
+        Some((d, r)) => format!("largest |Δr| {what}: {d:.3} ({} {} {})\n", r.scene, r.kernel, r.model),
+        None => format!("largest |Δr| {what}: – (no scene, kernel and model in both runs)\n"),
+    };
+    out.push_str(&largest(&|r| r.in_sample_delta, "in-sample"));
+    out.push_str(&largest(&|r| r.loo_delta, "out-of-sample"));
     out
 }
 
@@ -490,8 +695,8 @@ pub fn existing_csv_rows(dir: &Path) -> Option<usize> {
     Some(text.lines().filter(|l| !l.trim().is_empty()).count().saturating_sub(1))
 }
 
-/// Writes report.md, report.html, results.csv and results.json into `dir`, each atomically
-/// (all four are made in memory first). `notices` are shown first in both reports.
+/// Writes report.md, report.html, results.csv, validation.csv and results.json into `dir`,
+/// each atomically (all five are made in memory first). `notices` are shown first in both reports.
 pub fn write_report(
     dir: &Path,
     rows: &[ResultRow],
@@ -508,12 +713,14 @@ pub fn write_report(
         csv.push_str(&r.csv_line());
         csv.push('\n');
     }
+    let validation = validation_csv(&s);
     let json = serde_json::json!({"rows": rows, "summary": s, "warnings": notices.iter().cloned().chain(mixture_warnings(rows)).collect::<Vec<_>>()});
     let json = serde_json::to_vec_pretty(&json).map_err(std::io::Error::other)?;
     let w = |name: &str, bytes: &[u8]| bvhq_core::output::write_file(&dir.join(name), bytes);
     w("report.md", md.as_bytes())?;
     w("report.html", page.as_bytes())?;
     w("results.csv", csv.as_bytes())?;
+    w("validation.csv", validation.as_bytes())?;
     w("results.json", &json)?;
     Ok(s)
 }
@@ -583,5 +790,129 @@ mod tests {
         assert!(h.contains("<p>text</p>"));
         let w = md_to_html("**Warning:** rows <mixed>");
         assert_eq!(w.trim(), "<p class=\"warning\"><strong>Warning:</strong> rows &lt;mixed&gt;</p>");
+    }
+
+    /// Eight builders of two scenes, scalar and throughput kernels, ns = 2·SAH + 3·EPO + 10 +
+    /// a wobble.
+    fn validation_rows() -> Vec<ResultRow> {
+        let mut rows = Vec::new();
+        for scene in ["a", "bb"] {
+            for kernel in ["scalar", "throughput"] {
+                for i in 0..8 {
+                    let mut r = ResultRow::example();
+                    r.scene = scene.into();
+                    r.kernel = kernel.into();
+                    r.builder = format!("b{i}");
+                    r.sah = 50.0 + 10.0 * ((i * 7 + scene.len() * 3) % 5) as f64 + i as f64;
+                    r.epo = 5.0 + 4.0 * ((i * 3 + scene.len()) % 4) as f64;
+                    r.lcv = 1.0 + ((i * 5 + 2) % 3) as f64;
+                    r.mean_inner_visited = 20.0 + ((i * 5) % 7) as f64;
+                    r.mean_leaves_visited = 3.0 + ((i * 3) % 5) as f64;
+                    r.mean_triangles_tested = 8.0 + ((i * 11) % 9) as f64;
+                    r.ns_per_ray = 2.0 * r.sah + 3.0 * r.epo + 10.0 + 4.0 * ((i * 13) as f64).sin();
+                    r.ns_per_ray_q1 = r.ns_per_ray;
+                    r.ns_per_ray_q3 = r.ns_per_ray;
+                    rows.push(r);
+                }
+            }
+        }
+        rows
+    }
+
+    #[test]
+    fn report_labels_in_sample_and_out_of_sample_and_writes_validation_csv() {
+        let rows = validation_rows();
+        let s = summarise(&rows);
+        let md = markdown(&rows, &s, "", &[]);
+        assert!(md.contains("## Table 2 (in-sample): correlation with ns/ray across scenes"), "{md}");
+        assert!(md.contains("nested") && md.contains("The test is out of sample"));
+        let oos = md.find("## Out of sample: predicting builders and scenes left out of the fit").unwrap();
+        assert!(md.find("## Table 2").unwrap() < oos && oos < md.find("## Table 1").unwrap());
+        assert!(md.contains("## Time explained by work"));
+        // every scene × kernel × model of the summary is a line of the per-scene table, with its
+        // numbers as printed
+        for v in &s.validation {
+            let line = format!("| {} | {} | {} | {} | {}", v.scene, v.kernel, v.model, v.builders, oos_cells(v));
+            assert!(md.contains(&line), "missing: {line}");
+        }
+        for m in &s.validation_means {
+            let cell = format!(
+                "| {} | {} | {} | {} | {} |",
+                m.kernel,
+                m.model,
+                m.scenes,
+                with_ci(m.in_sample_r, m.in_sample_r_ci_low, m.in_sample_r_ci_high),
+                f(m.loo_centred_r, 3)
+            );
+            assert!(md.contains(&cell), "missing: {cell}");
+        }
+        assert_eq!(s.work_global.len(), 2);
+        for w in &s.work {
+            assert!(md.contains(&format!(
+                "| {} | {} | {} |",
+                w.scene,
+                w.kernel,
+                f(w.costs.as_ref().map(|c| c.coef[0]), 2)
+            )));
+        }
+        let dir = tempfile::tempdir().unwrap();
+        write_report(dir.path(), &rows, "", &[], &[]).unwrap();
+        let csv = std::fs::read_to_string(dir.path().join("validation.csv")).unwrap();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines[0], ValidationRow::CSV_HEADER);
+        assert_eq!(lines.len(), 1 + 2 * 2 * 3);
+        let cols = lines[0].split(',').count();
+        let first = &s.validation[0];
+        assert_eq!(lines[1], first.csv_line());
+        assert!(lines[1].starts_with("\"a\",0,\"scalar\",\"SAH\",8,"), "{}", lines[1]);
+        for l in &lines[1..] {
+            // the weights are `;`-joined, so every line has the header's column count
+            assert_eq!(l.split(',').count(), cols, "{l}");
+        }
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.path().join("results.json")).unwrap()).unwrap();
+        assert_eq!(json["summary"]["validation"].as_array().unwrap().len(), 12);
+        assert!(json["summary"]["work_global"][0]["costs"]["coef"].is_array());
+        let html = std::fs::read_to_string(dir.path().join("report.html")).unwrap();
+        assert!(html.contains("<h2>Out of sample: predicting builders and scenes left out of the fit</h2>"));
+        assert!(html.contains("<th>out-of-sample r, centred</th>"));
+    }
+
+    #[test]
+    fn compare_text_lists_every_cell_and_the_largest_difference() {
+        let rows = validation_rows();
+        let mut other = rows.clone();
+        for r in other.iter_mut().filter(|r| r.scene == "bb" && r.kernel == "throughput") {
+            r.ns_per_ray += 30.0 * (r.sah * 0.7).cos();
+        }
+        let c = crate::summary::compare(&summarise(&rows), &summarise(&other));
+        let t = compare_text(&c, "A", "B");
+        assert_eq!(t.lines().count(), 2 + 12 + 2, "{t}");
+        let big = c
+            .iter()
+            .filter(|r| r.loo_delta.is_some())
+            .max_by(|x, y| x.loo_delta.unwrap().total_cmp(&y.loo_delta.unwrap()))
+            .unwrap();
+        assert_eq!((big.scene.as_str(), big.kernel.as_str()), ("bb", "throughput"));
+        assert!(
+            t.contains(&format!(
+                "largest |Δr| out-of-sample: {:.3} (bb throughput {})",
+                big.loo_delta.unwrap(),
+                big.model
+            )),
+            "{t}"
+        );
+        assert!(compare_text(&[], "A", "B").contains("largest |Δr| in-sample: – (no scene"));
+    }
+
+    #[test]
+    fn validation_csv_header_is_the_documented_column_order() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/formats.md");
+        let doc = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        let section = doc.split("### Out-of-sample statistics (`validation.csv`)").nth(1).expect("documented");
+        let section = section.split("\n#").next().unwrap();
+        let documented: Vec<&str> =
+            section.lines().filter_map(|l| l.strip_prefix("| `")).map(|l| l.split('`').next().unwrap()).collect();
+        assert_eq!(ValidationRow::CSV_HEADER.split(',').collect::<Vec<_>>(), documented);
     }
 }
