@@ -25,6 +25,10 @@ use pyo3::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
+type Arr1<'py, T> = Bound<'py, PyArray1<T>>;
+type Arr2<'py, T> = Bound<'py, PyArray2<T>>;
+type Arr3<'py, T> = Bound<'py, PyArray3<T>>;
+
 fn value_error(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
 }
@@ -308,11 +312,7 @@ impl PyTree {
 
     /// The nodes as (bounds (N, 2, 3) f32, is_leaf (N,) bool, a (N,) u32, b (N,) u32) with
     /// a, b = left, right for inner nodes and first, count for leaves.
-    fn node_arrays<'py>(
-        &self,
-        py: Python<'py>,
-    ) -> (Bound<'py, PyArray3<f32>>, Bound<'py, PyArray1<bool>>, Bound<'py, PyArray1<u32>>, Bound<'py, PyArray1<u32>>)
-    {
+    fn node_arrays<'py>(&self, py: Python<'py>) -> (Arr3<'py, f32>, Arr1<'py, bool>, Arr1<'py, u32>, Arr1<'py, u32>) {
         let nodes = &self.bvh.nodes;
         let (mut leaf, mut a, mut b) =
             (Vec::with_capacity(nodes.len()), Vec::with_capacity(nodes.len()), Vec::with_capacity(nodes.len()));
@@ -584,11 +584,7 @@ impl PyRays {
     }
 
     /// (org (N, 3) f32, dir (N, 3) f32, t_min (N,) f32, t_max (N,) f32).
-    fn arrays<'py>(
-        &self,
-        py: Python<'py>,
-    ) -> (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>)
-    {
+    fn arrays<'py>(&self, py: Python<'py>) -> (Arr2<'py, f32>, Arr2<'py, f32>, Arr1<'py, f32>, Arr1<'py, f32>) {
         let r = &self.set.rays;
         let n = r.len();
         let org: Vec<f32> = r.iter().flat_map(|x| x.org).collect();

@@ -336,8 +336,9 @@ def _boxes(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 
 class Hits(NamedTuple):
-    """Closest or any hit per ray: ``tri`` uint32 (``MISS`` for none) and ``t`` float32 (0
-    for a miss)."""
+    """Closest or any hit per ray: ``tri`` uint32 (``MISS`` for none) and ``t`` float32 (the
+    ray's ``t_max`` for a miss). For any-hit rays (shadow, AO) ``tri`` is the first occluder
+    found, which may differ between kernels; whether a ray is occluded does not."""
 
     tri: np.ndarray
     t: np.ndarray
@@ -535,7 +536,7 @@ class Tree:
         ``kernel``: ``"scalar"`` (single ray) or ``"simd"`` (``width`` 8, 16 or 32 rays in
         lockstep, ``variant`` ``while_while`` or ``speculative``, ``isa`` ``portable`` /
         ``avx2`` / ``avx512``, default the best this CPU runs). Both kernels give the same
-        hits. ``counters``: per-ray inner / leaf / triangle counts and the LCV. Timing:
+        closest hits (and the same occluded rays for any-hit queries). ``counters``: per-ray inner / leaf / triangle counts and the LCV. Timing:
         ``warmup`` untimed runs, then ``reps`` timed runs without counters
         (``bvhq_trace::measure_interleaved``, thread pinned when ``pin``); ``ns_per_ray`` is
         their median, and ``reps=0`` skips timing.
