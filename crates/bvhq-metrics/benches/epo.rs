@@ -1,7 +1,6 @@
 //! EPO speed: exact EPO for sweep_sah and lbvh trees of zoo scenes, single-threaded and with
-//! every core, beside the sweep_sah build time of the same scene (target: EPO under 4× that
-//! build, under 10 s on 2 cores at 1M triangles for the object and interior scenes; the hair
-//! scene must finish with bounded memory).
+//! every core, beside the sweep_sah build time of the same scene (the ratio of the two is
+//! printed; the hair scene shows that memory stays bounded under heavy overlap).
 //!
 //! Environment (all optional):
 //! - `BVHQ_EPO_BENCH_KINDS` (default `scanned,atrium,hair`): zoo kinds,

@@ -21,10 +21,12 @@
 //! its parent's box clipped again (child boxes lie inside their parents'), so each visit clips
 //! a polygon that already fits the parent by the one or two planes the child does not share
 //! (none when the polygon lies inside the box); Sutherland–Hodgman in f64, fan area in f64.
+//! A fragment that lies inside every box of a subtree (coincident geometry) adds its area to
+//! the whole subtree at once, so identical triangles cost n·depth visits, not n².
 //! Contributions are summed in fixed point (a u64 per node and worker, quantum 2⁻⁶¹ of the
 //! total fragment area): integer sums do not depend on the order, so the result is bitwise
-//! the same for any thread count; memory is one accumulator array per worker thread, whatever
-//! the overlap. Trees whose boxes do not nest fall back to the per-node formulation
+//! the same for any thread count; memory is at most two accumulator arrays per worker
+//! thread (per node, per subtree), whatever the overlap. Trees whose boxes do not nest fall back to the per-node formulation
 //! ([`node_overlap_areas_by_node`]: for every node, a box query over the sibling subtrees
 //! along its path, whole subtrees inside the box adding their precomputed area), which the
 //! tests also use as a second exact implementation.

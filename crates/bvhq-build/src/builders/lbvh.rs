@@ -8,14 +8,18 @@
 //! parallel) from the sorted codes, equal codes told apart by their sorted position
 //! (δ = 64 + clz(i ⊕ j)). Boxes are computed bottom-up by a post-order walk from the root
 //! (forked near the root with rayon::join when there are several threads; unions are exact,
-//! so the boxes do not depend on the schedule). One reference per leaf (the seed paper's LBVH).
+//! so the boxes do not depend on the schedule). One reference per leaf, as the LBVH of Aila,
+//! Karras & Laine 2013.
 //!
-//! Speed: 30-bit codes are sorted as (index, code) pairs by a stable 4-pass radix sort
+//! Equal codes (coincident centroids, e.g. identical triangles) split by position, the top
+//! bit in which their indices differ, so a run of equal codes becomes a balanced subtree and
+//! the tree's depth stays logarithmic in such runs.
+//!
+//! 30-bit codes are sorted as (index, code) pairs by a stable 4-pass radix sort
 //! ([`radix_sort_pairs`]: ties stay in index order, the same order as sorting the unique
-//! `code << 32 | index` keys in 8 passes); the bottom-up walk replaced a parent array and one
-//! atomic arrival counter per inner node (a locked instruction each); on one thread the same
-//! radix tree comes from one monotonic-stack pass ([`radix_tree_children_sequential`]) instead
-//! of two binary searches per node.
+//! `code << 32 | index` keys in 8 passes). Boxes need no parent array or arrival counters:
+//! one post-order walk. On one thread the same radix tree comes from one monotonic-stack pass
+//! ([`radix_tree_children_sequential`]) instead of two binary searches per node.
 //!
 //! Node layout: inner nodes 0..n−1 (root 0, Karras's numbering), then leaves n−1..2n−1 in
 //! Morton order; leaf k holds reference k of the sorted reference array.
@@ -250,8 +254,8 @@ pub fn radix_tree_children(codes: &[u64], i: usize) -> [RadixChild; 2] {
 /// is its parent's left child (Karras number b) when the nearer
 /// smaller δ — the parent — is on the right, else the right child (number a); the root is 0.
 /// The same children as [`radix_tree_children`] for every node, at a few operations per key
-/// and about one unpredictable branch, against two binary searches per node: the faster
-/// construction on one thread (the per-node form is the one that runs in parallel).
+/// and about one unpredictable branch, against two binary searches per node (the per-node
+/// form is the one that runs in parallel).
 pub fn radix_tree_children_sequential(codes: &[u64], encode: impl Fn(RadixChild) -> u32) -> Vec<[u32; 2]> {
     let n = codes.len();
     assert!(n >= 2, "a radix tree needs two keys");

@@ -32,8 +32,9 @@
 //! No reference is split unless both its boxes shrink: a straddler's plane lies strictly
 //! inside its box, so each side's box is strictly smaller than the reference's. And a node
 //! whose references are all copies of one fragment (coincident triangles: the same corners
-//! and the same box) takes no spatial split: every plane would give both sides a copy of
-//! every reference, and the same again below, multiplying references without separating any.
+//! and the same box) tries no spatial split: every plane would give both sides a copy of
+//! every reference, and the same again below, multiplying references without separating any
+//! (and binning them would cost a chopping pass per level for nothing).
 
 use crate::builders::sweep_sah::{check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
@@ -529,9 +530,6 @@ fn spatial_partition(
             straddlers.push(*r);
         }
     }
-    if left.is_empty() && right.is_empty() && coincident(ctx.scene, &straddlers) {
-        return None; // copies of one fragment on both sides: no split
-    }
     let (left_kept, right_kept) = (left.len(), right.len());
     let area = |b: Aabb| b.half_area() as f64;
     let mut duplicates = 0u64;
@@ -543,7 +541,10 @@ fn spatial_partition(
         match (halves.below, halves.above) {
             (Some(lf), Some(rf)) => {
                 let both = area(lb.union(&lf)) * (nl + 1.0) + area(rb.union(&rf)) * (nr + 1.0);
-                if duplicates < allowance && both < keep_left.min(keep_right) {
+                // both boxes shrink (the plane lies strictly inside the reference's box); the
+                // test keeps that local: a split that left a side the full box is no split
+                let shrinks = lf != r.bounds && rf != r.bounds;
+                if shrinks && duplicates < allowance && both < keep_left.min(keep_right) {
                     duplicates += 1;
                     left.push(Reference { tri: r.tri, bounds: lf });
                     lb.grow_aabb(&lf);
@@ -660,7 +661,8 @@ fn build_node(ctx: &Context, node: NodeRefs, bounds: Aabb, depth: u32, allowance
     if sweeps && allowance > 0 && depth < p.max_spatial_depth && object_cost.is_finite() {
         let (order, k) = (&node.orders[axis], best[axis].1);
         let overlap = union_of(&node.refs, &order[..k]).intersection(&union_of(&node.refs, &order[k..]));
-        if !overlap.is_empty() && overlap.half_area() >= ctx.overlap_threshold {
+        // a node of copies of one fragment is left to object splits (see the module notes)
+        if !overlap.is_empty() && overlap.half_area() >= ctx.overlap_threshold && !coincident(ctx.scene, &node.refs) {
             for (a, s) in spatial_splits(ctx, &node.refs, &bounds).into_iter().enumerate() {
                 if let Some((cost, pos)) = s {
                     if cost < object_cost && spatial.filter(|&(c, _, _)| c <= cost).is_none() {
