@@ -427,3 +427,24 @@ def test_cli_tree_agrees_with_python(scene, tmp_path):
     mine = tmp_path / "mine.bvhq"
     built.save(mine)
     assert tree_body(mine) == tree_body(p)
+
+
+def shared_scene(name: str) -> Path:
+    """A mesh of the shared scene folder beside the repository; missing fails under CI."""
+    p = Path(__file__).resolve().parents[3].parent / "shared" / "scenes" / name
+    if not p.is_file():
+        if os.environ.get("CI"):
+            pytest.fail(f"{p} is missing (the shared scenes are required under CI)")
+        pytest.skip(f"{p} is missing: the shared scenes are not here")
+    return p
+
+
+def test_shared_scene_file_agrees_with_cli(tmp_path):
+    p = shared_scene("tinybvh-bunny.ply")
+    scene = bvhq.load_scene(p)
+    assert scene.info == json.loads(cli("scenes", "info", str(p), "--json"))
+    assert [v["name"] for v in scene.viewpoints] == scene.info["viewpoints"]
+    t = bvhq.build(scene, "lbvh")
+    out = tmp_path / "bunny.bvhq"
+    t.save(out)  # records the scene file, so the CLI needs no --scene
+    assert json.loads(cli("metrics", str(out), "--json"))["metrics"] == t.metrics()
