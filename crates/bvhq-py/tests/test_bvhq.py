@@ -352,6 +352,8 @@ def test_rays_arrays_and_files(scene, tmp_path):
         bvhq.rays(scene, spp=0)
     with pytest.raises(ValueError, match="res width"):
         bvhq.rays(scene, res=(-1, 4))
+    with pytest.raises(ValueError, match="is more than max_rays=100000000"):
+        bvhq.rays(scene, "diffuse", res=(16384, 16384), spp=4096)
     with pytest.raises(ValueError, match="no viewpoint"):
         bvhq.rays(scene, viewpoints=["nowhere"])
     with pytest.raises(OSError, match="cannot read"):

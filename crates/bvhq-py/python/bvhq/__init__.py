@@ -667,6 +667,7 @@ def rays(
     pull_back: Optional[float] = None,
     tree: Optional[Tree] = None,
     builder: str = "sweep_sah",
+    max_rays: int = 100_000_000,
 ) -> Rays:
     """Generates rays from the scene's viewpoints (``bvhq_trace::RaySet::generate``), as
     ``bvhq rays`` does, with the same defaults.
@@ -678,6 +679,8 @@ def rays(
     sampling seed; ``pull_back``: None offsets secondary origins along the normal, a number
     pulls them back along the primary ray by that fraction of the diagonal. ``tree`` (or a
     tree built with ``builder``) finds the primary hits; every valid tree gives the same rays.
+    ``max_rays`` refuses (``ValueError``) a request for more rays than that (32 bytes each)
+    before any is made.
     """
     if not isinstance(scene, Scene):
         raise ValueError(f"scene: expected a bvhq.Scene, got {type(scene).__name__}")
@@ -696,6 +699,14 @@ def rays(
         views = [viewpoints]
     else:
         views = [str(v) for v in viewpoints]
+    n_views = len(views) if views else len(scene.viewpoints)
+    per_pixel = spp if kind in ("diffuse", "ao") else 1
+    most = n_views * w * h * per_pixel
+    if most > _uint("max_rays", max_rays, 63):
+        raise ValueError(
+            f"{n_views} viewpoints x {w}x{h} pixels x {per_pixel} rays per pixel = {most} rays is more than "
+            f"max_rays={max_rays}"
+        )
     lt = None
     if light is not None:
         lt = [float(x) for x in light]
