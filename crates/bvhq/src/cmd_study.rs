@@ -75,8 +75,13 @@ pub struct StudyArgs {
 #[derive(Args)]
 pub struct ReportArgs {
     /// Study output folders to merge.
-    #[arg(required = true)]
+    #[arg(required_unless_present = "compare")]
     pub folders: Vec<PathBuf>,
+    /// Compare two study folders instead: print per scene, kernel and model |Δr| between them,
+    /// in-sample (Table 1) and out-of-sample (leave one builder out), and the largest; writes
+    /// nothing.
+    #[arg(long, num_args = 2, value_names = ["DIR_A", "DIR_B"], conflicts_with_all = ["folders", "out"])]
+    pub compare: Option<Vec<PathBuf>>,
     /// Where to write the merged report (default: the first folder).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -367,6 +372,21 @@ fn print_main_table(s: &bvhq_study::summary::Summary) {
             f(a.min_sah_epo_lcv)
         );
     }
+    println!("(in-sample, nested fits: the order of the columns holds by construction)");
+    let mut kernels: Vec<&str> = s.validation_means.iter().map(|m| m.kernel.as_str()).collect();
+    kernels.dedup();
+    for k in kernels {
+        let get = |model: &str| s.validation_means.iter().find(|m| m.kernel == k && m.model == model);
+        let r = |model: &str| f(get(model).and_then(|m| m.loo_centred_r));
+        println!(
+            "{:<8} {:>6} {:>8} {:>9} {:>13}   average out of sample (leave one builder out, centred)",
+            k,
+            get("SAH").map(|m| m.scenes).unwrap_or(0),
+            r("SAH"),
+            r("SAH+EPO"),
+            r("SAH+EPO+LCV")
+        );
+    }
 }
 
 /// One notice per unreadable row file, naming it.
@@ -374,18 +394,59 @@ fn unreadable_notices(unreadable: &[Unreadable]) -> Vec<String> {
     unreadable.iter().map(|u| format!("unreadable result cell left out: {u}")).collect()
 }
 
+/// The rows of a study folder and its unreadable row files; exit 2 for a path that is not one.
+fn folder_rows(f: &Path) -> Result<bvhq_study::store::StoredRows, CliError> {
+    if !f.is_dir() {
+        return Err(CliError::usage(format!("{}: no such study folder", f.display())));
+    }
+    if !f.join("cells").is_dir() {
+        return Err(CliError::usage(format!("{}: not a study folder (no cells/)", f.display())));
+    }
+    let store = bvhq_study::store::Store { root: f.to_path_buf() };
+    store.rows().map_err(|e| CliError::usage(e.to_string()))
+}
+
+/// `bvhq report --compare A B`: |Δr| per scene, kernel and model between two runs.
+fn compare(dirs: &[PathBuf], allow_fewer_rows: bool) -> Result<(), CliError> {
+    let mut summaries = Vec::new();
+    for d in dirs {
+        let stored = folder_rows(d)?;
+        if !stored.unreadable.is_empty() {
+            for u in &stored.unreadable {
+                eprintln!("bvhq: unreadable result cell: {u}");
+            }
+            if !allow_fewer_rows {
+                return Err(CliError::usage(format!(
+                    "{}: {} unreadable result cells; re-run the study, or pass --allow-fewer-rows to compare without them",
+                    d.display(),
+                    stored.unreadable.len()
+                )));
+            }
+        }
+        if stored.rows.is_empty() {
+            return Err(CliError::usage(format!("{}: no result rows to compare", d.display())));
+        }
+        for w in bvhq_study::report::mixture_warnings(&stored.rows) {
+            eprintln!("bvhq: warning: {}: {w}", d.display());
+        }
+        summaries.push(bvhq_study::summary::summarise(&stored.rows));
+    }
+    let rows = bvhq_study::summary::compare(&summaries[0], &summaries[1]);
+    print!(
+        "{}",
+        bvhq_study::report::compare_text(&rows, &dirs[0].display().to_string(), &dirs[1].display().to_string())
+    );
+    Ok(())
+}
+
 pub fn report(a: ReportArgs) -> Result<(), CliError> {
+    if let Some(dirs) = &a.compare {
+        return compare(dirs, a.allow_fewer_rows);
+    }
     let mut rows = Vec::new();
     let mut unreadable = Vec::new();
     for f in &a.folders {
-        if !f.is_dir() {
-            return Err(CliError::usage(format!("{}: no such study folder", f.display())));
-        }
-        if !f.join("cells").is_dir() {
-            return Err(CliError::usage(format!("{}: not a study folder (no cells/)", f.display())));
-        }
-        let store = bvhq_study::store::Store { root: f.clone() };
-        let stored = store.rows().map_err(|e| CliError::usage(e.to_string()))?;
+        let stored = folder_rows(f)?;
         rows.extend(stored.rows);
         unreadable.extend(stored.unreadable);
     }

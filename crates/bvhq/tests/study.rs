@@ -377,3 +377,71 @@ fn browser_check(html: &Path) {
         assert!(!(l.contains("console") && (l.contains("error") || l.contains("uncaught"))), "console error: {line}");
     }
 }
+
+/// The throughput kernel and adaptive repetitions: rows say how many rays were in flight and
+/// carry the median's interval; config.json records the target; the out-of-sample and
+/// work sections and validation.csv cover every measured kernel; `report --compare` of a
+/// folder with itself prints zero differences.
+#[test]
+fn throughput_kernel_adaptive_timing_validation_and_compare() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("s");
+    let mut args = small_args(&out);
+    let k = args.iter().position(|a| a == "--kernels").unwrap();
+    args[k + 1] = "scalar,throughput".into();
+    let b = args.iter().position(|a| a == "--builders").unwrap();
+    args[b + 1] = "lbvh,binned_sah,sweep_sah".into();
+    args.extend(["--target-ci", "0.5", "--max-reps", "3"].map(String::from));
+    run_ok(bvhq().args(&args));
+    let cfg: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("config.json")).unwrap()).unwrap();
+    assert_eq!(cfg["timing"]["target_ci"], 0.5);
+    assert_eq!(cfg["timing"]["max_reps"], 3);
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 6);
+    for r in rows {
+        let want = if r["kernel"] == "throughput" { 4 } else { 1 };
+        assert_eq!(r["rays_in_flight"], want, "{r}");
+        let (lo, ns, hi) = (
+            r["ci_low_ns_per_ray"].as_f64().unwrap(),
+            r["ns_per_ray"].as_f64().unwrap(),
+            r["ci_high_ns_per_ray"].as_f64().unwrap(),
+        );
+        assert!(lo <= ns && ns <= hi, "{r}");
+        let reps = r["repetitions"].as_u64().unwrap();
+        assert!((1..=3).contains(&reps), "{r}");
+        assert!(r["timing_converged"].is_boolean());
+        assert!(r["sah_inner"].as_f64().unwrap() + r["sah_leaf"].as_f64().unwrap() - r["sah"].as_f64().unwrap() < 1e-6);
+    }
+    // the throughput kernel's counters are the scalar kernel's
+    let by = |kernel: &str, b: &str| rows.iter().find(|r| r["kernel"] == kernel && r["builder"] == b).unwrap().clone();
+    assert_eq!(by("scalar", "lbvh")["mean_inner_visited"], by("throughput", "lbvh")["mean_inner_visited"]);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("## Out of sample") && md.contains("## Time explained by work"));
+    assert!(md.contains("| throughput | SAH+EPO | 1 |"), "{md}");
+    let csv = std::fs::read_to_string(out.join("validation.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 2 * 3, "{csv}");
+    assert!(
+        csv.lines().any(|l| l.starts_with("\"scanned") && l.contains(",\"throughput\",\"SAH+EPO+LCV\",3,")),
+        "{csv}"
+    );
+    let s = out.display().to_string();
+    let cmp = run_ok(bvhq().args(["report", "--compare", &s, &s]));
+    let text = String::from_utf8_lossy(&cmp.stdout);
+    assert!(text.contains("largest |Δr| in-sample: 0.000"), "{text}");
+    assert_eq!(text.lines().filter(|l| l.starts_with("scanned") && l.contains(" throughput ")).count(), 3, "{text}");
+    // bad timing options and a bad compare folder exit 2
+    for bad in [
+        vec!["--target-ci", "2"],
+        vec!["--target-ci", "NaN"],
+        vec!["--max-reps", "5"],
+        vec!["--target-ci", "0.1", "--reps", "4", "--max-reps", "2"],
+        vec!["--kernels", "scalar,gpu"],
+    ] {
+        let st = bvhq().args(&args[..args.len() - 4]).args(&bad).output().unwrap();
+        assert_eq!(st.status.code(), Some(2), "{bad:?}: {}", String::from_utf8_lossy(&st.stderr));
+    }
+    let st = bvhq().args(["report", "--compare", &s, "/no/such/dir"]).output().unwrap();
+    assert_eq!(st.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&st.stderr).contains("/no/such/dir"));
+}
