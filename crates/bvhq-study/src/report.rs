@@ -290,7 +290,7 @@ pub fn out_of_sample_markdown(s: &Summary) -> String {
     let _ = writeln!(out, "## Out of sample: predicting builders and scenes left out of the fit\n");
     let _ = writeln!(
         out,
-        "*Out-of-sample* columns predict each builder of a scene by a fit on the scene's other builders (leave one builder out), or each scene by fixed weights fitted on the other scenes (leave one scene out, the honest form of §4.3); *in-sample* columns repeat Table 1 and Table 2's fixed weights for comparison. Centred: ns/ray ≈ a·SAH + b·EPO + c·LCV + d with a, b, c ≥ 0 and a free d; uncentred: the same without d, which must predict the time itself. MAPE: mean |predicted − measured| ÷ measured. The bootstrap interval resamples builders ({} resamples, seed {}) and refits the blend on each; with so few builders it is wide.\n",
+        "Out-of-sample columns predict each builder of a scene by a fit on the scene's other builders (leave one builder out), or each scene by fixed weights fitted on the other scenes (leave one scene out, the honest form of §4.3); in-sample columns repeat Table 1 and Table 2's fixed weights for comparison. Centred: ns/ray ≈ a·SAH + b·EPO + c·LCV + d with a, b, c ≥ 0 and a free d; uncentred: the same without d, which must predict the time itself. MAPE: mean |predicted − measured| ÷ measured. The bootstrap interval resamples builders ({} resamples, seed {}) and refits the blend on each; with so few builders it is wide.\n",
         crate::summary::BOOTSTRAP_RESAMPLES,
         crate::summary::BOOTSTRAP_SEED
     );

@@ -351,12 +351,12 @@ fn notes(cfg: &StudyConfig) -> String {
 fn print_main_table(s: &bvhq_study::summary::Summary) {
     let f = |v: Option<f64>| v.map(|x| format!("{x:.3}")).unwrap_or("–".into());
     println!(
-        "{:<8} {:>6} {:>8} {:>9} {:>13}   (correlation with ns/ray: average / minimum)",
+        "{:<10} {:>6} {:>8} {:>9} {:>13}   (correlation with ns/ray: average / minimum)",
         "kernel", "scenes", "SAH", "SAH+EPO", "SAH+EPO+LCV"
     );
     for a in &s.aggregates {
         println!(
-            "{:<8} {:>6} {:>8} {:>9} {:>13}   average",
+            "{:<10} {:>6} {:>8} {:>9} {:>13}   average",
             a.kernel,
             a.scenes,
             f(a.mean_sah),
@@ -364,7 +364,7 @@ fn print_main_table(s: &bvhq_study::summary::Summary) {
             f(a.mean_sah_epo_lcv)
         );
         println!(
-            "{:<8} {:>6} {:>8} {:>9} {:>13}   minimum",
+            "{:<10} {:>6} {:>8} {:>9} {:>13}   minimum",
             "",
             "",
             f(a.min_sah),
@@ -379,7 +379,7 @@ fn print_main_table(s: &bvhq_study::summary::Summary) {
         let get = |model: &str| s.validation_means.iter().find(|m| m.kernel == k && m.model == model);
         let r = |model: &str| f(get(model).and_then(|m| m.loo_centred_r));
         println!(
-            "{:<8} {:>6} {:>8} {:>9} {:>13}   average out of sample (leave one builder out, centred)",
+            "{:<10} {:>6} {:>8} {:>9} {:>13}   average out of sample (leave one builder out, centred)",
             k,
             get("SAH").map(|m| m.scenes).unwrap_or(0),
             r("SAH"),
