@@ -399,6 +399,40 @@ pub fn work_markdown(s: &Summary) -> String {
             verdict(&w.diagnosis)
         );
     }
+    // Means over the scenes of each kernel (each column over the scenes where it exists).
+    let mut kernels: Vec<&str> = s.work.iter().map(|w| w.kernel.as_str()).collect();
+    kernels.sort_unstable();
+    kernels.dedup();
+    for k in kernels {
+        let ws: Vec<&crate::summary::WorkFit> =
+            s.work.iter().filter(|w| w.kernel == k && w.rotation_deg == 0.0).collect();
+        let m = |get: &dyn Fn(&crate::summary::WorkFit) -> Option<f64>| {
+            let v: Vec<f64> = ws.iter().filter_map(|w| get(w)).filter(|x| x.is_finite()).collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        let cost = |i: usize| m(&|w| w.costs.as_ref().map(|c| c.coef[i]));
+        let _ = writeln!(
+            out,
+            "| mean of {} scenes | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | |",
+            ws.len(),
+            k,
+            f(cost(0), 2),
+            f(cost(1), 2),
+            f(cost(2), 2),
+            f(m(&|w| w.fit_r), 3),
+            pct(m(&|w| w.fit_mape)),
+            f(m(&|w| w.loo_r), 3),
+            pct(m(&|w| w.loo_mape)),
+            f(m(&|w| w.work_time_r), 3),
+            f(m(&|w| w.sah_work_r), 3),
+            f(m(&|w| w.epo_work_r), 3),
+            f(m(&|w| w.lcv_work_r), 3),
+            f(m(&|w| w.sah_time_r), 3),
+            f(m(&|w| w.epo_time_r), 3),
+            f(m(&|w| w.lcv_time_r), 3),
+            f(m(&|w| w.calibrated_sah_time_r), 3),
+        );
+    }
     out.push('\n');
     out
 }
@@ -847,6 +881,12 @@ mod tests {
             assert!(md.contains(&cell), "missing: {cell}");
         }
         assert_eq!(s.work_global.len(), 2);
+        let sah_work: Vec<f64> =
+            s.work.iter().filter(|w| w.kernel == "scalar").map(|w| w.sah_work_r.unwrap()).collect();
+        let mean_row = "| mean of 2 scenes | scalar | ";
+        let line = md.lines().find(|l| l.starts_with(mean_row)).unwrap_or_else(|| panic!("no work mean row: {md}"));
+        let cells: Vec<&str> = line.split(" | ").collect();
+        assert_eq!(cells[10], f(Some((sah_work[0] + sah_work[1]) / 2.0), 3), "{line}");
         for w in &s.work {
             assert!(md.contains(&format!(
                 "| {} | {} | {} |",
