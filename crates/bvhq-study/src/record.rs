@@ -243,4 +243,20 @@ mod tests {
         );
         assert!(line.ends_with(",0.5,,,,\"test\""), "{line}");
     }
+
+    /// Rows written before the SAH parts, rays in flight and the timing interval were recorded
+    /// read back with them empty (the interval, the parts), 1 ray in flight and converged.
+    #[test]
+    fn rows_without_the_newer_columns_read_back() {
+        let mut v = serde_json::to_value(ResultRow::example()).unwrap();
+        let m = v.as_object_mut().unwrap();
+        for k in
+            ["sah_inner", "sah_leaf", "rays_in_flight", "ci_low_ns_per_ray", "ci_high_ns_per_ray", "timing_converged"]
+        {
+            assert!(m.remove(k).is_some(), "{k}");
+        }
+        let r: ResultRow = serde_json::from_value(v).unwrap();
+        assert_eq!((r.sah_inner, r.sah_leaf, r.ci_low_ns_per_ray, r.ci_high_ns_per_ray), (None, None, None, None));
+        assert_eq!((r.rays_in_flight, r.timing_converged), (1, true));
+    }
 }
