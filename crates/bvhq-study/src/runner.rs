@@ -524,3 +524,52 @@ pub fn scene_label(scene: &Scene, rot: f64) -> String {
         scene.name.split('@').next().unwrap_or(&scene.name).to_string()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config() -> StudyConfig {
+        StudyConfig {
+            scenes: vec!["zoo:scanned:1000:2".into()],
+            builders: vec!["lbvh".into()],
+            kernels: vec!["scalar".into(), "throughput".into()],
+            viewpoints: Vec::new(),
+            rays: RayParams::default(),
+            simd_width: 8,
+            timing: TimingParams { reps: 3, warmup: 0, ..TimingParams::default() },
+            rotated: false,
+            rotated_kernels: Vec::new(),
+            rotated_ray_stride: 1,
+            layout_test: false,
+            layout_seed: 1,
+            image_width: 0,
+            image_height: 0,
+            cost: CostModel::default(),
+            ray_builder: "binned_sah".into(),
+            shard: None,
+            out: PathBuf::from("/nonexistent/never-made"),
+        }
+    }
+
+    #[test]
+    fn check_study_takes_the_throughput_kernel_and_refuses_bad_timing() {
+        assert_eq!(check_study(&config()), Ok(()));
+        assert_eq!(rays_in_flight("throughput"), 4);
+        assert_eq!(rays_in_flight("simd"), 1);
+        let bad = |t: TimingParams| {
+            let mut c = config();
+            c.timing = t;
+            check_study(&c).unwrap_err()
+        };
+        let t = config().timing;
+        assert!(bad(TimingParams { target_ci: f64::NAN, ..t }).contains("target_ci"));
+        assert!(bad(TimingParams { target_ci: 1.5, ..t }).contains("target_ci"));
+        assert!(bad(TimingParams { target_ci: -0.1, ..t }).contains("target_ci"));
+        assert!(bad(TimingParams { target_ci: 0.02, max_reps: 2, ..t }).contains("max_reps"));
+        assert!(bad(TimingParams { reps: 0, ..t }).contains("reps"));
+        let mut c = config();
+        c.kernels.push("gpu".into());
+        assert!(check_study(&c).unwrap_err().contains("unknown kernel 'gpu' (scalar, simd, throughput)"));
+    }
+}
