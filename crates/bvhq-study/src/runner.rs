@@ -5,7 +5,11 @@
 //! Order of work per scene: rays (one set shared by every tree), then every tree (built or
 //! loaded from the store), then the timing of every unfinished (builder, kernel, layout) cell,
 //! interleaved across trees so that drift of a shared machine hits all alike, then the
-//! Figure 2 images. A re-run measures only the cells that are missing: their times then come
+//! Figure 2 images. Kernels: `scalar`, `simd` and `throughput` ([`KERNELS`]); the counters of
+//! every row come from the scalar kernel, which the throughput kernel equals ray by ray. With
+//! `timing.target_ci` > 0 the repetitions adapt until each median's bootstrap interval is
+//! within the target or `max_reps` is reached; every row records its interval and whether it
+//! converged. A re-run measures only the cells that are missing: their times then come
 //! from a later moment than the stored ones, which the report's spread column makes visible.
 //! Every key holds the build identity ([`crate::identity`]): after a change of code a re-run
 //! into the same folder measures every cell again; the report of a run shows the rows of its
