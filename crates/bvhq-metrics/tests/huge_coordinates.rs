@@ -17,8 +17,21 @@ fn scene(scale: f32, n: usize, seed: u64) -> Scene {
     Scene::new(format!("huge{scale:e}"), "test", p, idx).unwrap()
 }
 
-/// The builders measured here (agglo is left out: it does not build such scenes yet).
-const BUILDERS: [&str; 6] = ["lbvh", "sweep_sah", "binned_sah", "sbvh", "streelet", "treelet"];
+/// Every registered builder but agglo, whose nearest-neighbour search does not handle such
+/// scenes yet (its f32 distances overflow).
+const BUILDERS: [&str; 11] = [
+    "lbvh",
+    "sweep_sah",
+    "binned_sah",
+    "sbvh",
+    "streelet",
+    "treelet",
+    "ploc",
+    "reinsertion",
+    "bittner",
+    "hill_climb",
+    "anneal",
+];
 
 #[test]
 fn metrics_are_finite_for_coordinates_near_the_f32_limit() {
