@@ -17,8 +17,8 @@ fn scene(scale: f32, n: usize, seed: u64) -> Scene {
     Scene::new(format!("huge{scale:e}"), "test", p, idx).unwrap()
 }
 
-/// Every registered builder but agglo, whose nearest-neighbour search does not handle such
-/// scenes yet (its f32 distances overflow).
+/// Every registered builder but agglo, whose nearest-neighbour search finds no neighbour in
+/// such scenes yet (an assertion fails; its f32 box areas overflow there).
 const BUILDERS: [&str; 11] = [
     "lbvh",
     "sweep_sah",
