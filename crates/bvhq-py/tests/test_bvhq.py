@@ -450,3 +450,18 @@ def test_shared_scene_file_agrees_with_cli(tmp_path):
     out = tmp_path / "bunny.bvhq"
     t.save(out)  # records the scene file, so the CLI needs no --scene
     assert json.loads(cli("metrics", str(out), "--json"))["metrics"] == t.metrics()
+
+
+def test_threads_share_a_tree(scene):
+    """Trace and metrics release the GIL; threads using one tree get the single-thread results."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    t = bvhq.build(scene, "sweep_sah")
+    r = bvhq.rays(scene, "diffuse", res=(16, 12), spp=2)
+    want = t.trace(r, reps=0)
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda k: t.trace(r, kernel=k, reps=0), ["scalar", "simd", "scalar", "simd"]))
+        metrics = list(pool.map(lambda _: t.metrics(), range(2)))
+    for g in got:
+        assert np.array_equal(g.hits.tri, want.hits.tri) and np.array_equal(g.hits.t, want.hits.t)
+    assert metrics[0] == metrics[1] == t.metrics()
