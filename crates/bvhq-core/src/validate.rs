@@ -80,6 +80,13 @@ impl Bvh {
     /// non-empty box and a triangle id below `info.scene_triangles`. After this, walks from
     /// the root terminate and every index is safe to use.
     pub fn validate_structure(&self) -> Result<(), ValidationError> {
+        self.walk_structure().map(|_| ())
+    }
+
+    /// The structural check of [`Bvh::validate_structure`]; on success, the nodes in the order
+    /// its depth-first walk visits them (so that [`Bvh::validate`] reports the first violation
+    /// of its further checks in the same order).
+    fn walk_structure(&self) -> Result<Vec<usize>, ValidationError> {
         use ValidationError::*;
         let n = self.nodes.len();
         if n == 0 {
@@ -88,8 +95,10 @@ impl Bvh {
         let mut seen = vec![false; n];
         let mut ref_seen = vec![false; self.refs.len()];
         let mut stack = vec![0usize];
+        let mut order = Vec::with_capacity(n);
         seen[0] = true;
         while let Some(i) = stack.pop() {
+            order.push(i);
             let node = &self.nodes[i];
             if !node.bounds.is_finite() {
                 return Err(NonFiniteBounds { node: i });
@@ -139,7 +148,7 @@ impl Bvh {
                 return Err(RefBoundsBad { reference: ri });
             }
         }
-        Ok(())
+        Ok(order)
     }
 
     /// Checks every invariant against `scene`; limits come from `self.info`
@@ -161,42 +170,23 @@ impl Bvh {
         if self.info.scene_triangles as usize != scene.triangle_count() {
             return Err(SceneTriangles { tree: self.info.scene_triangles, scene: scene.triangle_count() });
         }
-        self.validate_structure()?;
+        // The structure holds from here on: every child and leaf range is in range, every node
+        // is reached once and every reference lies in exactly one leaf.
+        let order = self.walk_structure()?;
         let n = self.nodes.len();
-        let mut seen = vec![false; n];
-        let mut ref_times = vec![0u32; self.refs.len()];
-        let mut stack = vec![0usize];
-        seen[0] = true;
         let mut leaves = 0usize;
-        while let Some(i) = stack.pop() {
+        for i in order {
             let node = &self.nodes[i];
-            if !node.bounds.is_finite() {
-                return Err(NonFiniteBounds { node: i });
-            }
             match node.kind {
                 NodeKind::Inner { left, right } => {
                     for c in [left, right] {
-                        if c as usize >= n {
-                            return Err(ChildOutOfRange { node: i, child: c });
-                        }
-                        if seen[c as usize] {
-                            return Err(ReachedTwice { node: c as usize });
-                        }
-                        seen[c as usize] = true;
                         if !node.bounds.contains_aabb(&self.nodes[c as usize].bounds) {
                             return Err(ChildOutsideParent { node: i, child: c });
                         }
-                        stack.push(c as usize);
                     }
                 }
                 NodeKind::Leaf { first, count } => {
                     leaves += 1;
-                    if count == 0 {
-                        return Err(EmptyLeaf { node: i });
-                    }
-                    if first as u64 + count as u64 > self.refs.len() as u64 {
-                        return Err(LeafRangeOutOfBounds { node: i });
-                    }
                     if let Some(max) = self.info.max_leaf_size {
                         // The limit counts distinct triangles (as the SAH does): fragments of one
                         // split triangle in one leaf count once.
@@ -214,10 +204,7 @@ impl Bvh {
                         }
                     }
                     let range = first as usize..(first + count) as usize;
-                    for (r, (times, reference)) in
-                        ref_times[range.clone()].iter_mut().zip(&self.refs[range.clone()]).enumerate()
-                    {
-                        *times += 1;
+                    for (r, reference) in self.refs[range.clone()].iter().enumerate() {
                         if !node.bounds.contains_aabb(&reference.bounds) {
                             return Err(RefOutsideLeaf { node: i, reference: range.start + r });
                         }
@@ -225,21 +212,10 @@ impl Bvh {
                 }
             }
         }
-        if let Some(i) = seen.iter().position(|&s| !s) {
-            return Err(Unreachable { node: i });
-        }
-        if let Some(r) = ref_times.iter().position(|&t| t != 1) {
-            return Err(RefCoverage { reference: r, times: ref_times[r] });
-        }
         let nt = scene.triangle_count();
         let mut tri_times = vec![0u32; nt];
+        // triangle ids are below `info.scene_triangles`, which equals `nt`
         for (ri, r) in self.refs.iter().enumerate() {
-            if r.tri as usize >= nt {
-                return Err(BadTriangleId { reference: ri, tri: r.tri });
-            }
-            if r.bounds.is_empty() || !r.bounds.is_finite() {
-                return Err(RefBoundsBad { reference: ri });
-            }
             if !scene.triangle_bounds(r.tri as usize).contains_aabb(&r.bounds) {
                 return Err(RefOutsideTriangle { reference: ri, tri: r.tri });
             }
