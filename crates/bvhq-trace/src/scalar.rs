@@ -519,6 +519,24 @@ pub fn trace_one(layout: &TraceLayout, ray: &Ray, query: Query) -> (Hit, RayCoun
     (h, c)
 }
 
+/// Calls the first (unsafe) function, compiled for AVX2 + FMA, when the CPU has every feature
+/// of [`crate::simd::AVX2_FEATURES`], and the second (unsafe only for its `FMA` parameter,
+/// which is false there) otherwise.
+macro_rules! fma_or_plain {
+    ($fma:expr, $plain:expr) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            if crate::simd::Isa::Avx2.supported() {
+                // SAFETY: the CPU has every feature the AVX2 + FMA compilation enables.
+                return unsafe { $fma };
+            }
+        }
+        // SAFETY: without FMA the kernel uses baseline instructions only.
+        unsafe { $plain }
+    }};
+}
+pub(crate) use fma_or_plain;
+
 /// Traces a slice of rays into `hits` (and `counters` when `COUNT`). On x86-64 CPUs with
 /// AVX2 and FMA the same code runs compiled for them (chosen once per call), the uncounted
 /// kernel with the FMA box test (the same hits; see the module notes).
@@ -528,16 +546,10 @@ pub fn trace_slice<const COUNT: bool, const ANY: bool>(
     hits: &mut [Hit],
     counters: &mut [RayCounters],
 ) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if crate::simd::Isa::Avx2.supported() {
-            // SAFETY: the CPU has every feature `trace_slice_avx2` is compiled for.
-            unsafe { trace_slice_avx2::<COUNT, ANY>(layout, rays, hits, counters) };
-            return;
-        }
-    }
-    // SAFETY: without FMA the kernel uses baseline instructions only.
-    unsafe { trace_slice_any_cpu::<COUNT, ANY, false>(layout, rays, hits, counters) }
+    fma_or_plain!(
+        trace_slice_avx2::<COUNT, ANY>(layout, rays, hits, counters),
+        trace_slice_any_cpu::<COUNT, ANY, false>(layout, rays, hits, counters)
+    )
 }
 
 /// [`trace_slice_any_cpu`] compiled for AVX2 + FMA, with the FMA box test.

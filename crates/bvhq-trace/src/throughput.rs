@@ -64,16 +64,10 @@ fn interleave<const K: usize, const COUNT: bool, const ANY: bool>(
     hits: &mut [Hit],
     counters: &mut [RayCounters],
 ) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if crate::simd::Isa::Avx2.supported() {
-            // SAFETY: the CPU has every feature `interleave_avx2` is compiled for.
-            unsafe { interleave_avx2::<K, COUNT, ANY>(layout, rays, hits, counters) };
-            return;
-        }
-    }
-    // SAFETY: without FMA the steps use baseline instructions only.
-    unsafe { interleave_any_cpu::<K, COUNT, ANY, false>(layout, rays, hits, counters) }
+    crate::scalar::fma_or_plain!(
+        interleave_avx2::<K, COUNT, ANY>(layout, rays, hits, counters),
+        interleave_any_cpu::<K, COUNT, ANY, false>(layout, rays, hits, counters)
+    )
 }
 
 /// [`interleave_any_cpu`] compiled for AVX2 + FMA, with the FMA box test.
