@@ -11,8 +11,8 @@
 //! optimiser's, and the collapse's leaf cap.
 
 use crate::builders::lbvh::{lbvh_from_refs, LbvhParams};
-use crate::optimize::{optimise_from_start, LeafCollapse};
 use crate::optimize::treelet::{optimize_treelets, TreeletParams};
+use crate::optimize::{optimise_from_start, LeafCollapse};
 use crate::params::{invalid, BuildError, Params};
 use crate::split::presplit::{presplit_references, PresplitParams};
 use crate::{BuilderParams, ParamBuilder};
