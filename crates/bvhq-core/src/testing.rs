@@ -1,5 +1,6 @@
-//! Small generated scenes for tests across crates (random soups, clusters, grids).
-//! Deterministic from the seed.
+//! Support for tests across crates: small generated scenes (random soups, clusters, grids),
+//! deterministic from the seed, and [`mutate`], the mutations that the tests of the binary
+//! file readers (trees, rays, hits) apply to good files.
 
 use crate::{rng::Rng, Scene, Vec3};
 
@@ -127,6 +128,133 @@ pub fn icosphere(subdivisions: u32) -> Scene {
         f = nf;
     }
     Scene::new(format!("icosphere{subdivisions}"), "test:icosphere", p, f).unwrap()
+}
+
+/// Mutations of the binary files that share one layout (`.bvhq` trees, `.rays`, `.hits`):
+/// a 12-byte magic and version, the JSON header's length as a little-endian `u32`, the JSON
+/// header, the body, and a 16-byte BLAKE3 checksum of everything before it (see
+/// docs/formats.md). The tests of their readers apply them to good files and check that every
+/// result is read back as something valid or refused naming the file.
+///
+/// The helpers expect a well-formed file to start from and panic otherwise (they are for tests).
+pub mod mutate {
+    /// The length of the trailing checksum.
+    pub const CHECKSUM: usize = 16;
+
+    /// The length of the JSON header (bytes 12..16).
+    pub fn header_len(bytes: &[u8]) -> usize {
+        u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize
+    }
+
+    /// Recomputes the checksum over everything before it, so that a reader's checks past the
+    /// checksum see an edit.
+    pub fn reseal(mut bytes: Vec<u8>) -> Vec<u8> {
+        let n = bytes.len() - CHECKSUM;
+        let h = blake3::hash(&bytes[..n]);
+        bytes[n..].copy_from_slice(&h.as_bytes()[..CHECKSUM]);
+        bytes
+    }
+
+    /// Rewrites the JSON header with `edit` (its length and the checksum recomputed).
+    pub fn with_header(bytes: &[u8], edit: impl FnOnce(&mut serde_json::Value)) -> Vec<u8> {
+        let hlen = header_len(bytes);
+        let mut h: serde_json::Value = serde_json::from_slice(&bytes[16..16 + hlen]).unwrap();
+        edit(&mut h);
+        let hj = serde_json::to_vec(&h).unwrap();
+        let mut out = bytes[..12].to_vec();
+        out.extend_from_slice(&(hj.len() as u32).to_le_bytes());
+        out.extend_from_slice(&hj);
+        out.extend_from_slice(&bytes[16 + hlen..]);
+        reseal(out)
+    }
+
+    /// One mutation. Positions and lengths are taken modulo what the file allows, so that any
+    /// value drawn applies to any file.
+    #[derive(Clone, Debug)]
+    pub enum Mutation {
+        /// one bit flipped anywhere (the checksum then fails, or the magic or header)
+        Flip { at: usize, bit: u8 },
+        /// the file cut short
+        Truncate { len: usize },
+        /// `n` bytes of [`Target::fill`] appended
+        Append { n: usize },
+        /// a byte from [`Target::body`] on changed and the checksum recomputed, so that the
+        /// parser past the checksum sees it
+        Sealed { at: usize, value: u8 },
+        /// a 4-byte word replaced by an extreme value, checksum recomputed
+        Word { at: usize, value: u32 },
+        /// a header field replaced by an extreme value (both by index, as
+        /// [`Target::header`] reads them), checksum recomputed
+        Header { field: usize, value: usize },
+    }
+
+    /// Where in a file a [`Mutation::Word`] lands.
+    #[derive(Clone, Copy, Debug)]
+    pub enum WordAt {
+        /// on a 4-byte boundary of the body, from [`Target::body`] to the checksum
+        Aligned,
+        /// at any byte from [`Target::body`] up to 20 bytes before the end of the file
+        Anywhere,
+    }
+
+    /// How the mutations apply to one kind of file.
+    pub struct Target<'a> {
+        /// where [`Mutation::Sealed`] and [`Mutation::Word`] edits start
+        pub body: usize,
+        pub words: WordAt,
+        /// the byte [`Mutation::Append`] appends
+        pub fill: u8,
+        /// `(header, field, value)`: sets the header field numbered `field` to the extreme
+        /// value numbered `value`
+        pub header: &'a dyn Fn(&mut serde_json::Value, usize, usize),
+    }
+
+    impl Mutation {
+        /// The mutated copy of `bytes`.
+        pub fn apply(&self, bytes: &[u8], to: &Target) -> Vec<u8> {
+            let body = to.body;
+            let mut b = bytes.to_vec();
+            let n = b.len();
+            match *self {
+                Mutation::Flip { at, bit } => b[at % n] ^= 1 << bit,
+                Mutation::Truncate { len } => b.truncate(len % n),
+                Mutation::Append { n } => b.extend(std::iter::repeat_n(to.fill, n)),
+                Mutation::Sealed { at, value } => {
+                    b[body + at % (n - CHECKSUM - body)] = value;
+                    b = reseal(b);
+                }
+                Mutation::Word { at, value } => {
+                    let at = match to.words {
+                        WordAt::Aligned => body + (at % ((n - CHECKSUM - body) / 4)) * 4,
+                        WordAt::Anywhere => body + at % (n - CHECKSUM - 4 - body),
+                    };
+                    b[at..at + 4].copy_from_slice(&value.to_le_bytes());
+                    b = reseal(b);
+                }
+                Mutation::Header { field, value } => b = with_header(&b, |h| (to.header)(h, field, value)),
+            }
+            b
+        }
+    }
+
+    /// Mutations drawn evenly among the six kinds: [`Mutation::Word`] writes one of `words`,
+    /// [`Mutation::Header`] names one of `fields` header fields and `values` extreme values.
+    #[cfg(any(test, feature = "proptest"))]
+    pub fn mutations(
+        words: &'static [u32],
+        fields: usize,
+        values: usize,
+    ) -> impl proptest::strategy::Strategy<Value = Mutation> {
+        use proptest::prelude::*;
+        prop_oneof![
+            (any::<usize>(), 0u8..8).prop_map(|(at, bit)| Mutation::Flip { at, bit }),
+            any::<usize>().prop_map(|len| Mutation::Truncate { len }),
+            (1usize..64).prop_map(|n| Mutation::Append { n }),
+            (any::<usize>(), any::<u8>()).prop_map(|(at, value)| Mutation::Sealed { at, value }),
+            (any::<usize>(), 0usize..words.len()).prop_map(move |(at, v)| Mutation::Word { at, value: words[v] }),
+            (0usize..fields, 0usize..values).prop_map(|(field, value)| Mutation::Header { field, value }),
+        ]
+    }
 }
 
 #[cfg(test)]

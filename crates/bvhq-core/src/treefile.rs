@@ -181,6 +181,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testing::mutate::{header_len, mutations, with_header, Mutation, Target, WordAt};
     use crate::Scene;
 
     fn tree() -> (Scene, Bvh) {
@@ -292,21 +293,6 @@ mod tests {
         assert!(err_of(&t).contains("no nodes"));
     }
 
-    /// Rewrites the JSON header of a tree file (the checksum recomputed).
-    fn with_header(bytes: &[u8], edit: impl Fn(&mut serde_json::Value)) -> Vec<u8> {
-        let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
-        let mut h: serde_json::Value = serde_json::from_slice(&bytes[16..16 + hlen]).unwrap();
-        edit(&mut h);
-        let hj = serde_json::to_vec(&h).unwrap();
-        let mut out = bytes[..12].to_vec();
-        out.extend_from_slice(&(hj.len() as u32).to_le_bytes());
-        out.extend_from_slice(&hj);
-        out.extend_from_slice(&bytes[16 + hlen..bytes.len() - 16]);
-        let check = blake3::hash(&out);
-        out.extend_from_slice(&check.as_bytes()[..16]);
-        out
-    }
-
     #[test]
     fn header_counts_are_checked_against_the_file_length_before_allocating() {
         let (_, b) = tree();
@@ -359,44 +345,9 @@ mod tests {
         b
     }
 
-    fn reseal(mut b: Vec<u8>) -> Vec<u8> {
-        let n = b.len() - 16;
-        let h = blake3::hash(&b[..n]);
-        b[n..].copy_from_slice(&h.as_bytes()[..16]);
-        b
-    }
-
-    #[derive(Clone, Debug)]
-    enum Mutation {
-        Flip {
-            at: usize,
-            bit: u8,
-        },
-        Truncate {
-            len: usize,
-        },
-        Append {
-            n: usize,
-        },
-        /// a byte of the body changed with the checksum recomputed
-        Sealed {
-            at: usize,
-            value: u8,
-        },
-        /// a node or reference word replaced by an extreme value, checksum recomputed
-        Word {
-            at: usize,
-            value: u32,
-        },
-        /// a header field replaced by an extreme value, checksum recomputed
-        Header {
-            field: usize,
-            value: usize,
-        },
-    }
-
     const EXTREME_U32: [u32; 7] = [0, 1, 2, u32::MAX, LEAF_BIT, LEAF_BIT | 1, 0x7fc0_0000];
     const FIELDS: [&str; 4] = ["nodes", "refs", "info", "extra"];
+    const EXTREME_JSON: usize = 7;
 
     fn extreme_json(v: usize) -> serde_json::Value {
         match v {
@@ -410,52 +361,17 @@ mod tests {
         }
     }
 
-    fn mutation() -> impl proptest::strategy::Strategy<Value = Mutation> {
-        use proptest::prelude::*;
-        prop_oneof![
-            (any::<usize>(), 0u8..8).prop_map(|(at, bit)| Mutation::Flip { at, bit }),
-            any::<usize>().prop_map(|len| Mutation::Truncate { len }),
-            (1usize..64).prop_map(|n| Mutation::Append { n }),
-            (any::<usize>(), any::<u8>()).prop_map(|(at, value)| Mutation::Sealed { at, value }),
-            (any::<usize>(), 0usize..7).prop_map(|(at, v)| Mutation::Word { at, value: EXTREME_U32[v] }),
-            (0usize..4, 0usize..7).prop_map(|(field, value)| Mutation::Header { field, value }),
-        ]
-    }
-
+    /// Sealed and word edits land in the node and reference records, words on their 4-byte
+    /// fields; header edits replace a count, the triangle count or the free-form `extra`.
     fn apply(bytes: &[u8], m: &Mutation) -> Vec<u8> {
-        let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
-        let body = 16 + hlen;
-        let mut b = bytes.to_vec();
-        let n = b.len();
-        match *m {
-            Mutation::Flip { at, bit } => b[at % n] ^= 1 << bit,
-            Mutation::Truncate { len } => b.truncate(len % n),
-            Mutation::Append { n } => b.extend(std::iter::repeat_n(0x5a, n)),
-            Mutation::Sealed { at, value } => {
-                b[body + at % (n - 16 - body)] = value;
-                b = reseal(b);
+        let header = |h: &mut serde_json::Value, field: usize, value: usize| {
+            let v = extreme_json(value);
+            match FIELDS[field] {
+                "info" => h["info"]["scene_triangles"] = v,
+                f => h[f] = v,
             }
-            Mutation::Word { at, value } => {
-                let at = body + (at % ((n - 16 - body) / 4)) * 4;
-                b[at..at + 4].copy_from_slice(&value.to_le_bytes());
-                b = reseal(b);
-            }
-            Mutation::Header { field, value } => {
-                let mut h: serde_json::Value = serde_json::from_slice(&b[16..body]).unwrap();
-                let v = extreme_json(value);
-                match FIELDS[field] {
-                    "info" => h["info"]["scene_triangles"] = v,
-                    f => h[f] = v,
-                }
-                let hj = serde_json::to_vec(&h).unwrap();
-                let mut out = b[..12].to_vec();
-                out.extend_from_slice(&(hj.len() as u32).to_le_bytes());
-                out.extend_from_slice(&hj);
-                out.extend_from_slice(&b[body..]);
-                b = reseal(out);
-            }
-        }
-        b
+        };
+        m.apply(bytes, &Target { body: 16 + header_len(bytes), words: WordAt::Aligned, fill: 0x5a, header: &header })
     }
 
     proptest::proptest! {
@@ -466,7 +382,7 @@ mod tests {
         /// Every mutated file is read as a tree that passes the structural check, or refused
         /// naming the file; never a panic, never an allocation beyond the file's size.
         #[test]
-        fn mutated_tree_files_are_read_or_refused_naming_the_file(m in mutation()) {
+        fn mutated_tree_files_are_read_or_refused_naming_the_file(m in mutations(&EXTREME_U32, FIELDS.len(), EXTREME_JSON)) {
             let bytes = to_bytes(&row_tree(13), serde_json::json!({"scene_source": "zoo:x"}));
             let b = apply(&bytes, &m);
             match from_bytes(&b, "m.bvhq") {

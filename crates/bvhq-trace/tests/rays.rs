@@ -4,6 +4,7 @@
 
 mod common;
 
+use bvhq_core::testing::mutate::{header_len, mutations, reseal, with_header, Mutation, Target, WordAt};
 use bvhq_core::{testing, Scene, Vec3, Viewpoint};
 use bvhq_trace::{hitfile, rays::RAY_BYTES, OriginOffset, Query, RayKind, RayParams, RaySet, TraceLayout};
 use common::*;
@@ -94,13 +95,6 @@ fn bad_parameters_and_viewpoints_are_rejected() {
     let r = RaySet::generate(&s, &bvh, &one).unwrap();
     assert_eq!(r.header.viewpoints.len(), 1);
     assert_eq!(r.len(), 24 * 16);
-}
-
-fn reseal(mut bytes: Vec<u8>) -> Vec<u8> {
-    let n = bytes.len() - 16;
-    let h = blake3::hash(&bytes[..n]);
-    bytes[n..].copy_from_slice(&h.as_bytes()[..16]);
-    bytes
 }
 
 #[test]
@@ -239,59 +233,6 @@ fn small_rays() -> Vec<u8> {
         .to_bytes()
 }
 
-/// Replaces the JSON header (the checksum recomputed).
-fn with_header(bytes: &[u8], edit: &dyn Fn(&mut serde_json::Value)) -> Vec<u8> {
-    let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
-    let mut h: serde_json::Value = serde_json::from_slice(&bytes[16..16 + hlen]).unwrap();
-    edit(&mut h);
-    let hj = serde_json::to_vec(&h).unwrap();
-    let mut out = bytes[..12].to_vec();
-    out.extend_from_slice(&(hj.len() as u32).to_le_bytes());
-    out.extend_from_slice(&hj);
-    out.extend_from_slice(&bytes[16 + hlen..]);
-    reseal(out)
-}
-
-#[derive(Clone, Debug)]
-enum Mutation {
-    Flip {
-        at: usize,
-        bit: u8,
-    },
-    Truncate {
-        len: usize,
-    },
-    Append {
-        n: usize,
-    },
-    /// a byte changed and the checksum recomputed, so the parser past the checksum sees it
-    Sealed {
-        at: usize,
-        value: u8,
-    },
-    /// a 4-byte word replaced by an extreme value, checksum recomputed
-    Word {
-        at: usize,
-        value: u32,
-    },
-    /// a header field replaced by an extreme value, checksum recomputed
-    Header {
-        field: usize,
-        value: usize,
-    },
-}
-
-fn mutation() -> impl Strategy<Value = Mutation> {
-    prop_oneof![
-        (any::<usize>(), 0u8..8).prop_map(|(at, bit)| Mutation::Flip { at, bit }),
-        any::<usize>().prop_map(|len| Mutation::Truncate { len }),
-        (1usize..64).prop_map(|n| Mutation::Append { n }),
-        (any::<usize>(), any::<u8>()).prop_map(|(at, value)| Mutation::Sealed { at, value }),
-        (any::<usize>(), 0usize..6).prop_map(|(at, v)| Mutation::Word { at, value: EXTREME_U32[v] }),
-        (0usize..8, 0usize..EXTREME_JSON).prop_map(|(field, value)| Mutation::Header { field, value }),
-    ]
-}
-
 const EXTREME_U32: [u32; 6] = [0, 1, u32::MAX, 0x8000_0000, 0x7fc0_0000, 0x7f80_0000];
 const EXTREME_JSON: usize = 8;
 
@@ -311,35 +252,17 @@ fn extreme_json(v: usize) -> serde_json::Value {
 const RAY_FIELDS: [&str; 8] = ["rays", "light", "ao_length", "kind", "query", "format", "viewpoints", "scene_hash"];
 const HIT_FIELDS: [&str; 8] = ["rays", "format", "kind", "query", "scene_hash", "extra", "rays", "rays"];
 
+/// Sealed and word edits land anywhere before the checksum, words at any byte.
 fn apply(bytes: &[u8], m: &Mutation, fields: &[&str; 8]) -> Vec<u8> {
-    let mut b = bytes.to_vec();
-    let n = b.len();
-    match *m {
-        Mutation::Flip { at, bit } => b[at % n] ^= 1 << bit,
-        Mutation::Truncate { len } => b.truncate(len % n),
-        Mutation::Append { n } => b.extend(std::iter::repeat_n(0xa5, n)),
-        Mutation::Sealed { at, value } => {
-            b[at % (n - 16)] = value;
-            b = reseal(b);
-        }
-        Mutation::Word { at, value } => {
-            let at = at % (n - 20);
-            b[at..at + 4].copy_from_slice(&value.to_le_bytes());
-            b = reseal(b);
-        }
-        Mutation::Header { field, value } => {
-            let f = fields[field];
-            b = with_header(&b, &|h| h[f] = extreme_json(value));
-        }
-    }
-    b
+    let header = |h: &mut serde_json::Value, field: usize, value: usize| h[fields[field]] = extreme_json(value);
+    m.apply(bytes, &Target { body: 0, words: WordAt::Anywhere, fill: 0xa5, header: &header })
 }
 
 proptest! {
     #![proptest_config(ProptestConfig { cases: 400, failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
-    fn mutated_ray_files_are_read_or_refused_naming_the_file(m in mutation()) {
+    fn mutated_ray_files_are_read_or_refused_naming_the_file(m in mutations(&EXTREME_U32, 8, EXTREME_JSON)) {
         let bytes = small_rays();
         let b = apply(&bytes, &m, &RAY_FIELDS);
         match RaySet::from_bytes(&b, "m.rays") {
@@ -353,7 +276,7 @@ proptest! {
     }
 
     #[test]
-    fn mutated_hit_files_are_read_or_refused_naming_the_file(m in mutation()) {
+    fn mutated_hit_files_are_read_or_refused_naming_the_file(m in mutations(&EXTREME_U32, 8, EXTREME_JSON)) {
         let (rays, bytes) = hit_bytes();
         let b = apply(&bytes, &m, &HIT_FIELDS);
         match hitfile::from_bytes(&b, "m.hits") {
@@ -374,14 +297,14 @@ fn hit_files_round_trip_and_refuse_crafted_headers() {
     assert_eq!(hits.len(), rays.len());
     assert_eq!(header["format"], "bvhq-hits");
     let err = |b: &[u8]| hitfile::from_bytes(b, "h.hits").unwrap_err().to_string();
-    let e = err(&with_header(&bytes, &|h| h["rays"] = serde_json::json!(u64::MAX)));
+    let e = err(&with_header(&bytes, |h| h["rays"] = serde_json::json!(u64::MAX)));
     assert!(e.starts_with("h.hits: byte") && e.contains("rays"), "{e}");
-    let e = err(&with_header(&bytes, &|h| h["rays"] = serde_json::Value::Null));
+    let e = err(&with_header(&bytes, |h| h["rays"] = serde_json::Value::Null));
     assert!(e.starts_with("h.hits: byte 16") && e.contains("rays"), "{e}");
-    let e = err(&with_header(&bytes, &|h| h["format"] = serde_json::json!("bvhq-rays")));
+    let e = err(&with_header(&bytes, |h| h["format"] = serde_json::json!("bvhq-rays")));
     assert!(e.contains("format"), "{e}");
     // a NaN distance, correctly checksummed
-    let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let hlen = header_len(&bytes);
     let mut nan = bytes.clone();
     nan[16 + hlen..16 + hlen + 4].copy_from_slice(&f32::NAN.to_le_bytes());
     let e = err(&reseal(nan));
