@@ -243,54 +243,39 @@ mod tests {
     #[test]
     fn crafted_structures_are_refused_on_read() {
         let (_, good) = tree();
+        // the error of reading `good` with one edit
+        let err_with = |edit: &dyn Fn(&mut Bvh)| {
+            let mut t = good.clone();
+            edit(&mut t);
+            err_of(&t)
+        };
         // a 5-node tree whose node 1 is inner so that it can point at itself
-        let mut t = good.clone();
-        t.nodes[1] = Node::inner(t.nodes[1].bounds, 1, 2);
-        let e = err_of(&t);
+        let e = err_with(&|t| t.nodes[1] = Node::inner(t.nodes[1].bounds, 1, 2));
         assert!(e.starts_with("c.bvhq: ") && e.contains("node 1") && e.contains("more than once"), "{e}");
         // a DAG: both children of the root are node 1
-        let mut t = good.clone();
-        t.nodes[0] = Node::inner(t.nodes[0].bounds, 1, 1);
-        let e = err_of(&t);
+        let e = err_with(&|t| t.nodes[0] = Node::inner(t.nodes[0].bounds, 1, 1));
         assert!(e.contains("node 1") && e.contains("more than once"), "{e}");
         // the root is its own child
-        let mut t = good.clone();
-        t.nodes[0] = Node::inner(t.nodes[0].bounds, 0, 1);
-        assert!(err_of(&t).contains("node 0"));
+        assert!(err_with(&|t| t.nodes[0] = Node::inner(t.nodes[0].bounds, 0, 1)).contains("node 0"));
         // a triangle id past the scene's triangles
-        let mut t = good.clone();
-        t.refs[1].tri = 7;
-        let e = err_of(&t);
+        let e = err_with(&|t| t.refs[1].tri = 7);
         assert!(e.contains("reference 1") && e.contains("triangle id 7"), "{e}");
         // an unreachable node, an empty leaf, a NaN box, a child index out of range
-        let mut t = good.clone();
-        t.nodes.push(t.nodes[2]);
-        assert!(err_of(&t).contains("node 3"));
-        let mut t = good.clone();
-        t.nodes[2] = Node::leaf(t.nodes[2].bounds, 1, 0);
-        assert!(err_of(&t).contains("leaf 2"));
-        let mut t = good.clone();
-        t.nodes[2].bounds.min.y = f32::NAN;
-        assert!(err_of(&t).contains("node 2"));
-        let mut t = good.clone();
-        t.nodes[0] = Node::inner(t.nodes[0].bounds, 1, 99);
-        assert!(err_of(&t).contains("child index 99"));
+        assert!(err_with(&|t| t.nodes.push(t.nodes[2])).contains("node 3"));
+        assert!(err_with(&|t| t.nodes[2] = Node::leaf(t.nodes[2].bounds, 1, 0)).contains("leaf 2"));
+        assert!(err_with(&|t| t.nodes[2].bounds.min.y = f32::NAN).contains("node 2"));
+        assert!(err_with(&|t| t.nodes[0] = Node::inner(t.nodes[0].bounds, 1, 99)).contains("child index 99"));
         // a leaf range past the references, a reference in two leaves
-        let mut t = good.clone();
-        t.nodes[2] = Node::leaf(t.nodes[2].bounds, 1, u32::MAX >> 1);
-        assert!(err_of(&t).contains("leaf 2"));
-        let mut t = good.clone();
-        t.nodes[2] = Node::leaf(t.nodes[2].bounds, 0, 1);
-        assert!(err_of(&t).contains("reference 0"));
+        assert!(err_with(&|t| t.nodes[2] = Node::leaf(t.nodes[2].bounds, 1, u32::MAX >> 1)).contains("leaf 2"));
+        assert!(err_with(&|t| t.nodes[2] = Node::leaf(t.nodes[2].bounds, 0, 1)).contains("reference 0"));
         // a reference box that is NaN
-        let mut t = good.clone();
-        t.refs[0].bounds.max.z = f32::NAN;
-        assert!(err_of(&t).contains("reference 0"));
+        assert!(err_with(&|t| t.refs[0].bounds.max.z = f32::NAN).contains("reference 0"));
         // no nodes at all
-        let mut t = good.clone();
-        t.nodes.clear();
-        t.refs.clear();
-        assert!(err_of(&t).contains("no nodes"));
+        let e = err_with(&|t| {
+            t.nodes.clear();
+            t.refs.clear();
+        });
+        assert!(e.contains("no nodes"));
     }
 
     #[test]
