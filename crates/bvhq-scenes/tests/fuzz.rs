@@ -12,8 +12,11 @@
 //! from a fixed seed (or `PROPTEST_RNG_SEED`), no failure files written; inputs found failing
 //! are kept as plain tests (the hostile-input section of `loaders.rs`).
 
+mod common;
+
 use bvhq_core::{InputError, Scene, Vec3};
 use bvhq_scenes::{gltf, obj, ply, views, Mesh};
+use common::glb;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -364,28 +367,6 @@ fn data_uri(buffer: &[u8]) -> String {
         buffer.len(),
         base64::encode(buffer)
     )
-}
-
-fn glb(json: &[u8], bin: &[u8]) -> Vec<u8> {
-    let mut json = json.to_vec();
-    while !json.len().is_multiple_of(4) {
-        json.push(b' ');
-    }
-    let mut bin = bin.to_vec();
-    while !bin.len().is_multiple_of(4) {
-        bin.push(0);
-    }
-    let total = 12 + 8 + json.len() + 8 + bin.len();
-    let mut out = b"glTF".to_vec();
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&(total as u32).to_le_bytes());
-    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"JSON");
-    out.extend_from_slice(&json);
-    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"BIN\0");
-    out.extend_from_slice(&bin);
-    out
 }
 
 fn views_json() -> Vec<u8> {

@@ -3,9 +3,12 @@
 //! thousands of truncations and byte flips, the PLY writer round trip, views.json, and the
 //! shared scenes against the table in their README.
 
+mod common;
+
 use bvhq_core::rng::Rng;
 use bvhq_core::{InputError, Scene, Vec3};
 use bvhq_scenes::{gltf, load_scene, obj, ply, views, Mesh};
+use common::glb;
 use std::path::{Path, PathBuf};
 
 fn data(name: &str) -> PathBuf {
@@ -470,30 +473,6 @@ fn data_uri_buffer() -> String {
     format!(r#"{{"byteLength": {}, "uri": "data:application/octet-stream;base64,{}"}}"#, b.len(), base64::encode(&b))
 }
 
-/// A GLB container: 12-byte header, JSON chunk (space-padded), BIN chunk (zero-padded).
-fn glb(json: &str, bin: &[u8]) -> Vec<u8> {
-    let mut json = json.as_bytes().to_vec();
-    while json.len() & 3 != 0 {
-        json.push(b' ');
-    }
-    let mut bin = bin.to_vec();
-    while bin.len() & 3 != 0 {
-        bin.push(0);
-    }
-    let total = 12 + 8 + json.len() + 8 + bin.len();
-    let mut out = Vec::new();
-    out.extend_from_slice(b"glTF");
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&(total as u32).to_le_bytes());
-    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"JSON");
-    out.extend_from_slice(&json);
-    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"BIN\0");
-    out.extend_from_slice(&bin);
-    out
-}
-
 /// The world-space triangles of a mesh, corner by corner.
 fn soup(mesh: &Mesh) -> Vec<[Vec3; 3]> {
     mesh.indices.iter().map(|t| t.map(|i| mesh.positions[i as usize])).collect()
@@ -948,62 +927,44 @@ fn assert_rejects(parse: impl FnOnce() -> Result<Mesh, InputError>, file: &str, 
     assert_error(result, file, place, words);
 }
 
+/// Edits of the data-URI glTF scene for `gltf_huge_counts_and_offsets_are_errors`: a text of the
+/// file, its replacement (`{n}` stands for the huge number), the place and words of the error.
+const HUGE_EDITS: [(&str, &str, &str, &str); 5] = [
+    // Accessor counts.
+    (r#""componentType": 5126, "count": 6,"#, r#""componentType": 5126, "count": {n},"#, "accessor 3", "buffer view 3"),
+    (
+        r#""bufferView": 1, "componentType": 5123, "count": 6,"#,
+        r#""bufferView": 1, "componentType": 5123, "count": {n},"#,
+        "accessor 2",
+        "buffer view 1",
+    ),
+    // An accessor's byte offset.
+    (r#""bufferView": 2, "byteOffset": 4,"#, r#""bufferView": 2, "byteOffset": {n},"#, "accessor 1", "buffer view 2"),
+    // A buffer view's offset and length.
+    (r#""byteOffset": 116, "byteLength": 72"#, r#""byteOffset": {n}, "byteLength": 72"#, "accessor 3", "buffer view 3"),
+    (
+        r#""byteOffset": 116, "byteLength": 72"#,
+        r#""byteOffset": 116, "byteLength": {n}"#,
+        "accessor 3",
+        "buffer view 3",
+    ),
+];
+
 #[test]
 fn gltf_huge_counts_and_offsets_are_errors() {
     let base = gltf_json(&data_uri_buffer(), 0);
     let huge = [(1u64 << 62).to_string(), (u64::MAX - 5).to_string(), u64::MAX.to_string(), (1u64 << 32).to_string()];
     for (k, n) in huge.iter().enumerate() {
-        let cases: Vec<(String, &str, &str)> = vec![
-            // Accessor counts.
-            (
-                base.replace(
-                    r#""componentType": 5126, "count": 6,"#,
-                    &format!(r#""componentType": 5126, "count": {n},"#),
-                ),
-                "accessor 3",
-                "buffer view 3",
-            ),
-            (
-                base.replace(
-                    r#""bufferView": 1, "componentType": 5123, "count": 6,"#,
-                    &format!(r#""bufferView": 1, "componentType": 5123, "count": {n},"#),
-                ),
-                "accessor 2",
-                "buffer view 1",
-            ),
-            // An accessor's byte offset.
-            (
-                base.replace(
-                    r#""bufferView": 2, "byteOffset": 4,"#,
-                    &format!(r#""bufferView": 2, "byteOffset": {n},"#),
-                ),
-                "accessor 1",
-                "buffer view 2",
-            ),
-            // A buffer view's offset and length.
-            (
-                base.replace(
-                    r#""byteOffset": 116, "byteLength": 72"#,
-                    &format!(r#""byteOffset": {n}, "byteLength": 72"#),
-                ),
-                "accessor 3",
-                "buffer view 3",
-            ),
-            (
-                base.replace(
-                    r#""byteOffset": 116, "byteLength": 72"#,
-                    &format!(r#""byteOffset": 116, "byteLength": {n}"#),
-                ),
-                "accessor 3",
-                "buffer view 3",
-            ),
-            // A buffer's byteLength.
-            (
-                gltf_json(&data_uri_buffer().replacen(&format!("{}", gltf_buffer().len()), n, 1), 0),
-                "buffer 0",
-                "byteLength",
-            ),
-        ];
+        let mut cases: Vec<(String, &str, &str)> = HUGE_EDITS
+            .iter()
+            .map(|&(from, to, place, words)| (base.replace(from, &to.replace("{n}", n)), place, words))
+            .collect();
+        // A buffer's byteLength.
+        cases.push((
+            gltf_json(&data_uri_buffer().replacen(&format!("{}", gltf_buffer().len()), n, 1), 0),
+            "buffer 0",
+            "byteLength",
+        ));
         for (i, (json, place, words)) in cases.into_iter().enumerate() {
             let file = format!("huge{k}_{i}.gltf");
             assert_rejects(|| gltf::parse(json.as_bytes(), &file, None), &file, place, words);
