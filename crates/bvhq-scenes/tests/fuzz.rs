@@ -457,7 +457,7 @@ proptest! {
         let json = gltf_json(&format!(r#"{{"byteLength": {}}}"#, buffer.len())).into_bytes();
         let bytes = match part {
             0 => apply(&glb(&json, &buffer), &m),
-            1 => glb(&apply(&json, &m), &buffer),
+            1 => glb(apply(&json, &m), &buffer),
             _ => glb(&json, &apply(&buffer, &m)),
         };
         check_mesh("fuzz.glb", bytes.len(), || gltf::parse(&bytes, "fuzz.glb", None))?;

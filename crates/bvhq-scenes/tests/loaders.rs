@@ -63,9 +63,22 @@ fn obj_continuation_lines_and_forward_references() {
     assert_eq!(mesh.indices, vec![[0, 1, 2]]);
 }
 
+/// Three OBJ vertices; the error cases append to them.
+const OBJ_VERTICES: &str = "v 0 0 0\nv 1 0 0\nv 0 1 0\n";
+
+/// Each `(tail, place, words)`: [`OBJ_VERTICES`] followed by `tail` (`tail` alone where it
+/// starts with a vertex) must be refused as `{name}{i}.obj`, naming the place and the words.
+#[track_caller]
+fn assert_obj_tails_rejected(name: &str, cases: &[(&str, &str, &str)]) {
+    for (i, (tail, place, words)) in cases.iter().enumerate() {
+        let text = if tail.starts_with("v ") { tail.to_string() } else { format!("{OBJ_VERTICES}{tail}") };
+        let file = format!("{name}{i}.obj");
+        assert_rejects(|| obj::parse(text.as_bytes(), &file), &file, place, words);
+    }
+}
+
 #[test]
 fn obj_errors_name_the_line() {
-    let good = "v 0 0 0\nv 1 0 0\nv 0 1 0\n";
     let cases: &[(&str, &str, &str)] = &[
         ("v 0 0 0\nv 1 zero 0\n", "line 2", "not a number"),
         ("v 0 0\n", "line 1", "3 coordinates"),
@@ -80,11 +93,7 @@ fn obj_errors_name_the_line() {
         ("\u{0}\u{1}binary garbage\n", "line 4", "not an OBJ statement"),
         ("vx 1 2 3\n", "line 4", "not an OBJ statement"),
     ];
-    for (i, (tail, place, words)) in cases.iter().enumerate() {
-        let text = if tail.starts_with("v ") { tail.to_string() } else { format!("{good}{tail}") };
-        let file = format!("case{i}.obj");
-        assert_error(obj::parse(text.as_bytes(), &file), &file, place, words);
-    }
+    assert_obj_tails_rejected("case", cases);
     let e = obj::parse(b"# nothing\nv 1 2 3\n", "empty.obj").unwrap_err();
     assert!(e.to_string().starts_with("empty.obj: ") && e.message.contains("no faces"), "{e}");
 }
@@ -1089,7 +1098,7 @@ fn coordinates_beyond_the_bound_are_rejected_at_load() {
 
 #[test]
 fn obj_lenient_syntax_is_an_error() {
-    let good = "v 0 0 0\nv 1 0 0\nv 0 1 0\n";
+    let good = OBJ_VERTICES;
     let cases: &[(&str, &str, &str)] = &[
         ("f 1 2 -9223372036854775808\n", "line 4", "vertex index"),
         ("f 1 2 -9223372036854775809\n", "line 4", "vertex index"),
@@ -1107,11 +1116,7 @@ fn obj_lenient_syntax_is_an_error() {
         ("f 1 2 \\\n3 \\\n", "line 4", "continu"),
         ("f 1 2 3\nf 1 2 \\\r\n", "line 5", "continu"),
     ];
-    for (i, (tail, place, words)) in cases.iter().enumerate() {
-        let text = format!("{good}{tail}");
-        let file = format!("lenient{i}.obj");
-        assert_rejects(|| obj::parse(text.as_bytes(), &file), &file, place, words);
-    }
+    assert_obj_tails_rejected("lenient", cases);
     // An index past the vertices, through load_scene: the error names the line.
     let dir = tempfile::tempdir().unwrap();
     for (i, tail) in ["f 1 2 4\n", "f 1 2 3\nf 2 3 4\nv 1 1 1\nv 2 2 2\nf 1 2 6\n"].iter().enumerate() {
