@@ -168,6 +168,23 @@ pub mod mutate {
         reseal(out)
     }
 
+    /// How many values [`extreme_json`] has.
+    pub const EXTREME_JSON: usize = 6;
+
+    /// Header values that probe a reader's checks, numbered `0..EXTREME_JSON`: the largest
+    /// count, zero, a negative number, null, a count whose records would take terabytes, and a
+    /// string where a number belongs.
+    pub fn extreme_json(v: usize) -> serde_json::Value {
+        match v {
+            0 => serde_json::json!(u64::MAX),
+            1 => serde_json::json!(0),
+            2 => serde_json::json!(-1),
+            3 => serde_json::Value::Null,
+            4 => serde_json::json!(1u64 << 40),
+            _ => serde_json::json!("x"),
+        }
+    }
+
     /// One mutation. Positions and lengths are taken modulo what the file allows, so that any
     /// value drawn applies to any file.
     #[derive(Clone, Debug)]

@@ -181,7 +181,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testing::mutate::{header_len, mutations, with_header, Mutation, Target, WordAt};
+    use crate::testing::mutate::{
+        extreme_json, header_len, mutations, with_header, Mutation, Target, WordAt, EXTREME_JSON,
+    };
     use crate::Scene;
 
     fn tree() -> (Scene, Bvh) {
@@ -332,17 +334,12 @@ mod tests {
 
     const EXTREME_U32: [u32; 7] = [0, 1, 2, u32::MAX, LEAF_BIT, LEAF_BIT | 1, 0x7fc0_0000];
     const FIELDS: [&str; 4] = ["nodes", "refs", "info", "extra"];
-    const EXTREME_JSON: usize = 7;
-
-    fn extreme_json(v: usize) -> serde_json::Value {
-        match v {
-            0 => serde_json::json!(u64::MAX),
-            1 => serde_json::json!(0),
-            2 => serde_json::json!(-1),
-            3 => serde_json::Value::Null,
-            4 => serde_json::json!(1u64 << 40),
-            5 => serde_json::json!("x"),
-            _ => serde_json::json!({"scene_triangles": 1}),
+    /// The shared extreme header values, and a triangle count of 1 (below the references' ids).
+    fn extreme_value(v: usize) -> serde_json::Value {
+        if v < EXTREME_JSON {
+            extreme_json(v)
+        } else {
+            serde_json::json!({"scene_triangles": 1})
         }
     }
 
@@ -350,7 +347,7 @@ mod tests {
     /// fields; header edits replace a count, the triangle count or the free-form `extra`.
     fn apply(bytes: &[u8], m: &Mutation) -> Vec<u8> {
         let header = |h: &mut serde_json::Value, field: usize, value: usize| {
-            let v = extreme_json(value);
+            let v = extreme_value(value);
             match FIELDS[field] {
                 "info" => h["info"]["scene_triangles"] = v,
                 f => h[f] = v,
@@ -367,7 +364,7 @@ mod tests {
         /// Every mutated file is read as a tree that passes the structural check, or refused
         /// naming the file; never a panic, never an allocation beyond the file's size.
         #[test]
-        fn mutated_tree_files_are_read_or_refused_naming_the_file(m in mutations(&EXTREME_U32, FIELDS.len(), EXTREME_JSON)) {
+        fn mutated_tree_files_are_read_or_refused_naming_the_file(m in mutations(&EXTREME_U32, FIELDS.len(), EXTREME_JSON + 1)) {
             let bytes = to_bytes(&row_tree(13), serde_json::json!({"scene_source": "zoo:x"}));
             let b = apply(&bytes, &m);
             match from_bytes(&b, "m.bvhq") {

@@ -4,7 +4,9 @@
 
 mod common;
 
-use bvhq_core::testing::mutate::{header_len, mutations, reseal, with_header, Mutation, Target, WordAt};
+use bvhq_core::testing::mutate::{
+    extreme_json, header_len, mutations, reseal, with_header, Mutation, Target, WordAt, EXTREME_JSON,
+};
 use bvhq_core::{testing, Scene, Vec3, Viewpoint};
 use bvhq_trace::{hitfile, rays::RAY_BYTES, OriginOffset, Query, RayKind, RayParams, RaySet, TraceLayout};
 use common::*;
@@ -234,18 +236,12 @@ fn small_rays() -> Vec<u8> {
 }
 
 const EXTREME_U32: [u32; 6] = [0, 1, u32::MAX, 0x8000_0000, 0x7fc0_0000, 0x7f80_0000];
-const EXTREME_JSON: usize = 8;
-
-fn extreme_json(v: usize) -> serde_json::Value {
-    match v {
-        0 => serde_json::json!(u64::MAX),
-        1 => serde_json::json!(0),
-        2 => serde_json::json!(-1),
-        3 => serde_json::Value::Null,
-        4 => serde_json::json!(1e300),
-        5 => serde_json::json!("x"),
-        6 => serde_json::json!(1u64 << 40),
-        _ => serde_json::json!([1, 2]),
+/// The shared extreme header values, a number beyond f32 and an array where a number belongs.
+fn extreme_value(v: usize) -> serde_json::Value {
+    match v.checked_sub(EXTREME_JSON) {
+        None => extreme_json(v),
+        Some(0) => serde_json::json!(1e300),
+        Some(_) => serde_json::json!([1, 2]),
     }
 }
 
@@ -254,7 +250,7 @@ const HIT_FIELDS: [&str; 8] = ["rays", "format", "kind", "query", "scene_hash", 
 
 /// Sealed and word edits land anywhere before the checksum, words at any byte.
 fn apply(bytes: &[u8], m: &Mutation, fields: &[&str; 8]) -> Vec<u8> {
-    let header = |h: &mut serde_json::Value, field: usize, value: usize| h[fields[field]] = extreme_json(value);
+    let header = |h: &mut serde_json::Value, field: usize, value: usize| h[fields[field]] = extreme_value(value);
     m.apply(bytes, &Target { body: 0, words: WordAt::Anywhere, fill: 0xa5, header: &header })
 }
 
@@ -262,7 +258,7 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 400, failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
-    fn mutated_ray_files_are_read_or_refused_naming_the_file(m in mutations(&EXTREME_U32, 8, EXTREME_JSON)) {
+    fn mutated_ray_files_are_read_or_refused_naming_the_file(m in mutations(&EXTREME_U32, 8, EXTREME_JSON + 2)) {
         let bytes = small_rays();
         let b = apply(&bytes, &m, &RAY_FIELDS);
         match RaySet::from_bytes(&b, "m.rays") {
@@ -276,7 +272,7 @@ proptest! {
     }
 
     #[test]
-    fn mutated_hit_files_are_read_or_refused_naming_the_file(m in mutations(&EXTREME_U32, 8, EXTREME_JSON)) {
+    fn mutated_hit_files_are_read_or_refused_naming_the_file(m in mutations(&EXTREME_U32, 8, EXTREME_JSON + 2)) {
         let (rays, bytes) = hit_bytes();
         let b = apply(&bytes, &m, &HIT_FIELDS);
         match hitfile::from_bytes(&b, "m.hits") {
