@@ -232,6 +232,25 @@ fn refine(scenes: &[SceneSamples], mut w: Vec<f64>, mut r: f64, mut step: f64) -
     (r, w)
 }
 
+/// The mean of `v`; `None` when it is empty.
+pub fn mean(v: &[f64]) -> Option<f64> {
+    if v.is_empty() {
+        None
+    } else {
+        Some(v.iter().sum::<f64>() / v.len() as f64)
+    }
+}
+
+/// The mean of the values present (a column averaged over the scenes where it exists).
+pub fn mean_of_present(values: impl IntoIterator<Item = Option<f64>>) -> Option<f64> {
+    mean(&values.into_iter().flatten().collect::<Vec<f64>>())
+}
+
+/// `v` when it is finite.
+pub fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -7,7 +7,10 @@
 //! - [`store`]: the result store keyed by everything that determines a cell,
 //! - [`identity`]: the build identity (code, executable, SIMD ISA) every cell is keyed by,
 //! - [`summary`]: the paper's tables computed from rows alone,
-//! - [`validation`]: out-of-sample statistics (leave-one-out, bootstrap intervals, NNLS fits),
+//! - [`out_of_sample`]: the §4 models scored out of sample (leave one builder out, leave one
+//!   scene out, bootstrap intervals), their means over scenes and `validation.csv` lines,
+//! - [`work`]: time explained by counted work (per-operation costs, calibrated SAH, verdict),
+//! - [`validation`]: the fitting tools (NNLS, OLS, leave-one-out, MAPE, bootstrap intervals),
 //! - [`report`]: report.md, report.html (self-contained), results.csv, results.json,
 //! - [`images`]: Figure 2 leaf-count images,
 //! - [`layout_test`]: the node-permutation test (§6).
@@ -18,9 +21,11 @@ pub mod analysis;
 pub mod identity;
 pub mod images;
 pub mod layout_test;
+pub mod out_of_sample;
 pub mod record;
 pub mod report;
 pub mod runner;
 pub mod store;
 pub mod summary;
 pub mod validation;
+pub mod work;

@@ -6,6 +6,8 @@
 //! out-of-sample ones (scored on builders or scenes left out of the fit) are in separate
 //! tables whose titles and columns say which they are.
 
+use crate::analysis::mean_of_present;
+use crate::out_of_sample::STATISTICS;
 use crate::record::ResultRow;
 use crate::summary::{summarise, CompareRow, SceneFit, Summary, ValidationRow};
 use std::fmt::Write as _;
@@ -271,16 +273,18 @@ fn with_ci(r: Option<f64>, lo: Option<f64>, hi: Option<f64>) -> String {
 
 const OOS_HEADER: &str = "in-sample r [bootstrap 95%] | out-of-sample r, centred | out-of-sample MAPE, centred | out-of-sample r, uncentred | out-of-sample MAPE, uncentred | fixed weights, in-sample r | fixed weights, left-out scene r |";
 
-fn oos_cells(v: &ValidationRow) -> String {
+/// The cells of [`OOS_HEADER`] from [`ValidationRow::statistics`] (or a mean's).
+fn oos_cells(s: &[Option<f64>; STATISTICS]) -> String {
+    let [r, lo, hi, lc_r, lc_m, lu_r, lu_m, fixed_in, fixed_out] = *s;
     format!(
         "{} | {} | {} | {} | {} | {} | {} |",
-        with_ci(v.in_sample_r, v.in_sample_r_ci_low, v.in_sample_r_ci_high),
-        f(v.loo_centred_r, 3),
-        pct(v.loo_centred_mape),
-        f(v.loo_uncentred_r, 3),
-        pct(v.loo_uncentred_mape),
-        f(v.fixed_in_sample_r, 3),
-        f(v.fixed_out_of_sample_r, 3)
+        with_ci(r, lo, hi),
+        f(lc_r, 3),
+        pct(lc_m),
+        f(lu_r, 3),
+        pct(lu_m),
+        f(fixed_in, 3),
+        f(fixed_out, 3)
     )
 }
 
@@ -298,27 +302,22 @@ pub fn out_of_sample_markdown(s: &Summary) -> String {
     let _ = writeln!(out, "| kernel | model | scenes | {OOS_HEADER}");
     let _ = writeln!(out, "|---|---|---:|{}", "---:|".repeat(7));
     for m in &s.validation_means {
-        let _ = writeln!(
-            out,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
-            m.kernel,
-            m.model,
-            m.scenes,
-            with_ci(m.in_sample_r, m.in_sample_r_ci_low, m.in_sample_r_ci_high),
-            f(m.loo_centred_r, 3),
-            pct(m.loo_centred_mape),
-            f(m.loo_uncentred_r, 3),
-            pct(m.loo_uncentred_mape),
-            f(m.fixed_in_sample_r, 3),
-            f(m.fixed_out_of_sample_r, 3)
-        );
+        let _ = writeln!(out, "| {} | {} | {} | {}", m.kernel, m.model, m.scenes, oos_cells(&m.statistics()));
     }
     let _ = writeln!(out, "\nThe interval of a mean is the mean of the scenes' interval ends.\n");
     let _ = writeln!(out, "### Per scene\n");
     let _ = writeln!(out, "| scene | kernel | model | builders | {OOS_HEADER}");
     let _ = writeln!(out, "|---|---|---|---:|{}", "---:|".repeat(7));
     for v in s.validation.iter().filter(|v| v.rotation_deg == 0.0) {
-        let _ = writeln!(out, "| {} | {} | {} | {} | {}", v.scene, v.kernel, v.model, v.builders, oos_cells(v));
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {}",
+            v.scene,
+            v.kernel,
+            v.model,
+            v.builders,
+            oos_cells(&v.statistics())
+        );
     }
     out.push('\n');
     out
@@ -407,8 +406,7 @@ pub fn work_markdown(s: &Summary) -> String {
         let ws: Vec<&crate::summary::WorkFit> =
             s.work.iter().filter(|w| w.kernel == k && w.rotation_deg == 0.0).collect();
         let m = |get: &dyn Fn(&crate::summary::WorkFit) -> Option<f64>| {
-            let v: Vec<f64> = ws.iter().filter_map(|w| get(w)).filter(|x| x.is_finite()).collect();
-            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+            mean_of_present(ws.iter().map(|w| get(w).filter(|x| x.is_finite())))
         };
         let cost = |i: usize| m(&|w| w.costs.as_ref().map(|c| c.coef[i]));
         let _ = writeln!(
@@ -866,7 +864,8 @@ mod tests {
         // every scene × kernel × model of the summary is a line of the per-scene table, with its
         // numbers as printed
         for v in &s.validation {
-            let line = format!("| {} | {} | {} | {} | {}", v.scene, v.kernel, v.model, v.builders, oos_cells(v));
+            let line =
+                format!("| {} | {} | {} | {} | {}", v.scene, v.kernel, v.model, v.builders, oos_cells(&v.statistics()));
             assert!(md.contains(&line), "missing: {line}");
         }
         for m in &s.validation_means {

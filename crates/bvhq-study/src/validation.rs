@@ -129,8 +129,12 @@ pub fn leave_one_out(
         let rest: Vec<usize> = (0..n).filter(|&j| j != i).collect();
         predictions.push(fit(y, columns, &rest)?.predict(columns, i));
     }
-    let mape = predictions.iter().zip(y).map(|(p, m)| ((p - m) / m).abs()).sum::<f64>() / n as f64;
-    Some(CrossValidation { correlation: pearson(&predictions, y), predictions, mape })
+    Some(CrossValidation { correlation: pearson(&predictions, y), mape: mape(&predictions, y), predictions })
+}
+
+/// Mean absolute percentage error of `predictions` of `measured`: mean |p − m| ÷ m.
+pub fn mape(predictions: &[f64], measured: &[f64]) -> f64 {
+    predictions.iter().zip(measured).map(|(p, m)| ((p - m) / m).abs()).sum::<f64>() / measured.len() as f64
 }
 
 #[cfg(test)]

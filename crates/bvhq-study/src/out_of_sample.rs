@@ -1,0 +1,339 @@
+//! Out-of-sample statistics of the paper's §4 models (SAH; SAH+EPO; SAH+EPO+LCV).
+//!
+//! The paper's correlations (Table 1, Table 2) are in sample: each blend is fitted on the
+//! builders it is scored on, and the models are nested, so SAH ≤ SAH+EPO ≤ SAH+EPO+LCV by
+//! construction. Per scene × rotation × kernel × model, [`validation_rows`] computes:
+//!
+//! - in sample: Table 1's correlation with a seeded bootstrap interval (builders resampled,
+//!   the blend refitted on each resample), and §4.3's fixed weights fitted on every unrotated
+//!   scene, this one included;
+//! - out of sample: each builder predicted by the centred (free intercept) and uncentred
+//!   (no intercept) non-negative fits on the scene's other builders (leave one builder out:
+//!   correlation and MAPE), and the fixed weights fitted on every other scene (leave one scene
+//!   out, the honest form of §4.3).
+//!
+//! [`ValidationMean`] averages them over the unrotated scenes; [`compare`] gives |Δr| between
+//! two runs. `validation.csv` is [`ValidationRow::csv_line`] per row.
+
+use crate::analysis::{best_blend, best_fixed_weights, combine, finite, mean_of_present, pearson, Blend, SceneSamples};
+use crate::summary::{SceneFit, Summary};
+use crate::validation::{bootstrap_interval, leave_one_out, nnls, CrossValidation};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The nested models of the paper's Table 2, by the metric columns they use (SAH; SAH, EPO;
+/// SAH, EPO, LCV).
+pub const MODELS: [&str; 3] = ["SAH", "SAH+EPO", "SAH+EPO+LCV"];
+
+/// Bootstrap resamples (of builders) for the interval of each in-sample correlation, and their
+/// seed: the intervals are a deterministic function of the rows.
+pub const BOOTSTRAP_RESAMPLES: usize = 1000;
+pub const BOOTSTRAP_SEED: u64 = 2013;
+
+/// How many statistics [`ValidationRow::statistics`] lists.
+pub const STATISTICS: usize = 9;
+
+/// The statistics of a [`ValidationRow`] or a [`ValidationMean`] (same field names), in the
+/// order of the report's columns.
+macro_rules! statistics {
+    ($v:expr) => {
+        [
+            $v.in_sample_r,
+            $v.in_sample_r_ci_low,
+            $v.in_sample_r_ci_high,
+            $v.loo_centred_r,
+            $v.loo_centred_mape,
+            $v.loo_uncentred_r,
+            $v.loo_uncentred_mape,
+            $v.fixed_in_sample_r,
+            $v.fixed_out_of_sample_r,
+        ]
+    };
+}
+
+/// Grid steps of the fixed-weight search (`best_fixed_weights`) for two and three columns, as
+/// in Table 2's fixed weights.
+fn fixed_grid(k: usize) -> usize {
+    if k == 2 {
+        100
+    } else {
+        50
+    }
+}
+
+fn model_columns(f: &SceneFit, model: usize) -> Vec<&[f64]> {
+    [f.sah.as_slice(), f.epo.as_slice(), f.lcv.as_slice()][..model + 1].to_vec()
+}
+
+/// The in-sample correlation of a model: Pearson for SAH alone, the exact best blend otherwise.
+fn in_sample_correlation(x: &[f64], columns: &[&[f64]]) -> Option<f64> {
+    if columns.len() == 1 {
+        pearson(x, columns[0])
+    } else {
+        best_blend(x, columns).map(|b| b.correlation)
+    }
+}
+
+/// One model's statistics on one scene × rotation × kernel. `in_sample_*` and `fixed_in_sample_r`
+/// score weights on the builders (scenes) they were fitted on; every other column scores a
+/// prediction of builders (a scene) left out of the fit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ValidationRow {
+    pub scene: String,
+    pub rotation_deg: f64,
+    pub kernel: String,
+    /// `SAH`, `SAH+EPO` or `SAH+EPO+LCV`.
+    pub model: String,
+    pub builders: usize,
+    /// In-sample: the correlation of Table 1 (the best non-negative blend on these builders).
+    pub in_sample_r: Option<f64>,
+    /// Percentile bootstrap 95% interval of `in_sample_r`, builders resampled with replacement
+    /// and the blend refitted on each resample ([`BOOTSTRAP_RESAMPLES`], [`BOOTSTRAP_SEED`]).
+    pub in_sample_r_ci_low: Option<f64>,
+    pub in_sample_r_ci_high: Option<f64>,
+    /// Leave-one-builder-out, centred fit ns ≈ a·SAH + b·EPO + c·LCV + d (a, b, c ≥ 0, d
+    /// free): correlation of the predictions with the measurements, and their mean absolute
+    /// percentage error.
+    pub loo_centred_r: Option<f64>,
+    pub loo_centred_mape: Option<f64>,
+    /// Leave-one-builder-out, uncentred fit (no intercept: Wodniok's form).
+    pub loo_uncentred_r: Option<f64>,
+    pub loo_uncentred_mape: Option<f64>,
+    /// Fixed weights fitted on all unrotated scenes (this one included), scored on this scene
+    /// (in-sample across scenes; §4.3 of the paper). Empty on rotated scenes.
+    pub fixed_in_sample_r: Option<f64>,
+    /// Fixed weights fitted on every other unrotated scene, scored on this one (leave one
+    /// scene out). Empty with a single scene and on rotated scenes.
+    pub fixed_out_of_sample_r: Option<f64>,
+    /// Those weights (normalised, one per column of the model).
+    pub fixed_out_of_sample_weights: Option<Vec<f64>>,
+}
+
+impl ValidationRow {
+    /// The CSV header of `validation.csv` (documented in docs/formats.md).
+    pub const CSV_HEADER: &'static str = "scene,rotation_deg,kernel,model,builders,in_sample_r,in_sample_r_ci_low,\
+in_sample_r_ci_high,loo_centred_r,loo_centred_mape,loo_uncentred_r,loo_uncentred_mape,fixed_in_sample_r,\
+fixed_out_of_sample_r,fixed_out_of_sample_weights";
+
+    /// The statistics averaged over scenes and shown in the report, in [`ValidationMean`]'s
+    /// field order.
+    pub fn statistics(&self) -> [Option<f64>; STATISTICS] {
+        statistics!(self)
+    }
+
+    /// One CSV line (text quoted, empty for none, weights joined by `;`).
+    pub fn csv_line(&self) -> String {
+        let o = |v: Option<f64>| v.map(|x| x.to_string()).unwrap_or_default();
+        let q = |t: &str| format!("\"{}\"", t.replace('"', "\"\""));
+        let w = self
+            .fixed_out_of_sample_weights
+            .as_ref()
+            .map(|w| w.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(";"))
+            .unwrap_or_default();
+        [
+            q(&self.scene),
+            self.rotation_deg.to_string(),
+            q(&self.kernel),
+            q(&self.model),
+            self.builders.to_string(),
+            o(self.in_sample_r),
+            o(self.in_sample_r_ci_low),
+            o(self.in_sample_r_ci_high),
+            o(self.loo_centred_r),
+            o(self.loo_centred_mape),
+            o(self.loo_uncentred_r),
+            o(self.loo_uncentred_mape),
+            o(self.fixed_in_sample_r),
+            o(self.fixed_out_of_sample_r),
+            if w.is_empty() { w } else { q(&w) },
+        ]
+        .join(",")
+    }
+}
+
+/// The out-of-sample statistics of every scene fit (see [`ValidationRow`]).
+pub fn validation_rows(fits: &[SceneFit]) -> Vec<ValidationRow> {
+    // Fixed weights per kernel × model: on all unrotated scenes, and leaving each one out.
+    let mut fixed_all: BTreeMap<(String, usize), Option<Blend>> = BTreeMap::new();
+    let mut fixed_loso: BTreeMap<(String, String, usize), Option<Blend>> = BTreeMap::new();
+    let mut kernels: Vec<&str> = fits.iter().map(|f| f.kernel.as_str()).collect();
+    kernels.sort_unstable();
+    kernels.dedup();
+    for kernel in kernels {
+        let base: Vec<&SceneFit> = fits.iter().filter(|f| f.kernel == kernel && f.rotation_deg == 0.0).collect();
+        for model in 1..MODELS.len() {
+            let k = model + 1;
+            let samples = |skip: Option<&str>| -> Vec<SceneSamples> {
+                base.iter()
+                    .filter(|f| Some(f.scene.as_str()) != skip)
+                    .map(|f| SceneSamples { x: &f.ns_per_ray, columns: model_columns(f, model) })
+                    .collect()
+            };
+            fixed_all.insert((kernel.to_string(), model), best_fixed_weights(&samples(None), k, fixed_grid(k)));
+            if base.len() > 1 {
+                for f in &base {
+                    let w = best_fixed_weights(&samples(Some(&f.scene)), k, fixed_grid(k));
+                    fixed_loso.insert((kernel.to_string(), f.scene.clone(), model), w);
+                }
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for f in fits {
+        let x = &f.ns_per_ray;
+        for (model, name) in MODELS.iter().enumerate() {
+            let cols = model_columns(f, model);
+            let ci = bootstrap_interval(x.len(), BOOTSTRAP_RESAMPLES, 0.95, BOOTSTRAP_SEED, |idx| {
+                let xr: Vec<f64> = idx.iter().map(|&i| x[i]).collect();
+                let cr: Vec<Vec<f64>> = cols.iter().map(|c| idx.iter().map(|&i| c[i]).collect()).collect();
+                in_sample_correlation(&xr, &cr.iter().map(|c| c.as_slice()).collect::<Vec<_>>())
+            });
+            let centred = leave_one_out(x, &cols, |y, c, i| nnls(y, c, i, true));
+            let uncentred = leave_one_out(x, &cols, |y, c, i| nnls(y, c, i, false));
+            let score = |w: &[f64]| pearson(x, &combine(&cols, w));
+            let (fixed_in, fixed_out, fixed_w) = if f.rotation_deg != 0.0 {
+                (None, None, None)
+            } else if model == 0 {
+                // One column: every positive weight is the same predictor.
+                (pearson(x, &f.sah), fixed_loso_exists(&fixed_loso, f).then(|| pearson(x, &f.sah)).flatten(), None)
+            } else {
+                let all = fixed_all.get(&(f.kernel.clone(), model)).cloned().flatten();
+                let loso = fixed_loso.get(&(f.kernel.clone(), f.scene.clone(), model)).cloned().flatten();
+                (
+                    all.and_then(|b| score(&b.weights)),
+                    loso.as_ref().and_then(|b| score(&b.weights)),
+                    loso.map(|b| b.weights),
+                )
+            };
+            let cv = |c: &Option<CrossValidation>| {
+                (c.as_ref().and_then(|c| c.correlation), c.as_ref().and_then(|c| finite(c.mape)))
+            };
+            let (lc_r, lc_m) = cv(&centred);
+            let (lu_r, lu_m) = cv(&uncentred);
+            out.push(ValidationRow {
+                scene: f.scene.clone(),
+                rotation_deg: f.rotation_deg,
+                kernel: f.kernel.clone(),
+                model: name.to_string(),
+                builders: f.samples(),
+                in_sample_r: in_sample_correlation(x, &cols),
+                in_sample_r_ci_low: ci.map(|c| c.0),
+                in_sample_r_ci_high: ci.map(|c| c.1),
+                loo_centred_r: lc_r,
+                loo_centred_mape: lc_m,
+                loo_uncentred_r: lu_r,
+                loo_uncentred_mape: lu_m,
+                fixed_in_sample_r: fixed_in,
+                fixed_out_of_sample_r: fixed_out,
+                fixed_out_of_sample_weights: fixed_w,
+            });
+        }
+    }
+    out
+}
+
+/// Whether the leave-one-scene-out fits exist for this scene (there are other scenes).
+fn fixed_loso_exists(loso: &BTreeMap<(String, String, usize), Option<Blend>>, f: &SceneFit) -> bool {
+    loso.contains_key(&(f.kernel.clone(), f.scene.clone(), 1))
+}
+
+/// Means over the unrotated scenes of every column of [`ValidationRow`], per kernel × model
+/// (each mean over the scenes where the value exists).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ValidationMean {
+    pub kernel: String,
+    pub model: String,
+    pub scenes: usize,
+    pub in_sample_r: Option<f64>,
+    pub in_sample_r_ci_low: Option<f64>,
+    pub in_sample_r_ci_high: Option<f64>,
+    pub loo_centred_r: Option<f64>,
+    pub loo_centred_mape: Option<f64>,
+    pub loo_uncentred_r: Option<f64>,
+    pub loo_uncentred_mape: Option<f64>,
+    pub fixed_in_sample_r: Option<f64>,
+    pub fixed_out_of_sample_r: Option<f64>,
+}
+
+impl ValidationMean {
+    /// The means of [`ValidationRow::statistics`], in its order.
+    fn from_statistics(kernel: &str, model: &str, scenes: usize, s: [Option<f64>; STATISTICS]) -> ValidationMean {
+        let [in_sample_r, in_sample_r_ci_low, in_sample_r_ci_high, loo_centred_r, loo_centred_mape, loo_uncentred_r, loo_uncentred_mape, fixed_in_sample_r, fixed_out_of_sample_r] =
+            s;
+        ValidationMean {
+            kernel: kernel.to_string(),
+            model: model.to_string(),
+            scenes,
+            in_sample_r,
+            in_sample_r_ci_low,
+            in_sample_r_ci_high,
+            loo_centred_r,
+            loo_centred_mape,
+            loo_uncentred_r,
+            loo_uncentred_mape,
+            fixed_in_sample_r,
+            fixed_out_of_sample_r,
+        }
+    }
+
+    /// The same order as [`ValidationRow::statistics`].
+    pub fn statistics(&self) -> [Option<f64>; STATISTICS] {
+        statistics!(self)
+    }
+}
+
+pub(crate) fn validation_means(rows: &[ValidationRow], kernels: &[String]) -> Vec<ValidationMean> {
+    let mut out = Vec::new();
+    for kernel in kernels {
+        for model in MODELS {
+            let v: Vec<[Option<f64>; STATISTICS]> = rows
+                .iter()
+                .filter(|r| &r.kernel == kernel && r.model == model && r.rotation_deg == 0.0)
+                .map(ValidationRow::statistics)
+                .collect();
+            let means = std::array::from_fn(|i| mean_of_present(v.iter().map(|s| s[i])));
+            out.push(ValidationMean::from_statistics(kernel, model, v.len(), means));
+        }
+    }
+    out
+}
+
+/// |Δr| between two runs for one scene × kernel × model: in-sample (Table 1's correlation)
+/// and out-of-sample (leave-one-builder-out, centred fit).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CompareRow {
+    pub scene: String,
+    pub kernel: String,
+    pub model: String,
+    pub in_sample_a: Option<f64>,
+    pub in_sample_b: Option<f64>,
+    pub in_sample_delta: Option<f64>,
+    pub loo_a: Option<f64>,
+    pub loo_b: Option<f64>,
+    pub loo_delta: Option<f64>,
+}
+
+/// The unrotated scene × kernel × model cells present in both summaries, with |Δr|.
+pub fn compare(a: &Summary, b: &Summary) -> Vec<CompareRow> {
+    let d = |x: Option<f64>, y: Option<f64>| Some((x? - y?).abs());
+    a.validation
+        .iter()
+        .filter(|r| r.rotation_deg == 0.0)
+        .filter_map(|ra| {
+            let rb = b.validation.iter().find(|rb| {
+                rb.rotation_deg == 0.0 && rb.scene == ra.scene && rb.kernel == ra.kernel && rb.model == ra.model
+            })?;
+            Some(CompareRow {
+                scene: ra.scene.clone(),
+                kernel: ra.kernel.clone(),
+                model: ra.model.clone(),
+                in_sample_a: ra.in_sample_r,
+                in_sample_b: rb.in_sample_r,
+                in_sample_delta: d(ra.in_sample_r, rb.in_sample_r),
+                loo_a: ra.loo_centred_r,
+                loo_b: rb.loo_centred_r,
+                loo_delta: d(ra.loo_centred_r, rb.loo_centred_r),
+            })
+        })
+        .collect()
+}

@@ -1,0 +1,206 @@
+//! Time explained by counted work: why the paper's §4 metrics predict ray-tracing time, or
+//! do not.
+//!
+//! The SAH models time as work (C_inn per inner-node visit, C_tri per triangle test). Per
+//! scene × rotation × kernel, [`work_fits`] regresses ns/ray on the counted work of the scalar
+//! kernel's counters (inner visits, leaf visits, triangle tests; ordinary least squares with an
+//! intercept), in sample (scored on the builders it was fitted on) and out of sample (each
+//! builder predicted by the fit on the others; in the global fit over all unrotated scenes of a
+//! kernel, a builder's rows of every scene are left out together). Beside it: each metric's
+//! correlation with the counted work and with time, an SAH recomputed with the C_inn / C_tri
+//! ratio of the fitted costs ([`calibrated_sah`]), and a verdict per scene ([`diagnose`]):
+//! is SAH wrong about the work, or does time depart from the work?
+
+use crate::analysis::{finite, pearson};
+use crate::summary::SceneFit;
+use crate::validation::{leave_one_out, mape, ols, CrossValidation, LinearFit};
+use serde::{Deserialize, Serialize};
+
+/// Below this correlation a metric is called wrong about the work, or time said to depart
+/// from the work (the diagnosis of [`WorkFit`]).
+pub const WORK_THRESHOLD: f64 = 0.9;
+
+/// Time explained by counted work on one scene × rotation × kernel.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WorkFit {
+    pub scene: String,
+    pub rotation_deg: f64,
+    pub kernel: String,
+    pub builders: usize,
+    /// ns/ray ≈ coef[0]·inner visits + coef[1]·leaf visits + coef[2]·triangle tests +
+    /// intercept (ordinary least squares over the builders): ns per operation.
+    pub costs: Option<LinearFit>,
+    /// The fit scored on the builders it was fitted on (in-sample) …
+    pub fit_r: Option<f64>,
+    pub fit_mape: Option<f64>,
+    /// … and leaving each builder out (out-of-sample).
+    pub loo_r: Option<f64>,
+    pub loo_mape: Option<f64>,
+    /// Correlation of counted work (C_inn·inner + C_tri·triangles per ray, the SAH's own
+    /// constants [`bvhq_core::C_INN`], [`bvhq_core::C_TRI`]) with ns/ray.
+    pub work_time_r: Option<f64>,
+    /// Each metric's correlation with the counted work, and with time.
+    pub sah_work_r: Option<f64>,
+    pub epo_work_r: Option<f64>,
+    pub lcv_work_r: Option<f64>,
+    pub sah_time_r: Option<f64>,
+    pub epo_time_r: Option<f64>,
+    pub lcv_time_r: Option<f64>,
+    /// Correlation with ns/ray of the SAH recomputed with C_inn / C_tri from the kernel's
+    /// global fit ([`GlobalWorkFit::calibrated_ratio`]).
+    pub calibrated_sah_time_r: Option<f64>,
+    /// Whether SAH is wrong about the work or time departs from the work (see [`diagnose`]).
+    pub diagnosis: String,
+}
+
+/// One work-to-time fit per kernel over the builders of every unrotated scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GlobalWorkFit {
+    pub kernel: String,
+    pub scenes: usize,
+    pub samples: usize,
+    pub costs: Option<LinearFit>,
+    pub fit_r: Option<f64>,
+    pub fit_mape: Option<f64>,
+    /// Leave one builder out: every scene's row of that builder predicted by the fit on the
+    /// other builders' rows.
+    pub loo_r: Option<f64>,
+    pub loo_mape: Option<f64>,
+    /// Fitted cost of an inner visit ÷ cost of a triangle test: the C_inn / C_tri the SAH of
+    /// `calibrated_sah_time_r` uses (none unless both costs are positive).
+    pub calibrated_ratio: Option<f64>,
+}
+
+/// The verdict on one scene: `sah_wrong_about_work` when SAH correlates with the counted work
+/// below [`WORK_THRESHOLD`]; else `time_departs_from_work` when the work correlates with time
+/// below it; else `work_explains_time`; `unknown` when a correlation is undefined.
+pub fn diagnose(sah_work_r: Option<f64>, work_time_r: Option<f64>) -> String {
+    match (sah_work_r, work_time_r) {
+        (Some(s), _) if s < WORK_THRESHOLD => "sah_wrong_about_work",
+        (Some(_), Some(w)) if w < WORK_THRESHOLD => "time_departs_from_work",
+        (Some(_), Some(_)) => "work_explains_time",
+        _ => "unknown",
+    }
+    .to_string()
+}
+
+/// Counted work per ray with the SAH's constants.
+fn counted_work(f: &SceneFit) -> Vec<f64> {
+    f.inner_visited.iter().zip(&f.triangles_tested).map(|(i, t)| bvhq_core::C_INN * i + bvhq_core::C_TRI * t).collect()
+}
+
+/// SAH recomputed from its parts with C_inn / C_tri = `ratio` (C_tri = 1); `None` when a row
+/// lacks the parts.
+pub fn calibrated_sah(f: &SceneFit, ratio: f64) -> Option<Vec<f64>> {
+    f.sah_inner
+        .iter()
+        .zip(&f.sah_leaf)
+        .map(|(i, l)| Some(ratio * i.as_ref()? / bvhq_core::C_INN + l.as_ref()? / bvhq_core::C_TRI))
+        .collect()
+}
+
+/// MAPE of a fit's predictions of samples `idx`.
+fn fit_scores(fit: &LinearFit, y: &[f64], cols: &[&[f64]]) -> (Option<f64>, Option<f64>) {
+    let p: Vec<f64> = (0..y.len()).map(|i| fit.predict(cols, i)).collect();
+    (pearson(&p, y), finite(mape(&p, y)))
+}
+
+/// Leave-one-group-out: every sample of group g predicted by the fit on the samples of the
+/// other groups.
+fn leave_group_out(y: &[f64], cols: &[&[f64]], groups: &[usize]) -> Option<CrossValidation> {
+    let mut predictions = vec![0.0; y.len()];
+    let mut names: Vec<usize> = groups.to_vec();
+    names.sort_unstable();
+    names.dedup();
+    for g in names {
+        let rest: Vec<usize> = (0..y.len()).filter(|&i| groups[i] != g).collect();
+        let fit = ols(y, cols, &rest, true)?;
+        for i in (0..y.len()).filter(|&i| groups[i] == g) {
+            predictions[i] = fit.predict(cols, i);
+        }
+    }
+    Some(CrossValidation { correlation: pearson(&predictions, y), mape: mape(&predictions, y), predictions })
+}
+
+/// The per-scene and global work-to-time fits (see [`WorkFit`], [`GlobalWorkFit`]).
+pub fn work_fits(fits: &[SceneFit], kernels: &[String]) -> (Vec<WorkFit>, Vec<GlobalWorkFit>) {
+    let mut global = Vec::new();
+    for kernel in kernels {
+        let base: Vec<&SceneFit> = fits.iter().filter(|f| &f.kernel == kernel && f.rotation_deg == 0.0).collect();
+        let cat = |get: &dyn Fn(&SceneFit) -> &Vec<f64>| {
+            base.iter().flat_map(|f| get(f).iter().copied()).collect::<Vec<f64>>()
+        };
+        let (y, inner, leaves, tris) = (
+            cat(&|f| &f.ns_per_ray),
+            cat(&|f| &f.inner_visited),
+            cat(&|f| &f.leaves_visited),
+            cat(&|f| &f.triangles_tested),
+        );
+        let mut names: Vec<&str> = Vec::new();
+        let groups: Vec<usize> = base
+            .iter()
+            .flat_map(|f| f.builders.iter())
+            .map(|b| match names.iter().position(|n| n == b) {
+                Some(i) => i,
+                None => {
+                    names.push(b);
+                    names.len() - 1
+                }
+            })
+            .collect();
+        let cols: [&[f64]; 3] = [&inner, &leaves, &tris];
+        let all: Vec<usize> = (0..y.len()).collect();
+        let costs = if y.len() == inner.len() && !y.is_empty() { ols(&y, &cols, &all, true) } else { None };
+        let (fit_r, fit_mape) = costs.as_ref().map(|c| fit_scores(c, &y, &cols)).unwrap_or((None, None));
+        let loo = if costs.is_some() { leave_group_out(&y, &cols, &groups) } else { None };
+        let calibrated_ratio =
+            costs.as_ref().and_then(|c| (c.coef[0] > 0.0 && c.coef[2] > 0.0).then(|| c.coef[0] / c.coef[2]));
+        global.push(GlobalWorkFit {
+            kernel: kernel.clone(),
+            scenes: base.len(),
+            samples: y.len(),
+            costs,
+            fit_r,
+            fit_mape,
+            loo_r: loo.as_ref().and_then(|l| l.correlation),
+            loo_mape: loo.as_ref().and_then(|l| finite(l.mape)),
+            calibrated_ratio,
+        });
+    }
+    let per_scene = fits
+        .iter()
+        .map(|f| {
+            let y = &f.ns_per_ray;
+            let cols: [&[f64]; 3] = [&f.inner_visited, &f.leaves_visited, &f.triangles_tested];
+            let all: Vec<usize> = (0..y.len()).collect();
+            let costs = if cols.iter().all(|c| c.len() == y.len()) { ols(y, &cols, &all, true) } else { None };
+            let (fit_r, fit_mape) = costs.as_ref().map(|c| fit_scores(c, y, &cols)).unwrap_or((None, None));
+            let loo = costs.as_ref().and_then(|_| leave_one_out(y, &cols, |y, c, i| ols(y, c, i, true)));
+            let work = counted_work(f);
+            let sah_work_r = pearson(&f.sah, &work);
+            let work_time_r = pearson(&work, y);
+            let ratio = global.iter().find(|g| g.kernel == f.kernel).and_then(|g| g.calibrated_ratio);
+            WorkFit {
+                scene: f.scene.clone(),
+                rotation_deg: f.rotation_deg,
+                kernel: f.kernel.clone(),
+                builders: f.samples(),
+                costs,
+                fit_r,
+                fit_mape,
+                loo_r: loo.as_ref().and_then(|l| l.correlation),
+                loo_mape: loo.as_ref().and_then(|l| finite(l.mape)),
+                work_time_r,
+                sah_work_r,
+                epo_work_r: pearson(&f.epo, &work),
+                lcv_work_r: pearson(&f.lcv, &work),
+                sah_time_r: pearson(&f.sah, y),
+                epo_time_r: pearson(&f.epo, y),
+                lcv_time_r: pearson(&f.lcv, y),
+                calibrated_sah_time_r: ratio.and_then(|r| calibrated_sah(f, r)).and_then(|c| pearson(&c, y)),
+                diagnosis: diagnose(sah_work_r, work_time_r),
+            }
+        })
+        .collect();
+    (per_scene, global)
+}
