@@ -10,6 +10,7 @@ use crate::analysis::mean_of_present;
 use crate::out_of_sample::STATISTICS;
 use crate::record::ResultRow;
 use crate::summary::{summarise, CompareRow, SceneFit, Summary, ValidationRow};
+use crate::work::WORK_STATISTICS;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -273,19 +274,32 @@ fn with_ci(r: Option<f64>, lo: Option<f64>, hi: Option<f64>) -> String {
 
 const OOS_HEADER: &str = "in-sample r [bootstrap 95%] | out-of-sample r, centred | out-of-sample MAPE, centred | out-of-sample r, uncentred | out-of-sample MAPE, uncentred | fixed weights, in-sample r | fixed weights, left-out scene r |";
 
+/// One Markdown table row of `cells`.
+fn md_row(cells: impl IntoIterator<Item = String>) -> String {
+    let mut row = String::from("|");
+    for c in cells {
+        let _ = write!(row, " {c} |");
+    }
+    row
+}
+
 /// The cells of [`OOS_HEADER`] from [`ValidationRow::statistics`] (or a mean's).
-fn oos_cells(s: &[Option<f64>; STATISTICS]) -> String {
+fn oos_cells(s: &[Option<f64>; STATISTICS]) -> [String; 7] {
     let [r, lo, hi, lc_r, lc_m, lu_r, lu_m, fixed_in, fixed_out] = *s;
-    format!(
-        "{} | {} | {} | {} | {} | {} | {} |",
-        with_ci(r, lo, hi),
-        f(lc_r, 3),
-        pct(lc_m),
-        f(lu_r, 3),
-        pct(lu_m),
-        f(fixed_in, 3),
-        f(fixed_out, 3)
-    )
+    [with_ci(r, lo, hi), f(lc_r, 3), pct(lc_m), f(lu_r, 3), pct(lu_m), f(fixed_in, 3), f(fixed_out, 3)]
+}
+
+/// The cells of the per-scene work table from [`WorkFit::statistics`] (or a mean's): costs
+/// per operation, fit scores, correlations.
+fn work_cells(s: &[Option<f64>; WORK_STATISTICS]) -> Vec<String> {
+    s.iter()
+        .enumerate()
+        .map(|(i, &v)| match i {
+            0..=2 => f(v, 2),
+            4 | 6 => pct(v),
+            _ => f(v, 3),
+        })
+        .collect()
 }
 
 /// The out-of-sample section: means over scenes, then every scene.
@@ -302,22 +316,16 @@ pub fn out_of_sample_markdown(s: &Summary) -> String {
     let _ = writeln!(out, "| kernel | model | scenes | {OOS_HEADER}");
     let _ = writeln!(out, "|---|---|---:|{}", "---:|".repeat(7));
     for m in &s.validation_means {
-        let _ = writeln!(out, "| {} | {} | {} | {}", m.kernel, m.model, m.scenes, oos_cells(&m.statistics()));
+        let head = [m.kernel.clone(), m.model.clone(), m.scenes.to_string()];
+        let _ = writeln!(out, "{}", md_row(head.into_iter().chain(oos_cells(&m.statistics()))));
     }
     let _ = writeln!(out, "\nThe interval of a mean is the mean of the scenes' interval ends.\n");
     let _ = writeln!(out, "### Per scene\n");
     let _ = writeln!(out, "| scene | kernel | model | builders | {OOS_HEADER}");
     let _ = writeln!(out, "|---|---|---|---:|{}", "---:|".repeat(7));
     for v in s.validation.iter().filter(|v| v.rotation_deg == 0.0) {
-        let _ = writeln!(
-            out,
-            "| {} | {} | {} | {} | {}",
-            v.scene,
-            v.kernel,
-            v.model,
-            v.builders,
-            oos_cells(&v.statistics())
-        );
+        let head = [v.scene.clone(), v.kernel.clone(), v.model.clone(), v.builders.to_string()];
+        let _ = writeln!(out, "{}", md_row(head.into_iter().chain(oos_cells(&v.statistics()))));
     }
     out.push('\n');
     out
@@ -375,28 +383,9 @@ pub fn work_markdown(s: &Summary) -> String {
     let _ = writeln!(out, "| scene | kernel | ns per inner | ns per leaf | ns per triangle | in-sample r | in-sample MAPE | out-of-sample r | out-of-sample MAPE | r(work, time) | r(SAH, work) | r(EPO, work) | r(LCV, work) | r(SAH, time) | r(EPO, time) | r(LCV, time) | r(calibrated SAH, time) | verdict |");
     let _ = writeln!(out, "|---|---|{}---|", "---:|".repeat(15));
     for w in s.work.iter().filter(|w| w.rotation_deg == 0.0) {
-        let _ = writeln!(
-            out,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
-            w.scene,
-            w.kernel,
-            c(&w.costs, 0),
-            c(&w.costs, 1),
-            c(&w.costs, 2),
-            f(w.fit_r, 3),
-            pct(w.fit_mape),
-            f(w.loo_r, 3),
-            pct(w.loo_mape),
-            f(w.work_time_r, 3),
-            f(w.sah_work_r, 3),
-            f(w.epo_work_r, 3),
-            f(w.lcv_work_r, 3),
-            f(w.sah_time_r, 3),
-            f(w.epo_time_r, 3),
-            f(w.lcv_time_r, 3),
-            f(w.calibrated_sah_time_r, 3),
-            verdict(&w.diagnosis)
-        );
+        let head = [w.scene.clone(), w.kernel.clone()];
+        let cells = head.into_iter().chain(work_cells(&w.statistics())).chain([verdict(&w.diagnosis).to_string()]);
+        let _ = writeln!(out, "{}", md_row(cells));
     }
     // Means over the scenes of each kernel (each column over the scenes where it exists).
     let mut kernels: Vec<&str> = s.work.iter().map(|w| w.kernel.as_str()).collect();
@@ -405,31 +394,11 @@ pub fn work_markdown(s: &Summary) -> String {
     for k in kernels {
         let ws: Vec<&crate::summary::WorkFit> =
             s.work.iter().filter(|w| w.kernel == k && w.rotation_deg == 0.0).collect();
-        let m = |get: &dyn Fn(&crate::summary::WorkFit) -> Option<f64>| {
-            mean_of_present(ws.iter().map(|w| get(w).filter(|x| x.is_finite())))
-        };
-        let cost = |i: usize| m(&|w| w.costs.as_ref().map(|c| c.coef[i]));
-        let _ = writeln!(
-            out,
-            "| mean of {} scenes | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | |",
-            ws.len(),
-            k,
-            f(cost(0), 2),
-            f(cost(1), 2),
-            f(cost(2), 2),
-            f(m(&|w| w.fit_r), 3),
-            pct(m(&|w| w.fit_mape)),
-            f(m(&|w| w.loo_r), 3),
-            pct(m(&|w| w.loo_mape)),
-            f(m(&|w| w.work_time_r), 3),
-            f(m(&|w| w.sah_work_r), 3),
-            f(m(&|w| w.epo_work_r), 3),
-            f(m(&|w| w.lcv_work_r), 3),
-            f(m(&|w| w.sah_time_r), 3),
-            f(m(&|w| w.epo_time_r), 3),
-            f(m(&|w| w.lcv_time_r), 3),
-            f(m(&|w| w.calibrated_sah_time_r), 3),
-        );
+        let stats: Vec<[Option<f64>; WORK_STATISTICS]> = ws.iter().map(|w| w.statistics()).collect();
+        let means = std::array::from_fn(|i| mean_of_present(stats.iter().map(|s| s[i].filter(|x| x.is_finite()))));
+        let head = [format!("mean of {} scenes", ws.len()), k.to_string()];
+        // the verdict cell stays blank
+        let _ = writeln!(out, "{} |", md_row(head.into_iter().chain(work_cells(&means))));
     }
     out.push('\n');
     out
@@ -864,8 +833,8 @@ mod tests {
         // every scene × kernel × model of the summary is a line of the per-scene table, with its
         // numbers as printed
         for v in &s.validation {
-            let line =
-                format!("| {} | {} | {} | {} | {}", v.scene, v.kernel, v.model, v.builders, oos_cells(&v.statistics()));
+            let head = [v.scene.clone(), v.kernel.clone(), v.model.clone(), v.builders.to_string()];
+            let line = md_row(head.into_iter().chain(oos_cells(&v.statistics())));
             assert!(md.contains(&line), "missing: {line}");
         }
         for m in &s.validation_means {

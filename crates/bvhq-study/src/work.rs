@@ -53,6 +53,34 @@ pub struct WorkFit {
     pub diagnosis: String,
 }
 
+/// How many statistics [`WorkFit::statistics`] lists.
+pub const WORK_STATISTICS: usize = 15;
+
+impl WorkFit {
+    /// The per-operation costs (inner, leaf, triangle), fit scores and correlations, in the
+    /// order of the report's per-scene work table.
+    pub fn statistics(&self) -> [Option<f64>; WORK_STATISTICS] {
+        let cost = |i: usize| self.costs.as_ref().map(|c| c.coef[i]);
+        [
+            cost(0),
+            cost(1),
+            cost(2),
+            self.fit_r,
+            self.fit_mape,
+            self.loo_r,
+            self.loo_mape,
+            self.work_time_r,
+            self.sah_work_r,
+            self.epo_work_r,
+            self.lcv_work_r,
+            self.sah_time_r,
+            self.epo_time_r,
+            self.lcv_time_r,
+            self.calibrated_sah_time_r,
+        ]
+    }
+}
+
 /// One work-to-time fit per kernel over the builders of every unrotated scene.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GlobalWorkFit {
