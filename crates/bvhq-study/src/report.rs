@@ -54,22 +54,22 @@ pub fn mixture_warnings(rows: &[ResultRow]) -> Vec<String> {
         }
         m
     };
+    let listed =
+        |m: &BTreeMap<String, usize>| m.iter().map(|(k, n)| format!("{k} ({n} rows)")).collect::<Vec<_>>().join("; ");
     let builds = count(&|r| if r.build_id.is_empty() { "(none recorded)".into() } else { r.build_id.clone() });
     if builds.len() > 1 {
-        let list: Vec<String> = builds.iter().map(|(b, n)| format!("{b} ({n} rows)")).collect();
         out.push(format!(
             "The rows come from {} different builds: {}. Timings and trees of different code are not one experiment; re-run the study with one build to compare them.",
             builds.len(),
-            list.join("; ")
+            listed(&builds)
         ));
     }
     let cpus = count(&|r| cpu_of(&r.machine));
     if cpus.len() > 1 {
-        let list: Vec<String> = cpus.iter().map(|(c, n)| format!("{c} ({n} rows)")).collect();
         out.push(format!(
             "The rows were measured on {} different CPUs: {}. ns/ray of different machines do not compare.",
             cpus.len(),
-            list.join("; ")
+            listed(&cpus)
         ));
     }
     let cells = count(&|r| format!("{} rot {} {} {} {}", r.scene, r.rotation_deg, r.builder, r.layout, r.kernel));

@@ -12,10 +12,18 @@ fn bvhq() -> Command {
     Command::new(env!("CARGO_BIN_EXE_bvhq"))
 }
 
+/// `bvhq study OPTIONS --out OUT`.
+fn study_args(options: &[&str], out: &Path) -> Vec<String> {
+    std::iter::once("study")
+        .chain(options.iter().copied())
+        .map(String::from)
+        .chain(["--out".to_string(), out.display().to_string()])
+        .collect()
+}
+
 /// A tiny study: two small zoo scenes, three builders, both kernels, 1 repetition.
 fn tiny_args(out: &Path) -> Vec<String> {
-    [
-        "study",
+    let options = [
         "--scenes",
         "zoo:scanned:1500:3,zoo:conference:2000:3",
         "--builders",
@@ -26,12 +34,8 @@ fn tiny_args(out: &Path) -> Vec<String> {
         "2",
         "--reps",
         "1",
-        "--out",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .chain([out.display().to_string()])
-    .collect()
+    ];
+    study_args(&options, out)
 }
 
 fn files_in(dir: &Path) -> Vec<(String, Vec<u8>)> {
@@ -150,8 +154,7 @@ fn bad_study_arguments_exit_2() {
 /// A very small study: one scene, two builders, the scalar kernel, no rotated scene and no
 /// layout test.
 fn small_args(out: &Path) -> Vec<String> {
-    [
-        "study",
+    let options = [
         "--scenes",
         "zoo:scanned:1000:2",
         "--builders",
@@ -166,12 +169,8 @@ fn small_args(out: &Path) -> Vec<String> {
         "1",
         "--reps",
         "1",
-        "--out",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .chain([out.display().to_string()])
-    .collect()
+    ];
+    study_args(&options, out)
 }
 
 fn run_ok(cmd: &mut Command) -> std::process::Output {
