@@ -337,3 +337,104 @@ pub fn compare(a: &Summary, b: &Summary) -> Vec<CompareRow> {
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::summary::summarise;
+    use crate::summary::tests::scene_rows;
+
+    fn val<'a>(s: &'a Summary, scene: &str, kernel: &str, model: &str) -> &'a ValidationRow {
+        s.validation.iter().find(|v| v.scene == scene && v.kernel == kernel && v.model == model).unwrap()
+    }
+
+    /// ns = 2·SAH + 3·EPO + 10 exactly: the centred fit predicts every left-out builder
+    /// exactly; the uncentred fit cannot (no intercept), nor can SAH alone.
+    #[test]
+    fn leave_one_builder_out_recovers_a_planted_centred_model() {
+        let rows = scene_rows("a", "scalar", 8, |r| 2.0 * r.sah + 3.0 * r.epo + 10.0);
+        let s = summarise(&rows);
+        let se = val(&s, "a", "scalar", "SAH+EPO");
+        assert!((se.loo_centred_r.unwrap() - 1.0).abs() < 1e-9, "{se:?}");
+        assert!(se.loo_centred_mape.unwrap() < 1e-9, "{se:?}");
+        assert!(se.loo_uncentred_mape.unwrap() > 1e-3, "{se:?}");
+        let sah = val(&s, "a", "scalar", "SAH");
+        assert!(sah.loo_centred_r.unwrap() < 0.999, "{sah:?}");
+        assert!(sah.loo_centred_mape.unwrap() > 1e-3, "{sah:?}");
+        assert_eq!(se.in_sample_r, s.fits[0].sah_epo.as_ref().map(|b| b.correlation));
+        assert_eq!(sah.in_sample_r, s.fits[0].corr_sah);
+        // a single scene: no leave-one-scene-out weights
+        assert_eq!(se.fixed_out_of_sample_r, None);
+        assert!((se.fixed_in_sample_r.unwrap() - 1.0).abs() < 1e-6, "{se:?}");
+        // the SAH+EPO+LCV model puts no weight on LCV it does not need: still exact
+        let sel = val(&s, "a", "scalar", "SAH+EPO+LCV");
+        assert!(sel.loo_centred_mape.unwrap() < 1e-9, "{sel:?}");
+    }
+
+    /// ns = 2·SAH + 30 + a wobble LCV tracks exactly: in-sample, adding LCV raises the
+    /// correlation (nested), and the bootstrap interval is seeded and holds the estimate.
+    #[test]
+    fn bootstrap_intervals_hold_the_in_sample_correlation() {
+        let rows = scene_rows("a", "simd", 10, |r| 2.0 * r.sah + 30.0 + 5.0 * (r.lcv * 7.0).sin());
+        let s = summarise(&rows);
+        for m in MODELS {
+            let v = val(&s, "a", "simd", m);
+            let (lo, r, hi) = (v.in_sample_r_ci_low.unwrap(), v.in_sample_r.unwrap(), v.in_sample_r_ci_high.unwrap());
+            assert!(lo <= r + 1e-12 && r <= hi + 1e-12 && lo < hi, "{m}: {lo} {r} {hi}");
+        }
+        assert_eq!(summarise(&rows).validation, s.validation, "deterministic");
+        let (a, b) = (val(&s, "a", "simd", "SAH"), val(&s, "a", "simd", "SAH+EPO+LCV"));
+        assert!(b.in_sample_r.unwrap() >= a.in_sample_r.unwrap());
+    }
+
+    /// Scenes a, b: ns = SAH + 4·EPO; scene c: ns = SAH only, and its EPO runs against SAH.
+    /// Weights fitted on all three score c better than the weights fitted on a and b alone
+    /// (α ≈ 0.8), which is what leave-one-scene-out reports for c.
+    #[test]
+    fn leave_one_scene_out_fixed_weights_are_fitted_without_the_scene() {
+        let mut rows = scene_rows("a", "scalar", 8, |r| r.sah + 4.0 * r.epo);
+        rows.extend(scene_rows("bb", "scalar", 8, |r| r.sah + 4.0 * r.epo));
+        let mut c = scene_rows("ccc", "scalar", 8, |r| r.sah);
+        for r in &mut c {
+            r.epo = 200.0 - 2.0 * r.sah;
+        }
+        rows.extend(c);
+        let s = summarise(&rows);
+        let vc = val(&s, "ccc", "scalar", "SAH+EPO");
+        let w = vc.fixed_out_of_sample_weights.as_ref().unwrap();
+        assert!((w[1] - 0.8).abs() < 1e-3, "{w:?}");
+        let (fin, fout) = (vc.fixed_in_sample_r.unwrap(), vc.fixed_out_of_sample_r.unwrap());
+        assert!(fout < fin - 0.05, "in {fin} out {fout}");
+        // a's weights are those fitted on bb and ccc alone
+        let va = val(&s, "a", "scalar", "SAH+EPO");
+        let others: Vec<SceneSamples> =
+            s.fits[1..].iter().map(|f| SceneSamples { x: &f.ns_per_ray, columns: vec![&f.sah, &f.epo] }).collect();
+        let want = best_fixed_weights(&others, 2, 100).unwrap();
+        assert_eq!(va.fixed_out_of_sample_weights.as_ref(), Some(&want.weights));
+        assert_eq!(s.fits[0].scene, "a");
+        // the means are the means of the scenes
+        let m = s.validation_means.iter().find(|m| m.kernel == "scalar" && m.model == "SAH+EPO").unwrap();
+        assert_eq!(m.scenes, 3);
+        let rs: Vec<f64> = ["a", "bb", "ccc"]
+            .iter()
+            .map(|sc| val(&s, sc, "scalar", "SAH+EPO").fixed_out_of_sample_r.unwrap())
+            .collect();
+        assert!((m.fixed_out_of_sample_r.unwrap() - rs.iter().sum::<f64>() / 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn compare_gives_absolute_differences_per_scene_kernel_and_model() {
+        let rows = scene_rows("a", "scalar", 8, |r| 2.0 * r.sah + 3.0 * r.epo + 10.0);
+        let noisy = scene_rows("a", "scalar", 8, |r| 2.0 * r.sah + 3.0 * r.epo + 10.0 + 9.0 * (r.sah * 3.0).sin());
+        let (a, b) = (summarise(&rows), summarise(&noisy));
+        let c = compare(&a, &b);
+        assert_eq!(c.len(), 3);
+        for row in &c {
+            let (va, vb) = (val(&a, "a", "scalar", &row.model), val(&b, "a", "scalar", &row.model));
+            assert_eq!(row.in_sample_delta, Some((va.in_sample_r.unwrap() - vb.in_sample_r.unwrap()).abs()));
+            assert_eq!(row.loo_delta, Some((va.loo_centred_r.unwrap() - vb.loo_centred_r.unwrap()).abs()));
+        }
+        assert!(c[1].loo_delta.unwrap() > 1e-3, "{c:?}");
+        assert!(compare(&a, &a).iter().all(|r| r.in_sample_delta == Some(0.0) && r.loo_delta == Some(0.0)));
+    }
+}

@@ -381,11 +381,11 @@ pub fn summarise(rows: &[ResultRow]) -> Summary {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// Rows for 2 scenes × 4 builders × 2 kernels where ns/ray = 2·SAH + 3·EPO (+ LCV for SIMD).
-    pub fn planted_rows() -> Vec<ResultRow> {
+    pub(crate) fn planted_rows() -> Vec<ResultRow> {
         let mut rows = Vec::new();
         let builders = ["lbvh", "sweep_sah", "agglo", "bittner"];
         for (si, scene) in ["a", "b"].iter().enumerate() {
@@ -473,7 +473,7 @@ mod tests {
 
     /// `n` builders of one scene and kernel with varied metrics and counters; `ns` makes the
     /// time of each row from it.
-    fn scene_rows(scene: &str, kernel: &str, n: usize, ns: impl Fn(&ResultRow) -> f64) -> Vec<ResultRow> {
+    pub(crate) fn scene_rows(scene: &str, kernel: &str, n: usize, ns: impl Fn(&ResultRow) -> f64) -> Vec<ResultRow> {
         (0..n)
             .map(|i| {
                 let mut r = ResultRow::example();
@@ -494,158 +494,6 @@ mod tests {
                 r
             })
             .collect()
-    }
-
-    fn val<'a>(s: &'a Summary, scene: &str, kernel: &str, model: &str) -> &'a ValidationRow {
-        s.validation.iter().find(|v| v.scene == scene && v.kernel == kernel && v.model == model).unwrap()
-    }
-
-    /// ns = 2·SAH + 3·EPO + 10 exactly: the centred fit predicts every left-out builder
-    /// exactly; the uncentred fit cannot (no intercept), nor can SAH alone.
-    #[test]
-    fn leave_one_builder_out_recovers_a_planted_centred_model() {
-        let rows = scene_rows("a", "scalar", 8, |r| 2.0 * r.sah + 3.0 * r.epo + 10.0);
-        let s = summarise(&rows);
-        let se = val(&s, "a", "scalar", "SAH+EPO");
-        assert!((se.loo_centred_r.unwrap() - 1.0).abs() < 1e-9, "{se:?}");
-        assert!(se.loo_centred_mape.unwrap() < 1e-9, "{se:?}");
-        assert!(se.loo_uncentred_mape.unwrap() > 1e-3, "{se:?}");
-        let sah = val(&s, "a", "scalar", "SAH");
-        assert!(sah.loo_centred_r.unwrap() < 0.999, "{sah:?}");
-        assert!(sah.loo_centred_mape.unwrap() > 1e-3, "{sah:?}");
-        assert_eq!(se.in_sample_r, s.fits[0].sah_epo.as_ref().map(|b| b.correlation));
-        assert_eq!(sah.in_sample_r, s.fits[0].corr_sah);
-        // a single scene: no leave-one-scene-out weights
-        assert_eq!(se.fixed_out_of_sample_r, None);
-        assert!((se.fixed_in_sample_r.unwrap() - 1.0).abs() < 1e-6, "{se:?}");
-        // the SAH+EPO+LCV model puts no weight on LCV it does not need: still exact
-        let sel = val(&s, "a", "scalar", "SAH+EPO+LCV");
-        assert!(sel.loo_centred_mape.unwrap() < 1e-9, "{sel:?}");
-    }
-
-    /// ns = 2·SAH + 30 + a wobble LCV tracks exactly: in-sample, adding LCV raises the
-    /// correlation (nested), and the bootstrap interval is seeded and holds the estimate.
-    #[test]
-    fn bootstrap_intervals_hold_the_in_sample_correlation() {
-        let rows = scene_rows("a", "simd", 10, |r| 2.0 * r.sah + 30.0 + 5.0 * (r.lcv * 7.0).sin());
-        let s = summarise(&rows);
-        for m in MODELS {
-            let v = val(&s, "a", "simd", m);
-            let (lo, r, hi) = (v.in_sample_r_ci_low.unwrap(), v.in_sample_r.unwrap(), v.in_sample_r_ci_high.unwrap());
-            assert!(lo <= r + 1e-12 && r <= hi + 1e-12 && lo < hi, "{m}: {lo} {r} {hi}");
-        }
-        assert_eq!(summarise(&rows).validation, s.validation, "deterministic");
-        let (a, b) = (val(&s, "a", "simd", "SAH"), val(&s, "a", "simd", "SAH+EPO+LCV"));
-        assert!(b.in_sample_r.unwrap() >= a.in_sample_r.unwrap());
-    }
-
-    /// Scenes a, b: ns = SAH + 4·EPO; scene c: ns = SAH only, and its EPO runs against SAH.
-    /// Weights fitted on all three score c better than the weights fitted on a and b alone
-    /// (α ≈ 0.8), which is what leave-one-scene-out reports for c.
-    #[test]
-    fn leave_one_scene_out_fixed_weights_are_fitted_without_the_scene() {
-        let mut rows = scene_rows("a", "scalar", 8, |r| r.sah + 4.0 * r.epo);
-        rows.extend(scene_rows("bb", "scalar", 8, |r| r.sah + 4.0 * r.epo));
-        let mut c = scene_rows("ccc", "scalar", 8, |r| r.sah);
-        for r in &mut c {
-            r.epo = 200.0 - 2.0 * r.sah;
-        }
-        rows.extend(c);
-        let s = summarise(&rows);
-        let vc = val(&s, "ccc", "scalar", "SAH+EPO");
-        let w = vc.fixed_out_of_sample_weights.as_ref().unwrap();
-        assert!((w[1] - 0.8).abs() < 1e-3, "{w:?}");
-        let (fin, fout) = (vc.fixed_in_sample_r.unwrap(), vc.fixed_out_of_sample_r.unwrap());
-        assert!(fout < fin - 0.05, "in {fin} out {fout}");
-        // a's weights are those fitted on bb and ccc alone
-        let va = val(&s, "a", "scalar", "SAH+EPO");
-        let others: Vec<SceneSamples> =
-            s.fits[1..].iter().map(|f| SceneSamples { x: &f.ns_per_ray, columns: vec![&f.sah, &f.epo] }).collect();
-        let want = best_fixed_weights(&others, 2, 100).unwrap();
-        assert_eq!(va.fixed_out_of_sample_weights.as_ref(), Some(&want.weights));
-        assert_eq!(s.fits[0].scene, "a");
-        // the means are the means of the scenes
-        let m = s.validation_means.iter().find(|m| m.kernel == "scalar" && m.model == "SAH+EPO").unwrap();
-        assert_eq!(m.scenes, 3);
-        let rs: Vec<f64> = ["a", "bb", "ccc"]
-            .iter()
-            .map(|sc| val(&s, sc, "scalar", "SAH+EPO").fixed_out_of_sample_r.unwrap())
-            .collect();
-        assert!((m.fixed_out_of_sample_r.unwrap() - rs.iter().sum::<f64>() / 3.0).abs() < 1e-12);
-    }
-
-    /// ns = 1.5·inner + 0.5·leaves + 2·tris + 5 exactly on two scenes: the per-operation costs,
-    /// an exact out-of-sample fit, the global fit and its C_inn / C_tri = 0.75.
-    #[test]
-    fn work_fit_recovers_planted_per_operation_costs() {
-        let ns = |r: &ResultRow| {
-            1.5 * r.mean_inner_visited + 0.5 * r.mean_leaves_visited + 2.0 * r.mean_triangles_tested + 5.0
-        };
-        let mut rows = scene_rows("a", "scalar", 8, ns);
-        rows.extend(scene_rows("bb", "scalar", 8, ns));
-        let s = summarise(&rows);
-        for w in &s.work {
-            let c = w.costs.as_ref().unwrap();
-            for (got, want) in c.coef.iter().zip([1.5, 0.5, 2.0]) {
-                assert!((got - want).abs() < 1e-6, "{w:?}");
-            }
-            assert!((c.intercept - 5.0).abs() < 1e-5, "{w:?}");
-            assert!(w.loo_mape.unwrap() < 1e-9 && (w.fit_r.unwrap() - 1.0).abs() < 1e-12, "{w:?}");
-        }
-        let g = &s.work_global[0];
-        assert_eq!((g.scenes, g.samples), (2, 16));
-        assert!((g.calibrated_ratio.unwrap() - 0.75).abs() < 1e-6, "{g:?}");
-        assert!(g.loo_mape.unwrap() < 1e-9, "{g:?}");
-        // calibrated SAH: 0.75 · (0.6·SAH / 1.2) + 0.4·SAH = 0.775·SAH, so the same order as SAH
-        let f = &s.fits[0];
-        let cal = calibrated_sah(f, 0.75).unwrap();
-        assert!((cal[0] - 0.775 * f.sah[0]).abs() < 1e-9);
-        assert!((s.work[0].calibrated_sah_time_r.unwrap() - s.work[0].sah_time_r.unwrap()).abs() < 1e-12);
-    }
-
-    /// The diagnosis: SAH that is the work itself; SAH unrelated to the work; time unrelated
-    /// to the work.
-    #[test]
-    fn diagnosis_tells_metric_errors_from_time_departing_from_work() {
-        let work = |r: &ResultRow| bvhq_core::C_INN * r.mean_inner_visited + bvhq_core::C_TRI * r.mean_triangles_tested;
-        let mut good = scene_rows("a", "scalar", 8, work);
-        for r in &mut good {
-            r.sah = 3.0 * work(r);
-        }
-        let mut wrong = scene_rows("bb", "scalar", 8, work);
-        for (i, r) in wrong.iter_mut().enumerate() {
-            r.sah = [5.0, 1.0, 4.0, 4.0, 2.0, 1.0, 5.0, 3.0][i];
-        }
-        let mut departs = scene_rows("ccc", "scalar", 8, |r| r.lcv * 100.0);
-        for r in &mut departs {
-            r.sah = 3.0 * work(r);
-        }
-        let mut rows = good;
-        rows.extend(wrong);
-        rows.extend(departs);
-        let s = summarise(&rows);
-        let d = |sc: &str| s.work.iter().find(|w| w.scene == sc).unwrap();
-        assert_eq!(d("a").diagnosis, "work_explains_time", "{:?}", d("a"));
-        assert!(d("bb").sah_work_r.unwrap() < WORK_THRESHOLD);
-        assert_eq!(d("bb").diagnosis, "sah_wrong_about_work", "{:?}", d("bb"));
-        assert_eq!(d("ccc").diagnosis, "time_departs_from_work", "{:?}", d("ccc"));
-        assert!((d("ccc").sah_work_r.unwrap() - 1.0).abs() < 1e-12);
-    }
-
-    #[test]
-    fn compare_gives_absolute_differences_per_scene_kernel_and_model() {
-        let rows = scene_rows("a", "scalar", 8, |r| 2.0 * r.sah + 3.0 * r.epo + 10.0);
-        let noisy = scene_rows("a", "scalar", 8, |r| 2.0 * r.sah + 3.0 * r.epo + 10.0 + 9.0 * (r.sah * 3.0).sin());
-        let (a, b) = (summarise(&rows), summarise(&noisy));
-        let c = compare(&a, &b);
-        assert_eq!(c.len(), 3);
-        for row in &c {
-            let (va, vb) = (val(&a, "a", "scalar", &row.model), val(&b, "a", "scalar", &row.model));
-            assert_eq!(row.in_sample_delta, Some((va.in_sample_r.unwrap() - vb.in_sample_r.unwrap()).abs()));
-            assert_eq!(row.loo_delta, Some((va.loo_centred_r.unwrap() - vb.loo_centred_r.unwrap()).abs()));
-        }
-        assert!(c[1].loo_delta.unwrap() > 1e-3, "{c:?}");
-        assert!(compare(&a, &a).iter().all(|r| r.in_sample_delta == Some(0.0) && r.loo_delta == Some(0.0)));
     }
 
     #[test]

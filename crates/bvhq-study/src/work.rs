@@ -232,3 +232,69 @@ pub fn work_fits(fits: &[SceneFit], kernels: &[String]) -> (Vec<WorkFit>, Vec<Gl
         .collect();
     (per_scene, global)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::ResultRow;
+    use crate::summary::summarise;
+    use crate::summary::tests::scene_rows;
+
+    /// ns = 1.5·inner + 0.5·leaves + 2·tris + 5 exactly on two scenes: the per-operation costs,
+    /// an exact out-of-sample fit, the global fit and its C_inn / C_tri = 0.75.
+    #[test]
+    fn work_fit_recovers_planted_per_operation_costs() {
+        let ns = |r: &ResultRow| {
+            1.5 * r.mean_inner_visited + 0.5 * r.mean_leaves_visited + 2.0 * r.mean_triangles_tested + 5.0
+        };
+        let mut rows = scene_rows("a", "scalar", 8, ns);
+        rows.extend(scene_rows("bb", "scalar", 8, ns));
+        let s = summarise(&rows);
+        for w in &s.work {
+            let c = w.costs.as_ref().unwrap();
+            for (got, want) in c.coef.iter().zip([1.5, 0.5, 2.0]) {
+                assert!((got - want).abs() < 1e-6, "{w:?}");
+            }
+            assert!((c.intercept - 5.0).abs() < 1e-5, "{w:?}");
+            assert!(w.loo_mape.unwrap() < 1e-9 && (w.fit_r.unwrap() - 1.0).abs() < 1e-12, "{w:?}");
+        }
+        let g = &s.work_global[0];
+        assert_eq!((g.scenes, g.samples), (2, 16));
+        assert!((g.calibrated_ratio.unwrap() - 0.75).abs() < 1e-6, "{g:?}");
+        assert!(g.loo_mape.unwrap() < 1e-9, "{g:?}");
+        // calibrated SAH: 0.75 · (0.6·SAH / 1.2) + 0.4·SAH = 0.775·SAH, so the same order as SAH
+        let f = &s.fits[0];
+        let cal = calibrated_sah(f, 0.75).unwrap();
+        assert!((cal[0] - 0.775 * f.sah[0]).abs() < 1e-9);
+        assert!((s.work[0].calibrated_sah_time_r.unwrap() - s.work[0].sah_time_r.unwrap()).abs() < 1e-12);
+    }
+
+    /// The diagnosis: SAH that is the work itself; SAH unrelated to the work; time unrelated
+    /// to the work.
+    #[test]
+    fn diagnosis_tells_metric_errors_from_time_departing_from_work() {
+        let work = |r: &ResultRow| bvhq_core::C_INN * r.mean_inner_visited + bvhq_core::C_TRI * r.mean_triangles_tested;
+        let mut good = scene_rows("a", "scalar", 8, work);
+        for r in &mut good {
+            r.sah = 3.0 * work(r);
+        }
+        let mut wrong = scene_rows("bb", "scalar", 8, work);
+        for (i, r) in wrong.iter_mut().enumerate() {
+            r.sah = [5.0, 1.0, 4.0, 4.0, 2.0, 1.0, 5.0, 3.0][i];
+        }
+        let mut departs = scene_rows("ccc", "scalar", 8, |r| r.lcv * 100.0);
+        for r in &mut departs {
+            r.sah = 3.0 * work(r);
+        }
+        let mut rows = good;
+        rows.extend(wrong);
+        rows.extend(departs);
+        let s = summarise(&rows);
+        let d = |sc: &str| s.work.iter().find(|w| w.scene == sc).unwrap();
+        assert_eq!(d("a").diagnosis, "work_explains_time", "{:?}", d("a"));
+        assert!(d("bb").sah_work_r.unwrap() < WORK_THRESHOLD);
+        assert_eq!(d("bb").diagnosis, "sah_wrong_about_work", "{:?}", d("bb"));
+        assert_eq!(d("ccc").diagnosis, "time_departs_from_work", "{:?}", d("ccc"));
+        assert!((d("ccc").sah_work_r.unwrap() - 1.0).abs() < 1e-12);
+    }
+}
