@@ -7,9 +7,9 @@
 //! tables whose titles and columns say which they are.
 
 use crate::analysis::mean_of_present;
-use crate::out_of_sample::STATISTICS;
+use crate::out_of_sample::{CompareRow, ValidationRow, STATISTICS};
 use crate::record::ResultRow;
-use crate::summary::{summarise, CompareRow, SceneFit, Summary, ValidationRow};
+use crate::summary::{summarise, SceneFit, Summary};
 use crate::work::WORK_STATISTICS;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -309,8 +309,8 @@ pub fn out_of_sample_markdown(s: &Summary) -> String {
     let _ = writeln!(
         out,
         "Out-of-sample columns predict each builder of a scene by a fit on the scene's other builders (leave one builder out), or each scene by fixed weights fitted on the other scenes (leave one scene out, the honest form of §4.3); in-sample columns repeat Table 1 and Table 2's fixed weights for comparison. Centred: ns/ray ≈ a·SAH + b·EPO + c·LCV + d with a, b, c ≥ 0 and a free d; uncentred: the same without d, which must predict the time itself. MAPE: mean |predicted − measured| ÷ measured. The bootstrap interval resamples builders ({} resamples, seed {}) and refits the blend on each; with so few builders it is wide.\n",
-        crate::summary::BOOTSTRAP_RESAMPLES,
-        crate::summary::BOOTSTRAP_SEED
+        crate::out_of_sample::BOOTSTRAP_RESAMPLES,
+        crate::out_of_sample::BOOTSTRAP_SEED
     );
     let _ = writeln!(out, "### Means over scenes\n");
     let _ = writeln!(out, "| kernel | model | scenes | {OOS_HEADER}");
@@ -378,7 +378,7 @@ pub fn work_markdown(s: &Summary) -> String {
     let _ = writeln!(
         out,
         "A metric is wrong about the work when it correlates with the counted work below {t}; time departs from the work when the metric follows the work (≥ {t}) but the work correlates with time below {t}.\n",
-        t = crate::summary::WORK_THRESHOLD
+        t = crate::work::WORK_THRESHOLD
     );
     let _ = writeln!(out, "| scene | kernel | ns per inner | ns per leaf | ns per triangle | in-sample r | in-sample MAPE | out-of-sample r | out-of-sample MAPE | r(work, time) | r(SAH, work) | r(EPO, work) | r(LCV, work) | r(SAH, time) | r(EPO, time) | r(LCV, time) | r(calibrated SAH, time) | verdict |");
     let _ = writeln!(out, "|---|---|{}---|", "---:|".repeat(15));
@@ -392,8 +392,7 @@ pub fn work_markdown(s: &Summary) -> String {
     kernels.sort_unstable();
     kernels.dedup();
     for k in kernels {
-        let ws: Vec<&crate::summary::WorkFit> =
-            s.work.iter().filter(|w| w.kernel == k && w.rotation_deg == 0.0).collect();
+        let ws: Vec<&crate::work::WorkFit> = s.work.iter().filter(|w| w.kernel == k && w.rotation_deg == 0.0).collect();
         let stats: Vec<[Option<f64>; WORK_STATISTICS]> = ws.iter().map(|w| w.statistics()).collect();
         let means = std::array::from_fn(|i| mean_of_present(stats.iter().map(|s| s[i].filter(|x| x.is_finite()))));
         let head = [format!("mean of {} scenes", ws.len()), k.to_string()];
@@ -893,7 +892,7 @@ mod tests {
         for r in other.iter_mut().filter(|r| r.scene == "bb" && r.kernel == "throughput") {
             r.ns_per_ray += 30.0 * (r.sah * 0.7).cos();
         }
-        let c = crate::summary::compare(&summarise(&rows), &summarise(&other));
+        let c = crate::out_of_sample::compare(&summarise(&rows), &summarise(&other));
         let t = compare_text(&c, "A", "B");
         assert_eq!(t.lines().count(), 2 + 12 + 2, "{t}");
         let big = c

@@ -7,18 +7,11 @@
 //! fits of time to counted work ([`crate::work`]), computed from the same scene fits.
 
 use crate::analysis::{best_blend, best_fixed_weights, combine, mean, pearson, Blend, SceneSamples};
-use crate::out_of_sample::{validation_means, validation_rows};
+use crate::out_of_sample::{validation_means, validation_rows, ValidationMean, ValidationRow};
 use crate::record::ResultRow;
-use crate::work::work_fits;
+use crate::work::{work_fits, GlobalWorkFit, WorkFit};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-
-// The out-of-sample statistics and the work-to-time fits live in their own modules; the
-// summary carries their rows.
-pub use crate::out_of_sample::{
-    compare, CompareRow, ValidationMean, ValidationRow, BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, MODELS,
-};
-pub use crate::work::{calibrated_sah, diagnose, GlobalWorkFit, WorkFit, WORK_THRESHOLD};
 
 /// The paper's fixed weights (§4.3): scalar α = 0.71; SIMD α = 0.14, β = 0.76.
 pub const PAPER_FIXED_SCALAR: [f64; 3] = [0.29, 0.71, 0.0];

@@ -431,7 +431,7 @@ fn compare(dirs: &[PathBuf], allow_fewer_rows: bool) -> Result<(), CliError> {
         }
         summaries.push(bvhq_study::summary::summarise(&stored.rows));
     }
-    let rows = bvhq_study::summary::compare(&summaries[0], &summaries[1]);
+    let rows = bvhq_study::out_of_sample::compare(&summaries[0], &summaries[1]);
     print!(
         "{}",
         bvhq_study::report::compare_text(&rows, &dirs[0].display().to_string(), &dirs[1].display().to_string())
