@@ -69,7 +69,9 @@ pub struct BuildInfo {
     pub scene_hash: String,
     /// Triangles in the scene (references may be more for splitting builders).
     pub scene_triangles: u32,
-    /// The largest leaf (in references) the builder may produce; checked by `validate`.
+    /// The largest leaf the builder may produce, in distinct triangles (fragments of one split
+    /// triangle in a leaf count once, as the SAH and the trace layout count them); checked by
+    /// `validate`.
     pub max_leaf_size: Option<u32>,
     /// True for builders that split triangles into several references.
     pub splits_references: bool,
