@@ -308,8 +308,12 @@ fn prefetch_child(layout: &TraceLayout, r: ChildRef) {
     let _ = (layout, r);
 }
 
-/// Traces one ray. `stack` must hold at least `layout.stack_size()` entries. The traversal
-/// is that of [`RayState::step`], repeated until the ray is done.
+/// Traces one ray. `stack` must hold at least `layout.stack_size()` entries.
+///
+/// At an inner node the nearer hit child is entered (child 0 on a tie) and, when both are hit,
+/// the other is pushed; the choice is made with selects rather than a four-way branch, and the
+/// push is a store that always happens with the stack pointer advanced only when both are hit
+/// (the slot is in range: the stack depth never exceeds the current node's depth).
 #[inline(always)]
 pub fn trace_ray<const COUNT: bool, const ANY: bool>(
     layout: &TraceLayout,
@@ -332,19 +336,129 @@ unsafe fn trace_ray_impl<const COUNT: bool, const ANY: bool, const FMA: bool>(
     stack: &mut [StackEntry],
     counters: &mut RayCounters,
 ) -> Hit {
-    let mut state = RayState::new(layout, ray);
+    let pre = RayPre::new(ray);
+    let boxes = BoxPre::new(&pre);
+    let mut best_t = ray.t_max;
+    let mut best_id = Hit::NONE;
+    // A box is entered when its entry distance is at most this (see HIT_SLACK).
+    let mut far_limit = best_t * HIT_SLACK;
+    let mut sp = 0usize;
+    let mut cur = layout.root;
+    let nodes = &layout.nodes[..];
+    let tris = &layout.tris[..];
     loop {
-        // SAFETY: as this function's.
-        if let Some(hit) = unsafe { state.step::<COUNT, ANY, FMA>(layout, stack, counters) } {
-            return hit;
+        if !cur.is_leaf() {
+            let node = &nodes[cur.index as usize];
+            if COUNT {
+                counters.inner += 1;
+            }
+            if PREFETCH_CHILDREN {
+                prefetch_child(layout, node.child_ref(0));
+                prefetch_child(layout, node.child_ref(1));
+            }
+            // The FMA form in the timed instantiation only: the counted one keeps the
+            // arithmetic of the reference test and of the SIMD kernels, so that counters do not
+            // depend on the CPU (the two forms enter different boxes only within rounding of a
+            // box face: see `box_tests_are_conservative` and the module notes).
+            #[cfg(target_arch = "x86_64")]
+            let (mask, t) = if FMA && !COUNT {
+                // SAFETY: with FMA the caller guarantees AVX and FMA.
+                unsafe { test_node_fma(&boxes, node, far_limit) }
+            } else {
+                test_node(&boxes, node, far_limit)
+            };
+            #[cfg(not(target_arch = "x86_64"))]
+            let (mask, t) = test_node(&boxes, node, far_limit);
+            if mask & 3 != 0 {
+                let both = mask & 3 == 3;
+                // Child 1 first when only it is hit, or both are and it is nearer. Both
+                // children are read before the choice, so the choice does not wait for a load;
+                // the compiler makes it a branch, whose prediction lets the next node's load
+                // start before this box test ends (explicit bit-mask selects measured 6%
+                // slower on the bunny's diffuse rays, as did prefetching only the pushed child).
+                let swap = (mask & 3 == 2) | (mask == 7);
+                let (c0, c1) = (node.child_ref(0), node.child_ref(1));
+                let (near, far, t_far) = if swap { (c1, c0, t[0]) } else { (c0, c1, t[1]) };
+                stack[sp] = StackEntry { index: far.index, count: far.count, t: t_far };
+                sp += both as usize;
+                cur = near;
+                continue;
+            }
+        } else {
+            if COUNT {
+                counters.leaves += 1;
+            }
+            let first = cur.index as usize;
+            let leaf = &tris[first..first + cur.leaf_len() as usize];
+            // The triangles left to test one at a time.
+            #[allow(unused_mut)]
+            let mut singles = leaf;
+            #[cfg(target_arch = "x86_64")]
+            if leaf.len() >= QUAD_LEAF_MIN {
+                // Four triangles per test, lanes taken in leaf order: the same hits, the same
+                // first occluder and the same counts as one at a time.
+                for quad in leaf.chunks(4) {
+                    let n = quad.len();
+                    let quad = [0, 1, 2, 3].map(|l| &quad[l.min(n - 1)]);
+                    let (mut mask, t) = intersect4(&pre, quad, n);
+                    while mask != 0 {
+                        let l = mask.trailing_zeros() as usize;
+                        mask &= mask - 1;
+                        if closer(t[l], quad[l].id, pre.t_min, best_t, best_id) {
+                            best_t = t[l];
+                            best_id = quad[l].id;
+                            far_limit = best_t * HIT_SLACK;
+                            if ANY {
+                                if COUNT {
+                                    counters.tris += l as u32 + 1;
+                                }
+                                return Hit { t: best_t, tri: best_id };
+                            }
+                        }
+                    }
+                    if COUNT {
+                        counters.tris += n as u32;
+                    }
+                }
+                singles = &[];
+            }
+            for tri in singles {
+                if COUNT {
+                    counters.tris += 1;
+                }
+                if let Some(h) = intersect(&pre, tri) {
+                    if closer(h.t, tri.id, pre.t_min, best_t, best_id) {
+                        best_t = h.t;
+                        best_id = tri.id;
+                        far_limit = best_t * HIT_SLACK;
+                        if ANY {
+                            return Hit { t: best_t, tri: best_id };
+                        }
+                    }
+                }
+            }
+        }
+        // Pop the next entry that is not farther than the current hit.
+        loop {
+            if sp == 0 {
+                return Hit { t: best_t, tri: best_id };
+            }
+            sp -= 1;
+            let e = stack[sp];
+            if e.t <= far_limit {
+                cur = ChildRef { index: e.index, count: e.count };
+                break;
+            }
         }
     }
 }
 
-/// One ray's traversal, advanced one node visit (or one leaf) at a time by [`RayState::step`]:
-/// the scalar kernel steps one ray to its end, the throughput kernel
-/// ([`crate::throughput`]) interleaves the steps of several rays. The stack lives outside, so
-/// that a kernel can give each ray in flight its own.
+/// One ray's traversal, advanced one node visit (or one leaf) at a time by [`RayState::step`],
+/// for the throughput kernel ([`crate::throughput`]), which interleaves the steps of several
+/// rays. The steps are exactly those of [`trace_ray`] (tested ray by ray, counters included);
+/// `trace_ray` keeps its own loop because its state then stays in registers (through a
+/// `RayState` the scalar kernel ran about 30% slower on the bunny's diffuse rays). The stack
+/// lives outside, so that a kernel can give each ray in flight its own.
 #[derive(Clone, Copy)]
 pub(crate) struct RayState {
     pre: RayPre,
