@@ -148,7 +148,7 @@ fn edges_f64(ax: f32, ay: f32, bx: f32, by: f32, cx: f32, cy: f32) -> (f32, f32,
 /// once in f64, so the result is within a few f32 ulps of the exact distance unless the ray
 /// is nearly parallel to the plane (then the watertight test rarely accepts the triangle).
 /// `fallback` (the test's T/det) is returned when the plane distance is not finite.
-#[inline(never)]
+#[inline(always)]
 pub fn plane_distance(pre: &RayPre, tri: &TraceTri, fallback: f32) -> f32 {
     let p = |c: usize| [tri.v[c][0] as f64, tri.v[c][1] as f64, tri.v[c][2] as f64];
     let (v0, v1, v2) = (p(0), p(1), p(2));
