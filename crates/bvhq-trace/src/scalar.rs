@@ -390,52 +390,8 @@ unsafe fn trace_ray_impl<const COUNT: bool, const ANY: bool, const FMA: bool>(
             }
             let first = cur.index as usize;
             let leaf = &tris[first..first + cur.leaf_len() as usize];
-            // The triangles left to test one at a time.
-            #[allow(unused_mut)]
-            let mut singles = leaf;
-            #[cfg(target_arch = "x86_64")]
-            if leaf.len() >= QUAD_LEAF_MIN {
-                // Four triangles per test, lanes taken in leaf order: the same hits, the same
-                // first occluder and the same counts as one at a time.
-                for quad in leaf.chunks(4) {
-                    let n = quad.len();
-                    let quad = [0, 1, 2, 3].map(|l| &quad[l.min(n - 1)]);
-                    let (mut mask, t) = intersect4(&pre, quad, n);
-                    while mask != 0 {
-                        let l = mask.trailing_zeros() as usize;
-                        mask &= mask - 1;
-                        if closer(t[l], quad[l].id, pre.t_min, best_t, best_id) {
-                            best_t = t[l];
-                            best_id = quad[l].id;
-                            far_limit = best_t * HIT_SLACK;
-                            if ANY {
-                                if COUNT {
-                                    counters.tris += l as u32 + 1;
-                                }
-                                return Hit { t: best_t, tri: best_id };
-                            }
-                        }
-                    }
-                    if COUNT {
-                        counters.tris += n as u32;
-                    }
-                }
-                singles = &[];
-            }
-            for tri in singles {
-                if COUNT {
-                    counters.tris += 1;
-                }
-                if let Some(h) = intersect(&pre, tri) {
-                    if closer(h.t, tri.id, pre.t_min, best_t, best_id) {
-                        best_t = h.t;
-                        best_id = tri.id;
-                        far_limit = best_t * HIT_SLACK;
-                        if ANY {
-                            return Hit { t: best_t, tri: best_id };
-                        }
-                    }
-                }
+            if test_leaf::<COUNT, ANY>(&pre, leaf, &mut best_t, &mut best_id, &mut far_limit, counters) {
+                return Hit { t: best_t, tri: best_id };
             }
         }
         // Pop the next entry that is not farther than the current hit.
@@ -453,12 +409,75 @@ unsafe fn trace_ray_impl<const COUNT: bool, const ANY: bool, const FMA: bool>(
     }
 }
 
+/// Tests a leaf's triangles, keeping the closest hit (`best_t`, `best_id`, and the box limit
+/// `far_limit` that follows it); true when an any-hit query found its occluder. Shared by the
+/// scalar loop and [`RayState::step`].
+#[inline(always)]
+fn test_leaf<const COUNT: bool, const ANY: bool>(
+    pre: &RayPre,
+    leaf: &[TraceTri],
+    best_t: &mut f32,
+    best_id: &mut u32,
+    far_limit: &mut f32,
+    counters: &mut RayCounters,
+) -> bool {
+    // The triangles left to test one at a time.
+    #[allow(unused_mut)]
+    let mut singles = leaf;
+    #[cfg(target_arch = "x86_64")]
+    if leaf.len() >= QUAD_LEAF_MIN {
+        // Four triangles per test, lanes taken in leaf order: the same hits, the same
+        // first occluder and the same counts as one at a time.
+        for quad in leaf.chunks(4) {
+            let n = quad.len();
+            let quad = [0, 1, 2, 3].map(|l| &quad[l.min(n - 1)]);
+            let (mut mask, t) = intersect4(pre, quad, n);
+            while mask != 0 {
+                let l = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if closer(t[l], quad[l].id, pre.t_min, *best_t, *best_id) {
+                    *best_t = t[l];
+                    *best_id = quad[l].id;
+                    *far_limit = *best_t * HIT_SLACK;
+                    if ANY {
+                        if COUNT {
+                            counters.tris += l as u32 + 1;
+                        }
+                        return true;
+                    }
+                }
+            }
+            if COUNT {
+                counters.tris += n as u32;
+            }
+        }
+        singles = &[];
+    }
+    for tri in singles {
+        if COUNT {
+            counters.tris += 1;
+        }
+        if let Some(h) = intersect(pre, tri) {
+            if closer(h.t, tri.id, pre.t_min, *best_t, *best_id) {
+                *best_t = h.t;
+                *best_id = tri.id;
+                *far_limit = *best_t * HIT_SLACK;
+                if ANY {
+                    return true;
+                }
+            }
+        }
+    }
+    false
+}
+
 /// One ray's traversal, advanced one node visit (or one leaf) at a time by [`RayState::step`],
 /// for the throughput kernel ([`crate::throughput`]), which interleaves the steps of several
-/// rays. The steps are exactly those of [`trace_ray`] (tested ray by ray, counters included);
-/// `trace_ray` keeps its own loop because its state then stays in registers (through a
-/// `RayState` the scalar kernel ran about 30% slower on the bunny's diffuse rays). The stack
-/// lives outside, so that a kernel can give each ray in flight its own.
+/// rays. The steps are exactly those of [`trace_ray`] (tested ray by ray, counters included),
+/// and both test leaves with [`test_leaf`]; `trace_ray` keeps its own loop because its state
+/// then stays in registers (through a `RayState` the scalar kernel ran about 30% slower on the
+/// bunny's diffuse rays). The stack lives outside, so that a kernel can give each ray in
+/// flight its own.
 #[derive(Clone, Copy)]
 pub(crate) struct RayState {
     pre: RayPre,
@@ -548,7 +567,14 @@ impl RayState {
             }
             let first = cur.index as usize;
             let leaf = &layout.tris[first..first + cur.leaf_len() as usize];
-            if self.test_leaf::<COUNT, ANY>(leaf, counters) {
+            if test_leaf::<COUNT, ANY>(
+                &self.pre,
+                leaf,
+                &mut self.best_t,
+                &mut self.best_id,
+                &mut self.far_limit,
+                counters,
+            ) {
                 return Some(Hit { t: self.best_t, tri: self.best_id });
             }
         }
@@ -564,61 +590,6 @@ impl RayState {
                 return None;
             }
         }
-    }
-
-    /// Tests a leaf's triangles, keeping the closest hit; true when an any-hit query found
-    /// its occluder.
-    #[inline(always)]
-    fn test_leaf<const COUNT: bool, const ANY: bool>(&mut self, leaf: &[TraceTri], counters: &mut RayCounters) -> bool {
-        let pre = &self.pre;
-        // The triangles left to test one at a time.
-        #[allow(unused_mut)]
-        let mut singles = leaf;
-        #[cfg(target_arch = "x86_64")]
-        if leaf.len() >= QUAD_LEAF_MIN {
-            // Four triangles per test, lanes taken in leaf order: the same hits, the same
-            // first occluder and the same counts as one at a time.
-            for quad in leaf.chunks(4) {
-                let n = quad.len();
-                let quad = [0, 1, 2, 3].map(|l| &quad[l.min(n - 1)]);
-                let (mut mask, t) = intersect4(pre, quad, n);
-                while mask != 0 {
-                    let l = mask.trailing_zeros() as usize;
-                    mask &= mask - 1;
-                    if closer(t[l], quad[l].id, pre.t_min, self.best_t, self.best_id) {
-                        self.best_t = t[l];
-                        self.best_id = quad[l].id;
-                        self.far_limit = self.best_t * HIT_SLACK;
-                        if ANY {
-                            if COUNT {
-                                counters.tris += l as u32 + 1;
-                            }
-                            return true;
-                        }
-                    }
-                }
-                if COUNT {
-                    counters.tris += n as u32;
-                }
-            }
-            singles = &[];
-        }
-        for tri in singles {
-            if COUNT {
-                counters.tris += 1;
-            }
-            if let Some(h) = intersect(pre, tri) {
-                if closer(h.t, tri.id, pre.t_min, self.best_t, self.best_id) {
-                    self.best_t = h.t;
-                    self.best_id = tri.id;
-                    self.far_limit = self.best_t * HIT_SLACK;
-                    if ANY {
-                        return true;
-                    }
-                }
-            }
-        }
-        false
     }
 }
 
