@@ -8,7 +8,7 @@
 //! Figure 2 images. Kernels: `scalar`, `simd` and `throughput` ([`KERNELS`]); the counters of
 //! every row come from the scalar kernel, which the throughput kernel equals ray by ray. With
 //! `timing.target_ci` > 0 the repetitions adapt until each median's bootstrap interval is
-//! within the target or `max_reps` is reached; every row records its interval and whether it
+//! within the requested width or `max_reps` is reached; every row records its interval and whether it
 //! converged. A re-run measures only the cells that are missing: their times then come
 //! from a later moment than the stored ones, which the report's spread column makes visible.
 //! Every key holds the build identity ([`crate::identity`]): after a change of code a re-run

@@ -16,7 +16,7 @@
 //! setting of the paper's framework is 1024×768 and 32 samples.
 //!
 //! [`RaySet::generate`] never returns a set that [`RaySet::from_bytes`] would refuse: a camera
-//! whose basis cannot be formed (`up` parallel to the view direction, eye at the target,
+//! whose basis cannot be formed (`up` parallel to the view direction, eye at the look-at point,
 //! coordinates so large that the arithmetic overflows), a non-finite light, AO length or ray,
 //! and an empty set are errors naming the scene and the viewpoint.
 //!

@@ -85,12 +85,12 @@ pub fn median_ci(samples: &[f64]) -> (f64, f64) {
     bvhq_core::stats::median_interval(samples, CI_RESAMPLES, 0.95, CI_SEED).unwrap_or((0.0, 0.0))
 }
 
-/// Whether `samples` meet the interval target: half the interval's width at most `target`
+/// Whether `samples` are precise enough: half the interval's width at most `width`
 /// times the median.
-fn converged(samples: &[f64], target: f64) -> bool {
+fn converged(samples: &[f64], width: f64) -> bool {
     let m = bvhq_core::stats::median(samples);
     let (lo, hi) = median_ci(samples);
-    m > 0.0 && (hi - lo) * 0.5 <= target * m
+    m > 0.0 && (hi - lo) * 0.5 <= width * m
 }
 
 /// The timing of one tree: ns per ray of every measured run, and their summary.
@@ -111,7 +111,7 @@ pub struct Timing {
     pub ci_low_ns_per_ray: f64,
     #[serde(default)]
     pub ci_high_ns_per_ray: f64,
-    /// Whether the interval met the target (always true when not adapting).
+    /// Whether the interval is as narrow as asked (always true when not adapting).
     #[serde(default)]
     pub converged: bool,
     /// Whether the thread was pinned to a CPU.
@@ -296,7 +296,7 @@ mod affinity {
 mod tests {
     use super::*;
     #[test]
-    fn adaptive_repetitions_stop_at_the_target_or_the_cap() {
+    fn adaptive_repetitions_stop_when_precise_enough_or_at_the_cap() {
         let scene = bvhq_core::testing::random_soup(200, 0.1, 1);
         let bvh = crate::brute::median_split_tree(&scene);
         let layout = TraceLayout::from_bvh(&bvh, &scene).unwrap();
@@ -310,8 +310,8 @@ mod tests {
             assert!(t.converged);
             assert!(t.ci_low_ns_per_ray <= t.median_ns_per_ray && t.median_ns_per_ray <= t.ci_high_ns_per_ray);
         }
-        // A loose target is met at once; an impossible one runs to the cap (unless the runs are
-        // all equal, when the interval has zero width and the target is met).
+        // A loose width is met at once; an impossible one runs to the cap (unless the runs are
+        // all equal, when the interval has zero width and is narrow enough).
         let loose = TimingParams { target_ci: 10.0, ..base };
         for t in measure_interleaved(&layouts, &rays, Kernel::Scalar, &loose) {
             assert_eq!(t.samples_ns_per_ray.len(), 4);

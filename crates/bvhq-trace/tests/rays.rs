@@ -171,7 +171,7 @@ fn generator_refuses_cameras_that_make_nan_rays() {
     let far = s.clone().with_viewpoints(Vec3::Y, vec![view("far", Vec3::new(1e30, 1e30, 1e30), Vec3::ZERO, Vec3::Y)]);
     let e = generate_err(&far, RayKind::Primary);
     assert!(e.contains("viewpoint 'far'"), "{e}");
-    // eye at the target, a NaN up
+    // eye at the look-at point, a NaN up
     let same = s.clone().with_viewpoints(Vec3::Y, vec![view("same", Vec3::ONE, Vec3::ONE, Vec3::Y)]);
     assert!(generate_err(&same, RayKind::Primary).contains("viewpoint 'same'"));
     let nan = s.clone().with_viewpoints(Vec3::Y, vec![view("nan", Vec3::ONE, Vec3::ZERO, Vec3::NAN)]);

@@ -378,7 +378,7 @@ fn browser_check(html: &Path) {
 }
 
 /// The throughput kernel and adaptive repetitions: rows say how many rays were in flight and
-/// carry the median's interval; config.json records the target; the out-of-sample and
+/// carry the median's interval; config.json records the requested width; the out-of-sample and
 /// work sections and validation.csv cover every measured kernel; `report --compare` of a
 /// folder with itself prints zero differences.
 #[test]

@@ -6,8 +6,8 @@
 //! ancestors, tracking how much the ancestors shrink when the node leaves, and descends into
 //! each ancestor's other child with branch and bound on the area the node's parent would gain
 //! (the paper's search; as in madmann91/bvh and obvhs). Moves are then taken in decreasing
-//! order of estimated gain; a move whose nodes (the node, its sibling and parent, the target
-//! and its parent) were touched by an earlier move of the iteration is skipped (the paper's
+//! order of estimated gain; a move whose nodes (the node, its sibling and parent, the chosen
+//! destination and its parent) were touched by an earlier move of the iteration is skipped (the paper's
 //! conflict locks). Each move is applied and its exact change of the inner-node area sum is
 //! recomputed in f64 on the current tree; a move that does not strictly lower it is undone, so
 //! the SAH of the one-triangle-per-leaf tree never rises. Iterations stop after
