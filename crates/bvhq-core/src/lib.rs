@@ -8,6 +8,7 @@
 //! - [`treefile`]: the versioned binary `.bvhq` tree format,
 //! - [`output`]: how every output file is written (atomically, through symbolic links, directly
 //!   into devices and FIFOs) and the check that an output is not one of the inputs,
+//! - [`WideBvh`]: a 4- or 8-wide tree, made by collapsing a binary one,
 //! - [`InputError`]: the one error type for bad input, naming the file and the place.
 //!
 //! Nothing here knows about builders, metrics or tracing; they all depend on this crate.
@@ -26,6 +27,7 @@ pub mod stats;
 pub mod testing;
 pub mod treefile;
 pub mod validate;
+pub mod wide;
 
 pub use aabb::Aabb;
 pub use bvh::{BuildInfo, Bvh, Node, NodeKind, Reference};
@@ -33,6 +35,7 @@ pub use error::InputError;
 pub use glam::{Mat3, Mat4, Quat, Vec3};
 pub use scene::{Scene, SceneInfo, Viewpoint};
 pub use validate::ValidationError;
+pub use wide::{WideBvh, WideKind, WideNode};
 
 /// Default cost of an inner node in the SAH and EPO (two ray–box tests), from the paper.
 pub const C_INN: f64 = 1.2;
