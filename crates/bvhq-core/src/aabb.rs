@@ -10,7 +10,10 @@ use serde::{Deserialize, Serialize};
 /// `repr(C)`: min then max, six consecutive f32s (the binned builder loads them as SIMD lanes).
 #[repr(C)]
 pub struct Aabb {
+    /// The lower corner (`+inf` on every axis for [`Aabb::EMPTY`]).
     pub min: Vec3,
+    /// The upper corner (`-inf` on every axis for [`Aabb::EMPTY`]); `min <= max` on every axis
+    /// for a non-empty box.
     pub max: Vec3,
 }
 
@@ -21,18 +24,22 @@ impl Default for Aabb {
 }
 
 impl Aabb {
+    /// The empty box: the identity of [`Aabb::union`] and [`Aabb::grow`].
     pub const EMPTY: Aabb = Aabb { min: Vec3::splat(f32::INFINITY), max: Vec3::splat(f32::NEG_INFINITY) };
 
+    /// The box from `min` to `max`, taken as given (no reordering of the corners).
     #[inline]
     pub fn new(min: Vec3, max: Vec3) -> Self {
         Aabb { min, max }
     }
 
+    /// The degenerate box holding the single point `p`.
     #[inline]
     pub fn from_point(p: Vec3) -> Self {
         Aabb { min: p, max: p }
     }
 
+    /// The exact bounds of `points` ([`Aabb::EMPTY`] for none).
     pub fn from_points(points: &[Vec3]) -> Self {
         let mut b = Aabb::EMPTY;
         for &p in points {
@@ -41,18 +48,21 @@ impl Aabb {
         b
     }
 
+    /// Grows the box to contain the point `p`.
     #[inline]
     pub fn grow(&mut self, p: Vec3) {
         self.min = self.min.min(p);
         self.max = self.max.max(p);
     }
 
+    /// Grows the box to contain the box `b` (an empty `b` changes nothing).
     #[inline]
     pub fn grow_aabb(&mut self, b: &Aabb) {
         self.min = self.min.min(b.min);
         self.max = self.max.max(b.max);
     }
 
+    /// The smallest box containing both boxes.
     #[inline]
     pub fn union(&self, b: &Aabb) -> Aabb {
         Aabb { min: self.min.min(b.min), max: self.max.max(b.max) }
@@ -64,11 +74,13 @@ impl Aabb {
         Aabb { min: self.min.max(b.min), max: self.max.min(b.max) }
     }
 
+    /// True when `min > max` on some axis (such as [`Aabb::EMPTY`]); a point box is not empty.
     #[inline]
     pub fn is_empty(&self) -> bool {
         self.min.x > self.max.x || self.min.y > self.max.y || self.min.z > self.max.z
     }
 
+    /// `max - min`, or zero for an empty box.
     #[inline]
     pub fn extent(&self) -> Vec3 {
         if self.is_empty() {
@@ -78,6 +90,7 @@ impl Aabb {
         }
     }
 
+    /// The midpoint of the corners (meaningless for an empty box).
     #[inline]
     pub fn center(&self) -> Vec3 {
         (self.min + self.max) * 0.5
@@ -126,6 +139,7 @@ impl Aabb {
         b.is_empty() || (self.min.cmple(b.min).all() && b.max.cmple(self.max).all())
     }
 
+    /// True when `p` lies in the closed box.
     #[inline]
     pub fn contains_point(&self, p: Vec3) -> bool {
         self.min.cmple(p).all() && p.cmple(self.max).all()

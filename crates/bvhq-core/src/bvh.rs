@@ -8,33 +8,57 @@
 use crate::Aabb;
 use serde::{Deserialize, Serialize};
 
+/// One entry of a tree's reference array: a triangle of the scene and the bounds of the part
+/// of it that this reference stands for (the whole triangle's box, or a fragment's box for
+/// splitting builders).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Reference {
+    /// Index of the triangle in [`crate::Scene::indices`].
     pub tri: u32,
+    /// Bounds of the referenced triangle or fragment; inside the triangle's own box.
     pub bounds: Aabb,
 }
 
+/// What a [`Node`] is: an inner node with two children or a leaf over a reference range.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum NodeKind {
-    Inner { left: u32, right: u32 },
-    Leaf { first: u32, count: u32 },
+    /// An inner node: exactly two children.
+    Inner {
+        /// Index of the first child in [`Bvh::nodes`].
+        left: u32,
+        /// Index of the second child in [`Bvh::nodes`].
+        right: u32,
+    },
+    /// A leaf: the references `first..first + count` of [`Bvh::refs`].
+    Leaf {
+        /// Index of the leaf's first reference in [`Bvh::refs`].
+        first: u32,
+        /// Number of references (at least one in a valid tree).
+        count: u32,
+    },
 }
 
+/// One node of a [`Bvh`]: its box and what it is.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Node {
+    /// Bounds of everything below the node (contains every child box or reference box).
     pub bounds: Aabb,
+    /// Inner node (children) or leaf (reference range).
     pub kind: NodeKind,
 }
 
 impl Node {
+    /// An inner node with box `bounds` and children `left` and `right`.
     #[inline]
     pub fn inner(bounds: Aabb, left: u32, right: u32) -> Node {
         Node { bounds, kind: NodeKind::Inner { left, right } }
     }
+    /// A leaf with box `bounds` over the references `first..first + count`.
     #[inline]
     pub fn leaf(bounds: Aabb, first: u32, count: u32) -> Node {
         Node { bounds, kind: NodeKind::Leaf { first, count } }
     }
+    /// True for a leaf.
     #[inline]
     pub fn is_leaf(&self) -> bool {
         matches!(self.kind, NodeKind::Leaf { .. })
@@ -65,7 +89,10 @@ pub struct BuildInfo {
     pub builder: String,
     /// Every parameter that changed the result, defaults included (a JSON object).
     pub params: serde_json::Value,
+    /// Name of the scene the tree was built for ([`crate::Scene::name`]).
     pub scene_name: String,
+    /// Content hash of that scene ([`crate::Scene::hash`]); `validate` checks it against the scene
+    /// a tree is used with.
     pub scene_hash: String,
     /// Triangles in the scene (references may be more for splitting builders).
     pub scene_triangles: u32,
@@ -97,23 +124,31 @@ impl BuildInfo {
     }
 }
 
+/// A binary BVH: nodes (root at index 0), the reference array its leaves index, and the
+/// record of what built it. Every builder returns one; [`Bvh::validate`] checks it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Bvh {
+    /// The nodes, root first; a tree of `L` leaves has `2L - 1` nodes.
     pub nodes: Vec<Node>,
+    /// The references, each in exactly one leaf's range.
     pub refs: Vec<Reference>,
+    /// The builder, its parameters and the scene (written into tree files and result rows).
     pub info: BuildInfo,
 }
 
 impl Bvh {
+    /// The root node (index 0); panics on a tree with no nodes, which `validate` rejects.
     #[inline]
     pub fn root(&self) -> &Node {
         &self.nodes[0]
     }
 
+    /// Number of leaves.
     pub fn leaf_count(&self) -> usize {
         self.nodes.iter().filter(|n| n.is_leaf()).count()
     }
 
+    /// Number of inner nodes (`leaf_count() - 1` in a valid tree).
     pub fn inner_count(&self) -> usize {
         self.nodes.len() - self.leaf_count()
     }

@@ -42,6 +42,7 @@ pub struct ConvexPolygon<const N: usize> {
 }
 
 impl<const N: usize> ConvexPolygon<N> {
+    /// The polygon with no vertices (what clipping leaves of a triangle outside the box).
     pub const EMPTY: ConvexPolygon<N> = ConvexPolygon { vertices: [DVec3::ZERO; N], len: 0 };
 
     /// The triangle `tri` (f32 corners, converted exactly to f64).
@@ -55,11 +56,13 @@ impl<const N: usize> ConvexPolygon<N> {
         p
     }
 
+    /// The vertices in order around the polygon.
     #[inline]
     pub fn vertices(&self) -> &[DVec3] {
         &self.vertices[..self.len]
     }
 
+    /// True when no vertex is left.
     #[inline]
     pub fn is_empty(&self) -> bool {
         self.len == 0

@@ -12,13 +12,16 @@ pub struct InputError {
     pub file: String,
     /// Where in the file, when known: `line 12`, `byte 3456`, `face 7`, `accessor 2`.
     pub place: Option<String>,
+    /// What is wrong, in words.
     pub message: String,
 }
 
 impl InputError {
+    /// An error in `file` with no particular place.
     pub fn new(file: impl Into<String>, message: impl Into<String>) -> Self {
         InputError { file: file.into(), place: None, message: message.into() }
     }
+    /// An error in `file` at `place` (`line 12`, `byte 3456`).
     pub fn at(file: impl Into<String>, place: impl Into<String>, message: impl Into<String>) -> Self {
         InputError { file: file.into(), place: Some(place.into()), message: message.into() }
     }

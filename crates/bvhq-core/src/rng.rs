@@ -4,6 +4,7 @@
 //! bit-identical for a given seed across dependency upgrades, and `rand` does not promise
 //! value stability of its generators and distributions across versions. These few lines do.
 
+/// xoshiro256++ state; the same seed gives the same stream on every platform and version.
 #[derive(Clone, Debug)]
 pub struct Rng {
     s: [u64; 4],
@@ -18,6 +19,7 @@ fn splitmix64(x: &mut u64) -> u64 {
 }
 
 impl Rng {
+    /// A generator whose four state words are SplitMix64 draws from `seed`.
     pub fn new(seed: u64) -> Rng {
         let mut x = seed;
         Rng { s: [splitmix64(&mut x), splitmix64(&mut x), splitmix64(&mut x), splitmix64(&mut x)] }
@@ -29,6 +31,7 @@ impl Rng {
         Rng::new(splitmix64(&mut x))
     }
 
+    /// The next 64 raw bits of the xoshiro256++ stream.
     #[inline]
     pub fn next_u64(&mut self) -> u64 {
         let s = &mut self.s;

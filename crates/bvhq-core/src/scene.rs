@@ -28,10 +28,15 @@ pub const MAX_COORDINATE: f32 = 1e12;
 /// direction, `fov_y_deg` the full vertical field of view.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Viewpoint {
+    /// The view's name (`front`, `oblique_45_above`, `top_down`, or a `.views.json` name).
     pub name: String,
+    /// Camera position, in scene units.
     pub eye: Vec3,
+    /// The point the camera looks at (the view direction is `target - eye`).
     pub target: Vec3,
+    /// Up direction of the image; need not be exactly orthogonal to the view direction.
     pub up: Vec3,
+    /// Full vertical field of view, in degrees.
     pub fov_y_deg: f32,
 }
 
@@ -99,14 +104,23 @@ pub fn coordinate_in_range(p: Vec3) -> bool {
 /// Metadata of a scene, as printed by `bvhq scenes info` and written into results.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SceneInfo {
+    /// The scene's short name ([`Scene::name`]).
     pub name: String,
+    /// Where it came from ([`Scene::source`]).
     pub source: String,
+    /// Content hash of positions and indices ([`Scene::hash`]).
     pub hash: String,
+    /// Number of triangles.
     pub triangles: usize,
+    /// Number of vertex positions.
     pub vertices: usize,
+    /// Triangles of zero area ([`Scene::is_degenerate`]).
     pub degenerate_triangles: usize,
+    /// Bounds of all referenced vertices.
     pub bounds: Aabb,
+    /// Total triangle area A(S) in f64, the area the paper's EPO normalises by.
     pub total_area: f64,
+    /// Names of the scene's viewpoints.
     pub viewpoints: Vec<String>,
 }
 
@@ -130,14 +144,20 @@ fn mesh_hash(positions: &[Vec3], indices: &[[u32; 3]]) -> String {
     h.finalize().as_bytes()[..16].iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// An indexed triangle mesh with its viewpoints. Construction checks indices and coordinates
+/// (every index in range, every coordinate finite and within [`MAX_COORDINATE`]) and computes
+/// the content hash that trees and rays are tied to.
 #[derive(Clone, Debug)]
 pub struct Scene {
     /// A short name (`stanford-dragon`, `city`).
     pub name: String,
     /// Where it came from: a file path, or `zoo:KIND:BUDGET:SEED`.
     pub source: String,
+    /// Vertex positions, in scene units.
     pub positions: Vec<Vec3>,
+    /// Triangles as three indices into `positions`.
     pub indices: Vec<[u32; 3]>,
+    /// Cameras rays are generated from (from `.views.json`, or generated around the bounds).
     pub viewpoints: Vec<Viewpoint>,
     /// The world up axis (used to generate viewpoints).
     pub up: Vec3,
@@ -216,17 +236,20 @@ impl Scene {
         self.with_viewpoints(up, Vec::new())
     }
 
+    /// Number of triangles.
     #[inline]
     pub fn triangle_count(&self) -> usize {
         self.indices.len()
     }
 
+    /// The three corners of triangle `t` (panics when `t` is out of range).
     #[inline]
     pub fn triangle(&self, t: usize) -> [Vec3; 3] {
         let [a, b, c] = self.indices[t];
         [self.positions[a as usize], self.positions[b as usize], self.positions[c as usize]]
     }
 
+    /// The exact f32 box of triangle `t`.
     #[inline]
     pub fn triangle_bounds(&self, t: usize) -> Aabb {
         Aabb::from_points(&self.triangle(t))
@@ -262,6 +285,7 @@ impl Scene {
         (0..self.triangle_count()).map(|t| self.triangle_area(t)).sum()
     }
 
+    /// Number of zero-area triangles ([`Scene::is_degenerate`]).
     pub fn degenerate_count(&self) -> usize {
         (0..self.triangle_count()).filter(|&t| self.is_degenerate(t)).count()
     }
@@ -272,6 +296,7 @@ impl Scene {
         &self.hash
     }
 
+    /// The scene's metadata ([`SceneInfo`]).
     pub fn info(&self) -> SceneInfo {
         SceneInfo {
             name: self.name.clone(),

@@ -190,19 +190,45 @@ pub mod mutate {
     #[derive(Clone, Debug)]
     pub enum Mutation {
         /// one bit flipped anywhere (the checksum then fails, or the magic or header)
-        Flip { at: usize, bit: u8 },
+        Flip {
+            /// byte offset (modulo the file length)
+            at: usize,
+            /// bit number in that byte (modulo 8)
+            bit: u8,
+        },
         /// the file cut short
-        Truncate { len: usize },
+        Truncate {
+            /// the new length (modulo the file length, so always shorter)
+            len: usize,
+        },
         /// `n` bytes of [`Target::fill`] appended
-        Append { n: usize },
+        Append {
+            /// number of bytes appended
+            n: usize,
+        },
         /// a byte from [`Target::body`] on changed and the checksum recomputed, so that the
         /// parser past the checksum sees it
-        Sealed { at: usize, value: u8 },
+        Sealed {
+            /// byte offset from [`Target::body`] (modulo the body's length)
+            at: usize,
+            /// the new byte
+            value: u8,
+        },
         /// a 4-byte word replaced by an extreme value, checksum recomputed
-        Word { at: usize, value: u32 },
+        Word {
+            /// word position, placed as [`Target::words`] says
+            at: usize,
+            /// the extreme value written (little-endian)
+            value: u32,
+        },
         /// a header field replaced by an extreme value (both by index, as
         /// [`Target::header`] reads them), checksum recomputed
-        Header { field: usize, value: usize },
+        Header {
+            /// which header field, numbered as [`Target::header`] numbers them
+            field: usize,
+            /// which extreme value, numbered as [`Target::header`] numbers them
+            value: usize,
+        },
     }
 
     /// Where in a file a [`Mutation::Word`] lands.
@@ -218,6 +244,7 @@ pub mod mutate {
     pub struct Target<'a> {
         /// where [`Mutation::Sealed`] and [`Mutation::Word`] edits start
         pub body: usize,
+        /// where [`Mutation::Word`] edits may land
         pub words: WordAt,
         /// the byte [`Mutation::Append`] appends
         pub fill: u8,

@@ -18,7 +18,9 @@ use crate::{Aabb, BuildInfo, Bvh, InputError, Node, NodeKind, Reference, Vec3};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// The first eight bytes of every `.bvhq` tree file.
 pub const MAGIC: &[u8; 8] = b"BVHQTREE";
+/// The format version written after the magic; readers reject any other.
 pub const VERSION: u32 = 1;
 const LEAF_BIT: u32 = 0x8000_0000;
 

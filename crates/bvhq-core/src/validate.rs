@@ -12,25 +12,122 @@ use std::fmt;
 /// The first broken invariant found by [`Bvh::validate`].
 #[derive(Clone, Debug, PartialEq)]
 pub enum ValidationError {
+    /// The tree has no nodes.
     Empty,
-    SceneMismatch { tree: String, scene: String },
-    SceneTriangles { tree: u32, scene: usize },
-    ChildOutOfRange { node: usize, child: u32 },
-    ReachedTwice { node: usize },
-    Unreachable { node: usize },
-    ChildOutsideParent { node: usize, child: u32 },
-    EmptyLeaf { node: usize },
-    LeafRangeOutOfBounds { node: usize },
-    LeafTooLarge { node: usize, size: u32, max: u32 },
-    RefOutsideLeaf { node: usize, reference: usize },
-    RefCoverage { reference: usize, times: u32 },
-    BadTriangleId { reference: usize, tri: u32 },
-    RefBoundsBad { reference: usize },
-    RefOutsideTriangle { reference: usize, tri: u32 },
-    TriangleMissing { tri: usize },
-    TriangleDuplicated { tri: usize, times: u32 },
-    NodeCount { nodes: usize, leaves: usize },
-    NonFiniteBounds { node: usize },
+    /// The tree's recorded scene hash is not the scene's.
+    SceneMismatch {
+        /// The scene hash the tree records.
+        tree: String,
+        /// The hash of the scene it was checked against.
+        scene: String,
+    },
+    /// The tree records a different triangle count than the scene has.
+    SceneTriangles {
+        /// Triangles the tree records ([`crate::BuildInfo::scene_triangles`]).
+        tree: u32,
+        /// Triangles in the scene.
+        scene: usize,
+    },
+    /// An inner node names a child past the node array.
+    ChildOutOfRange {
+        /// The inner node.
+        node: usize,
+        /// The child index it names.
+        child: u32,
+    },
+    /// A node is reached twice from the root (a cycle or a shared subtree).
+    ReachedTwice {
+        /// The node reached twice.
+        node: usize,
+    },
+    /// A node is not reachable from the root.
+    Unreachable {
+        /// The unreachable node.
+        node: usize,
+    },
+    /// A child's box is not inside its parent's box.
+    ChildOutsideParent {
+        /// The parent.
+        node: usize,
+        /// The child.
+        child: u32,
+    },
+    /// A leaf with no references.
+    EmptyLeaf {
+        /// The leaf.
+        node: usize,
+    },
+    /// A leaf's reference range runs past the reference array.
+    LeafRangeOutOfBounds {
+        /// The leaf.
+        node: usize,
+    },
+    /// A leaf holds more distinct triangles than the builder's recorded limit.
+    LeafTooLarge {
+        /// The leaf.
+        node: usize,
+        /// Its distinct triangles.
+        size: u32,
+        /// The limit ([`crate::BuildInfo::max_leaf_size`]).
+        max: u32,
+    },
+    /// A reference's box is not inside its leaf's box.
+    RefOutsideLeaf {
+        /// The leaf.
+        node: usize,
+        /// The reference (index into [`crate::Bvh::refs`]).
+        reference: usize,
+    },
+    /// A reference is in no leaf or in more than one.
+    RefCoverage {
+        /// The reference.
+        reference: usize,
+        /// How many leaves hold it (0, or 2 for the first repeat found).
+        times: u32,
+    },
+    /// A reference names a triangle past the scene's.
+    BadTriangleId {
+        /// The reference.
+        reference: usize,
+        /// The triangle id it names.
+        tri: u32,
+    },
+    /// A reference's box is empty or not finite.
+    RefBoundsBad {
+        /// The reference.
+        reference: usize,
+    },
+    /// A reference's box is not inside its triangle's box.
+    RefOutsideTriangle {
+        /// The reference.
+        reference: usize,
+        /// Its triangle.
+        tri: u32,
+    },
+    /// A scene triangle is referenced by no leaf.
+    TriangleMissing {
+        /// The triangle.
+        tri: usize,
+    },
+    /// A triangle has several references in a tree whose builder does not split references.
+    TriangleDuplicated {
+        /// The triangle.
+        tri: usize,
+        /// How many references it has.
+        times: u32,
+    },
+    /// The node count is not `2 · leaves − 1`.
+    NodeCount {
+        /// Nodes in the tree.
+        nodes: usize,
+        /// Leaves in the tree.
+        leaves: usize,
+    },
+    /// A node's box is empty or not finite.
+    NonFiniteBounds {
+        /// The node.
+        node: usize,
+    },
 }
 
 impl fmt::Display for ValidationError {
