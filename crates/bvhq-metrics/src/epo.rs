@@ -50,6 +50,7 @@ pub type Progress<'a> = &'a (dyn Fn(u64, u64) + Sync);
 /// The EPO of a tree, with its parts and the Eq. 2 total, all normalised by A(S).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpoResult {
+    /// The cost constants the terms are weighted with (C_n of Eq. 3).
     pub cost: CostModel,
     /// EPO (Eq. 3) = `inner + leaf`.
     pub total: f64,
@@ -59,7 +60,9 @@ pub struct EpoResult {
     pub leaf: f64,
     /// Eq. 2: Σ_n C_n · A(S ∩ box(n)) / A(S) (the same sum without removing Q(n)).
     pub eq2_total: f64,
+    /// The inner-node terms of Eq. 2.
     pub eq2_inner: f64,
+    /// The leaf terms of Eq. 2.
     pub eq2_leaf: f64,
     /// A(S), the total triangle area of the scene.
     pub scene_area: f64,
@@ -73,7 +76,9 @@ pub struct EpoResult {
 /// `own[n]` = A(Q(n)) (the fragment area of n's subtree).
 #[derive(Clone, Debug, PartialEq)]
 pub struct NodeOverlapAreas {
+    /// Per node: the area of the scene's geometry inside the node's box that is not in its subtree.
     pub foreign: Vec<f64>,
+    /// Per node: the fragment area of the node's own subtree.
     pub own: Vec<f64>,
 }
 
@@ -682,7 +687,9 @@ pub fn end_point_overlap(bvh: &Bvh, scene: &Scene, cost: CostModel, progress: Op
 /// Parameters of the Monte Carlo estimate (recorded with its result).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct MonteCarloParams {
+    /// Number of sample points drawn over the scene's surface.
     pub samples: u64,
+    /// Seed of the sample streams (the result is a function of it and `samples` alone).
     pub seed: u64,
 }
 
@@ -695,9 +702,13 @@ impl Default for MonteCarloParams {
 /// A Monte Carlo estimate of EPO with its standard error.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MonteCarloEpo {
+    /// The sample count and seed used.
     pub params: MonteCarloParams,
+    /// The cost constants the terms are weighted with.
     pub cost: CostModel,
+    /// The estimated EPO (Eq. 3), normalised by A(S).
     pub estimate: f64,
+    /// The standard error of `estimate` (one standard deviation of the sample mean).
     pub std_error: f64,
     /// The inner-node part of the estimate.
     pub inner: f64,

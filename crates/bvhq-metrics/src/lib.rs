@@ -15,7 +15,9 @@ pub mod sah;
 /// Cost constants shared by SAH and EPO; the defaults are the paper's.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CostModel {
+    /// C_inn: cost of visiting an inner node (two ray–box tests); 1.2 in the paper.
     pub c_inn: f64,
+    /// C_tri: cost of one ray–triangle test; 1.0 in the paper.
     pub c_tri: f64,
 }
 
@@ -29,20 +31,27 @@ impl Default for CostModel {
 /// `bvhq metrics` and stored in results. LCV needs rays and is measured by the tracer.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TreeMetrics {
+    /// The cost constants the SAH and EPO were computed with.
     pub cost: CostModel,
+    /// SAH cost (Eq. 1 of the paper) = `sah_inner + sah_leaf`, normalised by the root's area.
     pub sah: f64,
+    /// The inner-node terms of the SAH: C_inn · Σ A(n) / A(root).
     pub sah_inner: f64,
+    /// The leaf terms of the SAH: C_tri · Σ A(l) · T(l) / A(root), T the distinct triangles.
     pub sah_leaf: f64,
     /// EPO (Eq. 3 of the paper, exact: [`epo::end_point_overlap`]) = `epo_inner + epo_leaf`.
     #[serde(default)]
     pub epo: f64,
+    /// The inner-node terms of EPO.
     #[serde(default)]
     pub epo_inner: f64,
+    /// The leaf terms of EPO.
     #[serde(default)]
     pub epo_leaf: f64,
     /// Eq. 2 of the paper: the EPO sum without removing each node's own geometry.
     #[serde(default)]
     pub eq2: f64,
+    /// Size and shape of the tree.
     pub stats: sah::TreeStats,
 }
 

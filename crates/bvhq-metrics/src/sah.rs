@@ -54,10 +54,14 @@ pub fn sah_cost(bvh: &Bvh, cost: CostModel) -> f64 {
 /// SAH split into its inner-node and leaf terms (both already divided by A_root).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SahParts {
+    /// C_inn · Σ over inner nodes of A(n), divided by A(root).
     pub inner: f64,
+    /// C_tri · Σ over leaves of A(l) · T(l), divided by A(root), T(l) the distinct triangles.
     pub leaf: f64,
 }
 
+/// The SAH of Eq. 1 of the paper in its two parts, in f64. For a scene whose root box has
+/// zero area the inner part is 0 and the leaf part is C_tri times the reference count.
 pub fn sah_parts(bvh: &Bvh, cost: CostModel) -> SahParts {
     let root_area = box_area(&bvh.root().bounds);
     let (mut inner, mut leaf) = (0.0f64, 0.0f64);
@@ -79,19 +83,29 @@ pub fn sah_parts(bvh: &Bvh, cost: CostModel) -> SahParts {
 /// Size and shape of a tree, reported beside every metric.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TreeStats {
+    /// All nodes (`2 · leaves − 1`).
     pub nodes: usize,
+    /// Inner nodes.
     pub inner_nodes: usize,
+    /// Leaves.
     pub leaves: usize,
+    /// Entries of the reference array (more than `triangles` for splitting builders).
     pub references: usize,
+    /// Triangles of the scene the tree was built for.
     pub triangles: usize,
     /// references / triangles − 1 (0 for non-splitting builders).
     pub duplicate_fraction: f64,
+    /// references / leaves.
     pub mean_leaf_size: f64,
+    /// The most references in one leaf.
     pub max_leaf_size: usize,
+    /// The deepest node's depth (the root has depth 0).
     pub max_depth: u32,
+    /// Mean depth over leaves, unweighted.
     pub mean_leaf_depth: f64,
 }
 
+/// Counts and depths of `bvh` ([`TreeStats`]).
 pub fn tree_stats(bvh: &Bvh) -> TreeStats {
     let depths = bvh.depths();
     let mut leaves = 0usize;
