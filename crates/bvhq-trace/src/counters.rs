@@ -7,21 +7,28 @@
 
 use serde::{Deserialize, Serialize};
 
+/// What one ray's traversal did, counted as the paper's cost model counts.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RayCounters {
+    /// Inner nodes visited (both child boxes tested).
     pub inner: u32,
+    /// Leaves visited (their triangles tested).
     pub leaves: u32,
+    /// Ray–triangle tests.
     pub tris: u32,
 }
 
 /// Mean and population standard deviation of one counter.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct MeanSd {
+    /// Mean over the rays.
     pub mean: f64,
+    /// Population standard deviation over the rays.
     pub sd: f64,
 }
 
 impl MeanSd {
+    /// Mean and population standard deviation of `values` (both 0 for none).
     pub fn of(values: impl Iterator<Item = u32> + Clone) -> MeanSd {
         let n = values.clone().count();
         if n == 0 {
@@ -36,13 +43,18 @@ impl MeanSd {
 /// Counters over a ray set. `leaves.sd` is the paper's LCV (leaf count variability).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct CounterSummary {
+    /// Number of rays summarised.
     pub rays: usize,
+    /// Inner nodes visited per ray.
     pub inner: MeanSd,
+    /// Leaves visited per ray; its `sd` is the LCV.
     pub leaves: MeanSd,
+    /// Triangle tests per ray.
     pub tris: MeanSd,
 }
 
 impl CounterSummary {
+    /// Summarises the per-ray counters `c`.
     pub fn of(c: &[RayCounters]) -> CounterSummary {
         CounterSummary {
             rays: c.len(),

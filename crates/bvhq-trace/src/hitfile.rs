@@ -9,9 +9,13 @@ use crate::scalar::Hit;
 use bvhq_core::InputError;
 use std::path::Path;
 
+/// The first eight bytes of every `.hits` file.
 pub const MAGIC: &[u8; 8] = b"BVHQHITS";
+/// The format version written after the magic; readers reject any other.
 pub const VERSION: u32 = 1;
 
+/// The file's bytes for `hits` of `rays` (one per ray, in ray order), with `extra` (the tree
+/// and kernel, say) recorded in the JSON header.
 pub fn to_bytes(rays: &RaySet, hits: &[Hit], extra: serde_json::Value) -> Vec<u8> {
     let header = serde_json::json!({
         "format": "bvhq-hits", "scene_hash": rays.header.scene_hash, "kind": rays.header.kind,

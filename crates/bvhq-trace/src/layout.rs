@@ -26,15 +26,20 @@ pub const LEAF_BIT: u32 = 0x8000_0000;
 /// (`count == LEAF_BIT | n`, `index` = first triangle).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ChildRef {
+    /// Index into [`TraceLayout::nodes`] (inner) or the first triangle of [`TraceLayout::tris`]
+    /// (leaf).
     pub index: u32,
+    /// 0 for an inner node, `LEAF_BIT | triangles` for a leaf.
     pub count: u32,
 }
 
 impl ChildRef {
+    /// True for a leaf.
     #[inline(always)]
     pub fn is_leaf(&self) -> bool {
         self.count & LEAF_BIT != 0
     }
+    /// A leaf's triangle count (0 for an inner node).
     #[inline(always)]
     pub fn leaf_len(&self) -> u32 {
         self.count & !LEAF_BIT
@@ -46,16 +51,21 @@ impl ChildRef {
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[repr(C, align(64))]
 pub struct TraceNode {
+    /// The two child boxes as slab planes: `planes[axis][side][child]`.
     pub planes: [[[f32; 2]; 2]; 3],
+    /// [`ChildRef::index`] of each child.
     pub child: [u32; 2],
+    /// [`ChildRef::count`] of each child.
     pub count: [u32; 2],
 }
 
 impl TraceNode {
+    /// Child `c` (0 or 1) as a [`ChildRef`].
     #[inline(always)]
     pub fn child_ref(&self, c: usize) -> ChildRef {
         ChildRef { index: self.child[c], count: self.count[c] }
     }
+    /// The box of child `c` (0 or 1).
     pub fn child_bounds(&self, c: usize) -> Aabb {
         let p = &self.planes;
         Aabb::new(
@@ -68,13 +78,17 @@ impl TraceNode {
 /// A tree ready to trace.
 #[derive(Clone, Debug)]
 pub struct TraceLayout {
+    /// Inner nodes in depth-first order, the root's first.
     pub nodes: Vec<TraceNode>,
+    /// Triangles in leaf order (each leaf a contiguous run, each distinct triangle once per leaf).
     pub tris: Vec<TraceTri>,
     /// The root: inner node 0, or a leaf when the whole tree is one leaf.
     pub root: ChildRef,
+    /// The root's box (the tree's bounds).
     pub root_bounds: Aabb,
     /// The deepest leaf's depth (root = 0): a traversal stack of `max_depth + 1` never overflows.
     pub max_depth: u32,
+    /// Content hash of the scene the tree was built for.
     pub scene_hash: String,
     /// Name of the builder, for reports.
     pub builder: String,

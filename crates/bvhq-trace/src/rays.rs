@@ -32,7 +32,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// The first eight bytes of every `.rays` file.
 pub const MAGIC: &[u8; 8] = b"BVHQRAYS";
+/// The format version written after the magic; readers reject any other.
 pub const VERSION: u32 = 1;
 /// Bytes per ray in a file: origin xyz, direction xyz, t_min, t_max as f32.
 pub const RAY_BYTES: usize = 32;
@@ -41,13 +43,19 @@ pub const RAY_BYTES: usize = 32;
 /// is traced correctly.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Ray {
+    /// Origin, in scene units.
     pub org: [f32; 3],
+    /// Direction (unit length when generated; distances are in units of its length).
     pub dir: [f32; 3],
+    /// Hits closer than this are ignored (0 for generated rays).
     pub t_min: f32,
+    /// Hits farther than this are ignored (∞ for closest-hit rays, the light or AO distance for
+    /// occlusion rays).
     pub t_max: f32,
 }
 
 impl Ray {
+    /// A ray from `org` along `dir` over `[t_min, t_max]`.
     pub fn new(org: Vec3, dir: Vec3, t_min: f32, t_max: f32) -> Ray {
         Ray { org: org.to_array(), dir: dir.to_array(), t_min, t_max }
     }
@@ -73,16 +81,23 @@ impl Ray {
     }
 }
 
+/// The kinds of rays a [`RaySet`] holds (the paper's primary and diffuse rays, plus shadow
+/// and ambient-occlusion rays).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RayKind {
+    /// One ray through the centre of each pixel; closest hit.
     Primary,
+    /// Cosine-weighted rays from each primary hit, `spp` per pixel; closest hit.
     Diffuse,
+    /// From each primary hit to the point light; any hit.
     Shadow,
+    /// Cosine-weighted rays of bounded length from each primary hit, `spp` per pixel; any hit.
     Ao,
 }
 
 impl RayKind {
+    /// The kind named `primary`, `diffuse`, `shadow` or `ao`.
     pub fn parse(s: &str) -> Option<RayKind> {
         match s {
             "primary" => Some(RayKind::Primary),
@@ -92,6 +107,7 @@ impl RayKind {
             _ => None,
         }
     }
+    /// The kind's name, as [`RayKind::parse`] reads it.
     pub fn name(&self) -> &'static str {
         match self {
             RayKind::Primary => "primary",
@@ -100,6 +116,7 @@ impl RayKind {
             RayKind::Ao => "ao",
         }
     }
+    /// Closest hit for primary and diffuse rays, any hit for shadow and AO rays.
     pub fn query(&self) -> Query {
         match self {
             RayKind::Primary | RayKind::Diffuse => Query::Closest,
@@ -112,7 +129,9 @@ impl RayKind {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Query {
+    /// The nearest triangle (exact ties to the smallest triangle id).
     Closest,
+    /// Any triangle in range (occlusion).
     Any,
 }
 
@@ -125,20 +144,28 @@ pub enum OriginOffset {
     Normal,
     /// The hit point o + t·d pulled back along the primary ray by `fraction` of the scene
     /// diagonal (the paper framework's 1e-2 in absolute units).
-    PullBack { fraction: f32 },
+    PullBack {
+        /// The pull-back distance as a fraction of the scene diagonal, in `[0, 0.1]`.
+        fraction: f32,
+    },
 }
 
 /// Everything that determines a ray set.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RayParams {
+    /// Which rays.
     pub kind: RayKind,
     /// Viewpoint names; empty = all of the scene's viewpoints.
     pub viewpoints: Vec<String>,
+    /// Image width in pixels per viewpoint (1..=16384).
     pub width: u32,
+    /// Image height in pixels per viewpoint (1..=16384).
     pub height: u32,
     /// Secondary rays per pixel (diffuse and AO; shadow rays are one per pixel).
     pub spp: u32,
+    /// Seed of the per-pixel random streams (diffuse and AO directions).
     pub seed: u64,
+    /// How secondary ray origins leave the surface.
     pub offset: OriginOffset,
     /// Point light for shadow rays; `None` = bounds centre + diagonal × up.
     pub light: Option<[f32; 3]>,
@@ -191,25 +218,36 @@ impl RayParams {
 /// The JSON header of a ray file: the scene, every parameter, the cameras used and the count.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RayHeader {
+    /// Always `bvhq-rays`.
     pub format: String,
+    /// The scene's name.
     pub scene_name: String,
+    /// The scene's content hash; tracing checks it against the tree's.
     pub scene_hash: String,
+    /// Which rays.
     pub kind: RayKind,
+    /// Closest or any hit.
     pub query: Query,
+    /// Every parameter the rays were generated with.
     pub params: RayParams,
     /// The resolved light position (shadow rays) and AO length, in scene units.
     pub light: [f32; 3],
+    /// AO ray length, in scene units.
     pub ao_length: f32,
+    /// The cameras the rays came from.
     pub viewpoints: Vec<Viewpoint>,
     /// Pixels whose primary ray hit the scene.
     pub primary_hits: u64,
+    /// Number of rays in the set.
     pub rays: u64,
 }
 
 /// A ray set with its header.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RaySet {
+    /// Where the rays came from.
     pub header: RayHeader,
+    /// The rays, in the order they are traced and their hits reported.
     pub rays: Vec<Ray>,
 }
 
@@ -402,12 +440,15 @@ impl RaySet {
         Ok(RaySet { header, rays })
     }
 
+    /// Number of rays.
     pub fn len(&self) -> usize {
         self.rays.len()
     }
+    /// True for a set with no rays.
     pub fn is_empty(&self) -> bool {
         self.rays.is_empty()
     }
+    /// Closest or any hit, as the header records.
     pub fn query(&self) -> Query {
         self.header.query
     }
@@ -529,6 +570,7 @@ impl RaySet {
         bvhq_core::treefile::write_atomic(path, &self.to_bytes())
     }
 
+    /// Reads a `.rays` file, checking its header, checksum and every ray.
     pub fn read(path: &Path) -> Result<RaySet, InputError> {
         let name = path.display().to_string();
         let bytes = std::fs::read(path).map_err(|e| InputError::new(&name, format!("cannot read: {e}")))?;

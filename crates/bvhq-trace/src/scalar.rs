@@ -35,12 +35,16 @@ use rayon::prelude::*;
 /// For any-hit rays, `tri` is the first occluder found (not unique) and `t` its distance.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Hit {
+    /// Distance of the hit along the ray (the ray's t_max for a miss).
     pub t: f32,
+    /// Scene triangle id of the hit, or [`Hit::NONE`].
     pub tri: u32,
 }
 
 impl Hit {
+    /// The triangle id of a miss.
     pub const NONE: u32 = u32::MAX;
+    /// True unless the ray missed.
     #[inline]
     pub fn is_hit(&self) -> bool {
         self.tri != Hit::NONE
@@ -50,15 +54,20 @@ impl Hit {
 /// Hits for every ray, and per-ray counters when they were asked for.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TraceResult {
+    /// One hit per ray, in ray order.
     pub hits: Vec<Hit>,
+    /// Per-ray counters, in ray order, when the kernel counted.
     pub counters: Option<Vec<RayCounters>>,
 }
 
 /// One stack entry: a child and the distance at which the ray enters its box.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct StackEntry {
+    /// The child's [`ChildRef::index`](crate::layout::ChildRef::index).
     pub index: u32,
+    /// The child's [`ChildRef::count`](crate::layout::ChildRef::count).
     pub count: u32,
+    /// Entry distance of the ray into the child's box.
     pub t: f32,
 }
 
@@ -130,6 +139,7 @@ pub struct BoxPre {
 
 #[cfg(target_arch = "x86_64")]
 impl BoxPre {
+    /// The per-ray box-test constants of `pre`.
     #[inline(always)]
     pub fn new(pre: &RayPre) -> BoxPre {
         use std::arch::x86_64::{_mm_set1_ps, _mm_setr_epi32, _mm_setr_ps};
@@ -254,6 +264,7 @@ pub struct BoxPre(RayPre);
 
 #[cfg(not(target_arch = "x86_64"))]
 impl BoxPre {
+    /// The per-ray box-test constants of `pre`.
     #[inline(always)]
     pub fn new(pre: &RayPre) -> BoxPre {
         BoxPre(*pre)

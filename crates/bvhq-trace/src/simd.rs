@@ -29,14 +29,18 @@ use crate::scalar::{fmax, fmin, Hit, StackEntry, TraceResult};
 use crate::triangle::{closer, intersect, plane_distance, RayPre, HIT_SLACK};
 use serde::{Deserialize, Serialize};
 
+/// The lockstep schedule (module header): while-while or speculative while-while.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SimdVariant {
+    /// Inner and leaf phases alternate for the whole packet.
     WhileWhile,
+    /// A lane that reaches its first leaf parks it and keeps traversing.
     Speculative,
 }
 
 impl SimdVariant {
+    /// `while_while` (`while-while`, `ww`) or `speculative` (`spec`).
     pub fn parse(s: &str) -> Option<SimdVariant> {
         match s {
             "while_while" | "while-while" | "ww" => Some(SimdVariant::WhileWhile),
@@ -44,6 +48,7 @@ impl SimdVariant {
             _ => None,
         }
     }
+    /// The variant's name (`while_while`, `speculative`).
     pub fn name(&self) -> &'static str {
         match self {
             SimdVariant::WhileWhile => "while_while",
@@ -56,8 +61,11 @@ impl SimdVariant {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Isa {
+    /// Plain Rust, whatever the target's baseline gives.
     Portable,
+    /// AVX2 with FMA ([`AVX2_FEATURES`]).
     Avx2,
+    /// AVX-512 F/BW/VL ([`AVX512_FEATURES`]).
     Avx512,
 }
 
@@ -75,9 +83,11 @@ impl Isa {
             Isa::Avx512 => cpu_has_all(AVX512_FEATURES),
         }
     }
+    /// The best ISA this CPU runs.
     pub fn best() -> Isa {
         *Isa::available().last().unwrap()
     }
+    /// The ISA's name (`portable`, `avx2`, `avx512`).
     pub fn name(&self) -> &'static str {
         match self {
             Isa::Portable => "portable",
@@ -125,11 +135,17 @@ pub const WIDTHS: [usize; 3] = [8, 16, 32];
 /// Lockstep statistics: steps per phase and active lanes summed over the steps.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct SimdStats {
+    /// Lanes per packet (W).
     pub width: usize,
+    /// Packets traced.
     pub packets: u64,
+    /// Inner-phase steps, summed over packets.
     pub inner_steps: u64,
+    /// Lanes doing work in inner-phase steps, summed over the steps.
     pub inner_active_lanes: u64,
+    /// Leaf-phase steps (one triangle test per lane each), summed over packets.
     pub leaf_steps: u64,
+    /// Lanes doing work in leaf-phase steps, summed over the steps.
     pub leaf_active_lanes: u64,
 }
 

@@ -22,12 +22,23 @@ pub enum Kernel {
     /// time over rays).
     ScalarParallel,
     /// Single-threaded lockstep kernel (counters off).
-    Simd { width: usize, variant: SimdVariant, isa: Isa },
+    Simd {
+        /// Lanes per packet (one of [`crate::simd::WIDTHS`]).
+        width: usize,
+        /// While-while or speculative.
+        variant: SimdVariant,
+        /// The instruction set of the lane loops.
+        isa: Isa,
+    },
     /// Single-threaded throughput kernel with `rays_in_flight` interleaved rays (counters off).
-    Throughput { rays_in_flight: usize },
+    Throughput {
+        /// Rays traversed together by the one thread.
+        rays_in_flight: usize,
+    },
 }
 
 impl Kernel {
+    /// The kernel's name in results (`scalar`, `simd32_while_while_avx2`, `throughput8`).
     pub fn name(&self) -> String {
         match self {
             Kernel::Scalar => "scalar".into(),
@@ -52,8 +63,10 @@ impl Kernel {
     }
 }
 
+/// How a timing is measured (recorded with every result).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TimingParams {
+    /// Unmeasured runs per layout before the measured ones.
     pub warmup: usize,
     /// Measured runs per layout (the minimum when the repetitions adapt).
     pub reps: usize,
@@ -96,19 +109,28 @@ fn converged(samples: &[f64], width: f64) -> bool {
 /// The timing of one tree: ns per ray of every measured run, and their summary.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Timing {
+    /// The tree's builder.
     pub builder: String,
+    /// [`Kernel::name`] of the kernel timed.
     pub kernel: String,
+    /// Rays per run.
     pub rays: usize,
+    /// Median over the measured runs of wall time per ray, in nanoseconds.
     pub median_ns_per_ray: f64,
     /// First and third quartiles (linear interpolation), minimum and maximum.
     pub q1_ns_per_ray: f64,
+    /// Third quartile (see `q1_ns_per_ray`).
     pub q3_ns_per_ray: f64,
+    /// Fastest run.
     pub min_ns_per_ray: f64,
+    /// Slowest run.
     pub max_ns_per_ray: f64,
+    /// Every measured run, in the order measured.
     pub samples_ns_per_ray: Vec<f64>,
     /// The bootstrap 95% interval of the median ([`median_ci`]).
     #[serde(default)]
     pub ci_low_ns_per_ray: f64,
+    /// Upper end of the interval.
     #[serde(default)]
     pub ci_high_ns_per_ray: f64,
     /// Whether the interval is as narrow as asked (always true when not adapting).
@@ -119,6 +141,7 @@ pub struct Timing {
 }
 
 impl Timing {
+    /// Millions of rays per second at the median (0 when the median is 0).
     pub fn mrays_per_s(&self) -> f64 {
         if self.median_ns_per_ray > 0.0 {
             1e3 / self.median_ns_per_ray
@@ -203,15 +226,23 @@ pub fn measure_interleaved(
 /// The machine a measurement ran on.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MachineInfo {
+    /// CPU model name (`/proc/cpuinfo`).
     pub cpu: String,
+    /// Logical CPUs the OS reports.
     pub logical_cpus: usize,
+    /// Threads of the rayon pool the parallel kernels use.
     pub rayon_threads: usize,
+    /// The SIMD-relevant CPU features detected.
     pub features: Vec<String>,
+    /// The ISA the SIMD kernel runs with ([`Isa::best`]).
     pub simd_isa: Isa,
+    /// Operating system (`std::env::consts::OS`).
     pub os: String,
+    /// CPU architecture (`std::env::consts::ARCH`).
     pub arch: String,
 }
 
+/// Describes this machine ([`MachineInfo`]).
 pub fn machine_info() -> MachineInfo {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()

@@ -26,7 +26,9 @@ use crate::rays::Ray;
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[repr(C)]
 pub struct TraceTri {
+    /// The corners, in scene order.
     pub v: [[f32; 3]; 3],
+    /// The scene triangle id (what a [`crate::scalar::Hit`] reports).
     pub id: u32,
 }
 
@@ -37,6 +39,7 @@ pub struct TraceTri {
 /// distance is still at least the exact one times (1 + 2γ(3))(1 − γ(4)) > 1, and the scaling
 /// costs no operation per box.
 pub const GAMMA3: f32 = 3.0 * (f32::EPSILON * 0.5) / (1.0 - 3.0 * (f32::EPSILON * 0.5));
+/// 1 + 2γ(3): the factor the far slab distances are scaled by (see [`GAMMA3`]).
 pub const FAR_SCALE: f32 = 1.0 + 2.0 * GAMMA3;
 
 /// Slack when comparing a box's entry distance with the current hit distance: 1 + 64 ulps.
@@ -50,6 +53,7 @@ pub const HIT_SLACK: f32 = 1.0 + 64.0 * f32::EPSILON;
 /// Everything a kernel precomputes once per ray.
 #[derive(Clone, Copy, Debug)]
 pub struct RayPre {
+    /// The origin.
     pub org: [f32; 3],
     /// The direction as given (for [`plane_distance`]).
     pub dir: [f32; 3],
@@ -69,11 +73,14 @@ pub struct RayPre {
     pub org_k: [f32; 3],
     /// Shear constants Sx, Sy, Sz.
     pub shear: [f32; 3],
+    /// The ray's t_min.
     pub t_min: f32,
+    /// The ray's t_max.
     pub t_max: f32,
 }
 
 impl RayPre {
+    /// The constants of `ray`.
     #[inline(always)]
     pub fn new(ray: &Ray) -> RayPre {
         let d = ray.dir;
@@ -120,10 +127,15 @@ impl RayPre {
 /// A hit of [`intersect`]: the distance and the scaled barycentrics (u, v, w) with their sum.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TriHit {
+    /// Hit distance along the ray (the plane distance, [`plane_distance`]).
     pub t: f32,
+    /// Scaled barycentric U (weight of v0 times `det`).
     pub u: f32,
+    /// Scaled barycentric V (weight of v1 times `det`).
     pub v: f32,
+    /// Scaled barycentric W (weight of v2 times `det`).
     pub w: f32,
+    /// U + V + W, the determinant the scaled barycentrics divide by.
     pub det: f32,
 }
 
