@@ -30,6 +30,8 @@ pub trait Builder: Send + Sync {
     fn name(&self) -> &'static str;
     /// The full parameter set, defaults included, as a JSON object.
     fn params(&self) -> serde_json::Value;
+    /// Builds the tree of `scene`; the tree passes `Bvh::validate` against `scene`. Parameters
+    /// out of range are an error here, before any work.
     fn build(&self, scene: &Scene) -> Result<Bvh, BuildError>;
 }
 
@@ -52,10 +54,12 @@ pub trait BuilderParams: Params {
 /// The [`Builder`] of a parameter set: checks the parameters, then builds.
 #[derive(Clone, Debug)]
 pub struct ParamBuilder<P> {
+    /// The parameter set every build uses.
     pub params: P,
 }
 
 impl<P> ParamBuilder<P> {
+    /// The builder of `params` (checked when building, not here).
     pub fn new(params: P) -> Self {
         ParamBuilder { params }
     }

@@ -3,18 +3,38 @@
 
 use serde::{de::DeserializeOwned, Serialize};
 
+/// Why a builder could not be made or could not build.
 #[derive(Debug, thiserror::Error)]
 pub enum BuildError {
     /// A parameter name the builder does not have.
     #[error("builder {builder}: unknown parameter '{name}' (known: {known})")]
-    UnknownParam { builder: String, name: String, known: String },
+    UnknownParam {
+        /// The builder's registry name.
+        builder: String,
+        /// The parameter asked for.
+        name: String,
+        /// The builder's parameter names, comma-separated.
+        known: String,
+    },
     /// A value that does not parse or is out of range.
     #[error("builder {builder}: parameter '{name}' = {value}: {reason}")]
-    InvalidParam { builder: String, name: String, value: String, reason: String },
+    InvalidParam {
+        /// The builder's registry name.
+        builder: String,
+        /// The parameter.
+        name: String,
+        /// The value given, as written.
+        value: String,
+        /// What the value must be.
+        reason: String,
+    },
+    /// No builder of this name is in the registry.
     #[error("unknown builder '{0}' (see `bvhq builders`)")]
     UnknownBuilder(String),
+    /// The scene cannot be built over (an input error naming the scene).
     #[error("{0}")]
     Input(#[from] bvhq_core::InputError),
+    /// Anything else, in words (a malformed `key=value` argument, say).
     #[error("{0}")]
     Other(String),
 }

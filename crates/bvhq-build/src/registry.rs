@@ -8,8 +8,11 @@ use crate::{parse_params, BuildError, Builder, BuilderParams, ParamBuilder};
 /// Makes a builder from `key=value` overrides of its default parameters.
 pub type MakeBuilder = fn(&[(String, String)]) -> Result<Box<dyn Builder>, BuildError>;
 
+/// One registered builder: its name, what it does, the paper it implements, and how to make it.
 pub struct BuilderEntry {
+    /// The name the CLI, the study and [`make_builder`] know it by (`sweep_sah`).
     pub name: &'static str,
+    /// One line on what it does, for `bvhq builders`.
     pub summary: &'static str,
     /// The paper it implements.
     pub paper: &'static str,

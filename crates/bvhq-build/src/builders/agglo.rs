@@ -28,6 +28,8 @@ use serde::{Deserialize, Serialize};
 /// Marks a missing cluster or slot.
 const NONE: u32 = u32::MAX;
 
+/// Parameters of the `agglo` builder (Walter et al. 2008): exact greedy agglomerative
+/// clustering, then the SAH leaf collapse.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AggloParams {
@@ -70,6 +72,7 @@ impl Params for AggloParams {
     }
 }
 
+/// The `agglo` builder.
 pub type Agglo = ParamBuilder<AggloParams>;
 
 impl BuilderParams for AggloParams {

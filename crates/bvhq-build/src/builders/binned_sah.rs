@@ -36,6 +36,8 @@ use glam::Vec3A;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+/// Parameters of the `binned_sah` builder (Wald 2007): top-down SAH object splits over
+/// centroid bins.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BinnedSahParams {
@@ -66,6 +68,7 @@ impl Params for BinnedSahParams {
     }
 }
 
+/// The `binned_sah` builder.
 pub type BinnedSah = ParamBuilder<BinnedSahParams>;
 
 impl BuilderParams for BinnedSahParams {

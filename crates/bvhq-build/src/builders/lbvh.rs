@@ -32,6 +32,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicU32, Ordering};
 
+/// Parameters of the `lbvh` builder (Karras 2012): Morton codes, binary radix tree, one
+/// triangle per leaf.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LbvhParams {
@@ -59,6 +61,7 @@ impl Params for LbvhParams {
     }
 }
 
+/// The `lbvh` builder.
 pub type Lbvh = ParamBuilder<LbvhParams>;
 
 impl BuilderParams for LbvhParams {
@@ -96,13 +99,16 @@ fn spread_bits_21(v: u32) -> u64 {
 /// Quantises points into a box on a grid of 2^bits cells per axis.
 #[derive(Clone, Copy, Debug)]
 pub struct MortonGrid {
+    /// The grid's lower corner (the bounds' `min`).
     pub origin: Vec3,
     /// Cells per unit length per axis (0 on an axis where the box is flat).
     pub scale: Vec3,
+    /// Bits per axis of a cell coordinate (2^bits cells per axis).
     pub bits: u32,
 }
 
 impl MortonGrid {
+    /// The grid of 2^`bits` cells per axis over `bounds`.
     pub fn new(bounds: &Aabb, bits: u32) -> MortonGrid {
         let cells = (1u64 << bits) as f32;
         let e = bounds.extent();
@@ -201,7 +207,9 @@ fn common_prefix(codes: &[u64], i: usize, j: isize) -> i32 {
 /// Child of a radix-tree inner node: an inner node index, or a leaf (sorted position).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RadixChild {
+    /// An inner node of the radix tree, by index.
     Inner(u32),
+    /// A leaf: the position of its reference in Morton order.
     Leaf(u32),
 }
 

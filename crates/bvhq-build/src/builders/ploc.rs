@@ -26,6 +26,8 @@ use glam::Vec3A;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+/// Parameters of the `ploc` builder (Meister & Bittner 2018): parallel locally-ordered
+/// clustering over Morton order, then the SAH leaf collapse.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlocParams {
@@ -62,6 +64,7 @@ impl Params for PlocParams {
     }
 }
 
+/// The `ploc` builder.
 pub type Ploc = ParamBuilder<PlocParams>;
 
 impl BuilderParams for PlocParams {

@@ -52,6 +52,8 @@ fn default_max_references_per_triangle() -> f64 {
     MAX_REFERENCES_PER_TRIANGLE
 }
 
+/// Parameters of the `sbvh` builder (Stich, Friedrich & Dietrich 2009): full-sweep SAH with
+/// spatial splits and reference unsplitting.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SbvhParams {
@@ -141,6 +143,7 @@ impl SbvhParams {
     }
 }
 
+/// The `sbvh` builder.
 pub type Sbvh = ParamBuilder<SbvhParams>;
 
 impl BuilderParams for SbvhParams {

@@ -19,6 +19,8 @@ use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Bvh, Scene};
 use serde::{Deserialize, Serialize};
 
+/// Parameters of the `streelet` builder (Karras & Aila 2013): the triangle-splitting pre-pass,
+/// LBVH, treelet restructuring, SAH leaf collapse.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StreeletParams {
@@ -63,15 +65,18 @@ impl Default for StreeletParams {
 }
 
 impl StreeletParams {
+    /// The parameters of the splitting pre-pass.
     pub fn presplit(&self) -> PresplitParams {
         PresplitParams { split_quota: self.split_quota, bisection_rounds: self.bisection_rounds }
     }
 
+    /// The parameters of the LBVH start.
     #[allow(clippy::needless_update)]
     pub fn lbvh(&self) -> LbvhParams {
         LbvhParams { morton_bits: self.morton_bits, ..LbvhParams::default() }
     }
 
+    /// The parameters of the treelet restructuring.
     #[allow(clippy::needless_update)]
     pub fn treelet(&self) -> TreeletParams {
         TreeletParams {
@@ -99,6 +104,7 @@ impl Params for StreeletParams {
     }
 }
 
+/// The `streelet` builder.
 pub type Streelet = ParamBuilder<StreeletParams>;
 
 impl BuilderParams for StreeletParams {

@@ -38,6 +38,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, Ordering};
 
+/// Parameters of the `sweep_sah` builder (MacDonald & Booth 1990; the paper's BBVH): top-down
+/// full-sweep SAH object splits.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SweepSahParams {
@@ -85,6 +87,7 @@ impl Params for SweepSahParams {
     }
 }
 
+/// The `sweep_sah` builder.
 pub type SweepSah = ParamBuilder<SweepSahParams>;
 
 impl BuilderParams for SweepSahParams {

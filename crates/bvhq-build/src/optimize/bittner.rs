@@ -42,6 +42,8 @@ use std::collections::BinaryHeap;
 
 const NONE: u32 = u32::MAX;
 
+/// Parameters of the `bittner` builder (Bittner, Hapala & Havran 2013): LBVH optimised by
+/// removing and reinserting inefficient nodes, then the SAH leaf collapse.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BittnerParams {
@@ -57,7 +59,9 @@ pub struct BittnerParams {
     pub max_iterations: u32,
     /// Leaf-size cap of the final SAH leaf collapse, 0 = uncapped.
     pub max_leaf_size: u32,
+    /// SAH cost of an inner node (the paper's C_inn), for the optimisation and the collapse.
     pub c_inn: f64,
+    /// SAH cost of one triangle test (the paper's C_tri), for the optimisation and the collapse.
     pub c_tri: f64,
     /// The LBVH start.
     pub lbvh: LbvhParams,
@@ -335,6 +339,7 @@ pub fn optimize_by_insertion(
     (best.1.into_bvh(bvh), iterations)
 }
 
+/// The `bittner` builder.
 pub type Bittner = ParamBuilder<BittnerParams>;
 
 impl BuilderParams for BittnerParams {

@@ -41,10 +41,14 @@ const NONE: u32 = u32::MAX;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum StartTree {
+    /// The `ploc` builder's tree, before its leaf collapse.
     Ploc,
+    /// The `lbvh` builder's tree.
     Lbvh,
 }
 
+/// Parameters of the `reinsertion` builder (Meister & Bittner 2018): the parallel reinsertion
+/// optimiser, then the SAH leaf collapse.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ReinsertionParams {
@@ -97,6 +101,7 @@ impl Params for ReinsertionParams {
     }
 }
 
+/// The `reinsertion` builder.
 pub type Reinsertion = ParamBuilder<ReinsertionParams>;
 
 impl BuilderParams for ReinsertionParams {

@@ -54,6 +54,7 @@ pub enum Rotation {
 }
 
 impl Rotation {
+    /// Every rotation, the four child–grandchild swaps first.
     pub const ALL: [Rotation; 6] = [
         Rotation::LeftWithRightLeft,
         Rotation::LeftWithRightRight,
@@ -207,10 +208,15 @@ pub fn hill_climb(bvh: &mut Bvh, grandchild_swaps: bool, max_passes: u32) -> u32
 /// The annealing schedule (see the module notes).
 #[derive(Clone, Debug)]
 pub struct AnnealSchedule {
+    /// T0, in SAH units.
     pub initial_temperature: f64,
+    /// Factor applied to T after every sweep, in (0, 1].
     pub cooling: f64,
+    /// Steps as a multiple of the inner-node count.
     pub steps_per_node: f64,
+    /// Seed of the proposal and acceptance draws.
     pub seed: u64,
+    /// Also propose the two grandchild–grandchild swaps.
     pub grandchild_swaps: bool,
 }
 
@@ -347,6 +353,8 @@ fn check_max_passes(builder: &str, max_passes: u32) -> Result<(), BuildError> {
     Ok(())
 }
 
+/// Parameters of the `hill_climb` builder (Kensler 2008): LBVH optimised by greedy tree
+/// rotations, then the SAH leaf collapse.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HillClimbParams {
@@ -356,7 +364,9 @@ pub struct HillClimbParams {
     pub grandchild_swaps: bool,
     /// Leaf-size cap of the final SAH leaf collapse, 0 = uncapped.
     pub max_leaf_size: u32,
+    /// SAH cost of an inner node (the paper's C_inn), for the rotations and the collapse.
     pub c_inn: f64,
+    /// SAH cost of one triangle test (the paper's C_tri), for the rotations and the collapse.
     pub c_tri: f64,
     /// The LBVH start.
     pub lbvh: LbvhParams,
@@ -383,6 +393,7 @@ impl Params for HillClimbParams {
     }
 }
 
+/// The `hill_climb` builder.
 pub type HillClimb = ParamBuilder<HillClimbParams>;
 
 impl BuilderParams for HillClimbParams {
@@ -400,6 +411,8 @@ impl BuilderParams for HillClimbParams {
     }
 }
 
+/// Parameters of the `anneal` builder (Kensler 2008): LBVH optimised by tree rotations under
+/// simulated annealing, then the SAH leaf collapse.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AnnealParams {
@@ -409,6 +422,7 @@ pub struct AnnealParams {
     pub cooling: f64,
     /// Steps as a multiple of the inner-node count (= sweeps), in [0, 10000].
     pub steps_per_node: f64,
+    /// Seed of the proposal and acceptance draws (the tree is a function of it).
     pub seed: u64,
     /// Also try the two grandchild–grandchild swaps.
     pub grandchild_swaps: bool,
@@ -416,7 +430,9 @@ pub struct AnnealParams {
     pub final_hill_climb: bool,
     /// Leaf-size cap of the final SAH leaf collapse, 0 = uncapped.
     pub max_leaf_size: u32,
+    /// SAH cost of an inner node (the paper's C_inn), for the rotations and the collapse.
     pub c_inn: f64,
+    /// SAH cost of one triangle test (the paper's C_tri), for the rotations and the collapse.
     pub c_tri: f64,
     /// The LBVH start.
     pub lbvh: LbvhParams,
@@ -455,6 +471,7 @@ impl Params for AnnealParams {
     }
 }
 
+/// The `anneal` builder.
 pub type Anneal = ParamBuilder<AnnealParams>;
 
 impl BuilderParams for AnnealParams {

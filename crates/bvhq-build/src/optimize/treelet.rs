@@ -28,6 +28,8 @@ use crate::{Builder, BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, Bvh, Node, NodeKind, Scene, C_INN, C_TRI};
 use serde::{Deserialize, Serialize};
 
+/// Parameters of treelet restructuring (Karras & Aila 2013), shared by `treelet` and
+/// `streelet`.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TreeletParams {
@@ -38,7 +40,9 @@ pub struct TreeletParams {
     /// Minimum references below a treelet root in the first round, doubled each round (≥ 1;
     /// the paper uses 7).
     pub gamma: u32,
+    /// SAH cost of an inner node (the paper's C_inn).
     pub c_inn: f64,
+    /// SAH cost of one triangle test (the paper's C_tri).
     pub c_tri: f64,
 }
 
@@ -310,12 +314,17 @@ fn treelet_dp(
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TreeletBuilderParams {
+    /// Leaves per treelet (see [`TreeletParams::treelet_leaves`]).
     pub treelet_leaves: u32,
+    /// Optimisation rounds (see [`TreeletParams::rounds`]).
     pub rounds: u32,
+    /// Minimum references below a treelet root (see [`TreeletParams::gamma`]).
     pub gamma: u32,
     /// Leaf-size cap of the final SAH leaf collapse, 0 = uncapped.
     pub max_leaf_size: u32,
+    /// SAH cost of an inner node (the paper's C_inn), for the restructuring and the collapse.
     pub c_inn: f64,
+    /// SAH cost of one triangle test (the paper's C_tri), for the restructuring and the collapse.
     pub c_tri: f64,
     /// The LBVH start.
     pub lbvh: LbvhParams,
@@ -337,6 +346,7 @@ impl Default for TreeletBuilderParams {
 }
 
 impl TreeletBuilderParams {
+    /// The parameters of the restructuring itself.
     pub fn treelet(&self) -> TreeletParams {
         TreeletParams {
             treelet_leaves: self.treelet_leaves,
@@ -355,6 +365,7 @@ impl Params for TreeletBuilderParams {
     }
 }
 
+/// The `treelet` builder.
 pub type Treelet = ParamBuilder<TreeletBuilderParams>;
 
 impl BuilderParams for TreeletBuilderParams {

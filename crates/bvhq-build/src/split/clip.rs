@@ -33,25 +33,31 @@ pub type Polygon = bvhq_core::clip::ConvexPolygon<MAX_POLYGON>;
 /// rounded outward to f32 once, when read ([`WideAabb::to_aabb`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WideAabb {
+    /// The lower corner (`+inf` when empty).
     pub min: DVec3,
+    /// The upper corner (`-inf` when empty).
     pub max: DVec3,
 }
 
 impl WideAabb {
+    /// The empty box.
     pub const EMPTY: WideAabb = WideAabb { min: DVec3::splat(f64::INFINITY), max: DVec3::splat(f64::NEG_INFINITY) };
 
+    /// Grows the box to contain `p`.
     #[inline]
     pub fn grow_point(&mut self, p: DVec3) {
         self.min = self.min.min(p);
         self.max = self.max.max(p);
     }
 
+    /// Grows the box to contain the f32 box `b`.
     #[inline]
     pub fn grow_aabb(&mut self, b: &Aabb) {
         self.min = self.min.min(b.min.as_dvec3());
         self.max = self.max.max(b.max.as_dvec3());
     }
 
+    /// Grows the box to contain `b`.
     #[inline]
     pub fn grow(&mut self, b: &WideAabb) {
         self.min = self.min.min(b.min);

@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 /// Bits per axis of the Morton codes (63-bit codes).
 const MORTON_BITS: u32 = 21;
 
+/// Parameters of the STreelet triangle-splitting pre-pass (Karras & Aila 2013).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PresplitParams {
     /// Split budget as a fraction of the triangle count: Σ s_t ≤ split_quota · N. In [0, 1].
