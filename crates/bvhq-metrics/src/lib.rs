@@ -4,8 +4,30 @@
 //! - [`epo`]: end-point overlap (Eq. 3), exact, with split references, plus a Monte Carlo
 //!   estimate; built on [`clip`] (triangle ∩ box area, the core's clipper),
 //! - [`lcv`]: leaf count variability, the standard deviation of leaves visited per ray.
+//!
+//! All metrics are in f64 and normalised as in the paper: SAH by the root box's area, EPO by
+//! the scene's total triangle area A(S); both weight inner nodes by C_inn and triangle tests by
+//! C_tri ([`CostModel`], 1.2 and 1.0 by default).
+//!
+//! ```
+//! use bvhq_metrics::{tree_metrics, CostModel};
+//!
+//! let scene = bvhq_scenes::open_scene("zoo:city:2000:1")?;
+//! let cost = CostModel::default();
+//! let sah_tree = bvhq_build::make_builder("sweep_sah", &[])?.build(&scene)?;
+//! let lbvh = bvhq_build::make_builder("lbvh", &[])?.build(&scene)?;
+//! let (a, b) = (tree_metrics(&sah_tree, &scene, cost), tree_metrics(&lbvh, &scene, cost));
+//! // The SAH and EPO are sums of their inner-node and leaf terms (Eq. 1 and Eq. 3).
+//! assert!((a.sah - (a.sah_inner + a.sah_leaf)).abs() <= 1e-9 * a.sah);
+//! assert!((a.epo - (a.epo_inner + a.epo_leaf)).abs() <= 1e-9 * a.epo);
+//! // A top-down SAH build beats one triangle per Morton leaf on the SAH it minimises.
+//! assert!(a.sah < b.sah, "sweep_sah {} vs lbvh {}", a.sah, b.sah);
+//! println!("SAH {:.1} vs {:.1}, EPO {:.1} vs {:.1}", a.sah, b.sah, a.epo, b.epo);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
 #![forbid(unsafe_code)]
+#![deny(missing_docs)]
 
 pub mod clip;
 pub mod epo;

@@ -3,6 +3,7 @@
 //! - [`load_scene`]: OBJ, PLY (ASCII / binary, both endiannesses) and glTF / GLB files, with
 //!   viewpoints from a `NAME.views.json` beside the mesh when there is one,
 //! - [`ply::write_binary`]: the PLY writer, so generated scenes can be saved,
+//! - [`shape`]: shape statistics (area spread, axis-facing surface, slivers) to compare scenes,
 //! - [`zoo`]: the built-in procedural scenes, deterministic from (kind, budget, seed).
 //!
 //! Every error names the file and the line or byte offset (see [`bvhq_core::InputError`]).
@@ -14,6 +15,7 @@
 pub mod gltf;
 pub mod obj;
 pub mod ply;
+pub mod shape;
 pub mod views;
 pub mod zoo;
 

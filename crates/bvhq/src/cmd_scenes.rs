@@ -12,7 +12,8 @@ pub enum ScenesCommand {
     /// Generate a built-in scene and write it as binary PLY or OBJ, by the extension of --out
     /// (with its .views.json beside it).
     Gen(GenArgs),
-    /// Describe a scene file or zoo scene: triangles, bounds, area, degenerate triangles, views.
+    /// Describe a scene file or zoo scene: triangles, bounds, area, degenerate triangles, views,
+    /// and shape statistics (area spread, axis-facing surface, slivers, tessellation).
     Info(InfoArgs),
 }
 
@@ -81,8 +82,11 @@ pub fn run(cmd: ScenesCommand) -> Result<(), CliError> {
         ScenesCommand::Info(a) => {
             let scene = bvhq_scenes::open_scene(&a.scene)?;
             let info = scene.info();
+            let shape = bvhq_scenes::shape::shape(&scene);
             if a.json {
-                println!("{}", serde_json::to_string_pretty(&info).map_err(|e| CliError::other(e.to_string()))?);
+                let mut v = serde_json::to_value(&info).map_err(|e| CliError::other(e.to_string()))?;
+                v["shape"] = serde_json::to_value(&shape).map_err(|e| CliError::other(e.to_string()))?;
+                println!("{}", serde_json::to_string_pretty(&v).map_err(|e| CliError::other(e.to_string()))?);
             } else {
                 println!("name        {}", info.name);
                 println!("source      {}", info.source);
@@ -93,6 +97,13 @@ pub fn run(cmd: ScenesCommand) -> Result<(), CliError> {
                 println!("bounds      {:?} .. {:?}", info.bounds.min.to_array(), info.bounds.max.to_array());
                 println!("area        {:.6e}", info.total_area);
                 println!("viewpoints  {}", info.viewpoints.join(", "));
+                println!("shape       (non-degenerate triangles; see docs/results.md, zoo kinds and real meshes)");
+                println!("  area CV                 {:.3}", shape.area_cv);
+                println!("  area spread p99/p1      10^{:.2}", shape.area_log_spread);
+                println!("  axis-facing area        {:.3}", shape.axis_facing_area);
+                println!("  median aspect           {:.2}", shape.median_aspect);
+                println!("  median box SA / area    {:.2}", shape.median_box_over_area);
+                println!("  extent / median edge    {:.0}", shape.extent_over_edge);
             }
             Ok(())
         }

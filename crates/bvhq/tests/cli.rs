@@ -140,6 +140,35 @@ fn scenes_list_names_kinds_that_gen_accepts() {
 }
 
 #[test]
+fn scenes_info_prints_shape_statistics_of_a_hand_made_mesh() {
+    let d = tmp();
+    // two triangles of a unit square in z = 0 (axis-facing, right isosceles) and one tilted
+    // triangle of the same area, four times as large an aspect
+    let v = [
+        [0.0, 0.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [1.0, 1.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0],
+        [4.0, 0.0, 1.25],
+        [2.0, 0.25, 1.25],
+    ];
+    std::fs::write(d.path().join("m.ply"), ascii_ply(&v, &[[0, 1, 2], [0, 2, 3], [4, 5, 6]])).unwrap();
+    let info = json(&ok(d.path(), &["scenes", "info", "m.ply", "--json"]));
+    let shape = &info["shape"];
+    assert_eq!(shape["triangles"].as_u64(), Some(3), "{info}");
+    let axis = shape["axis_facing_area"].as_f64().unwrap();
+    let a_tilted = 0.5 * {
+        let (e1, e2) = ([4.0f64, 0.0, 0.25], [2.0f64, 0.25, 0.25]);
+        let c = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]];
+        (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt()
+    };
+    assert!((axis - 1.0 / (1.0 + a_tilted)).abs() < 1e-6, "axis-facing fraction {axis}, tilted area {a_tilted}");
+    let text = ok(d.path(), &["scenes", "info", "m.ply"]);
+    assert!(text.contains("axis-facing area"), "{text}");
+}
+
+#[test]
 fn scenes_gen_rejects_bad_kind_budget_and_unwritable_out() {
     let d = tmp();
     bad_input(d.path(), &["scenes", "gen", "nosuch", "--budget", "2000", "--out", "a.ply"], &["nosuch"], &["a.ply"]);
