@@ -6,6 +6,7 @@
 //! - `optimize/`: passes over an existing tree (leaf_collapse, rotations, bittner, treelet,
 //!   reinsertion),
 //! - `split/`: triangle splitting (the STreelet pre-pass),
+//! - `wide/`: collapses of a binary tree into a 4- or 8-wide one (greedy, SAH-optimal DP),
 //! - `params`: parameter parsing shared by all builders (`k=v` pairs over the defaults).
 
 pub mod builders;
@@ -14,6 +15,7 @@ pub mod optimize;
 pub mod params;
 pub mod registry;
 pub mod split;
+pub mod wide;
 
 pub use params::{parse_params, BuildError, Params};
 pub use registry::{make_builder, registry, BuilderEntry, PAPER_BUILDERS};

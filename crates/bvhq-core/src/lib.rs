@@ -67,7 +67,7 @@ pub use error::InputError;
 pub use glam::{Mat3, Mat4, Quat, Vec3};
 pub use scene::{Scene, SceneInfo, Viewpoint};
 pub use validate::ValidationError;
-pub use wide::{WideBvh, WideKind, WideNode};
+pub use wide::{WideBvh, WideKind, WideNode, WideValidationError};
 
 /// Default cost of an inner node in the SAH and EPO (two ray–box tests), from the paper.
 pub const C_INN: f64 = 1.2;
