@@ -3,7 +3,9 @@
 //! - [`sah`]: surface area heuristic cost (C_inn = 1.2, C_tri = 1.0), and tree statistics,
 //! - [`epo`]: end-point overlap (Eq. 3), exact, with split references, plus a Monte Carlo
 //!   estimate; built on [`clip`] (triangle ∩ box area, the core's clipper),
-//! - [`lcv`]: leaf count variability, the standard deviation of leaves visited per ray.
+//! - [`lcv`]: leaf count variability, the standard deviation of leaves visited per ray,
+//! - [`ray_weighted`]: beyond the paper, the SAH and EPO weighted by a sample of traced rays
+//!   (RSAH, REPO, after Bittner & Havran's ray distribution heuristics).
 //!
 //! All metrics are in f64 and normalised as in the paper: SAH by the root box's area, EPO by
 //! the scene's total triangle area A(S); both weight inner nodes by C_inn and triangle tests by
@@ -32,7 +34,9 @@
 pub mod clip;
 pub mod epo;
 pub mod lcv;
+pub mod ray_weighted;
 pub mod sah;
+pub mod wide;
 
 /// Cost constants shared by SAH and EPO; the defaults are the paper's.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
