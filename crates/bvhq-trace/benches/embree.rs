@@ -1,0 +1,436 @@
+//! bvhq's kernels side by side with Embree 3 (`rtcIntersect1`, `rtcOccluded1`) on the same
+//! triangles and the same rays, single thread, in one run: Embree with its default build
+//! (BVH8 on AVX2, medium build quality) against bvhq's binary scalar kernel on a `sweep_sah`
+//! tree and the wide kernels on that tree collapsed to widths 4 and 8 (greedy and
+//! SAH-optimal DP collapses of `bvhq_build::wide`).
+//!
+//! Before timing, every contender's hits are checked against bvhq's scalar kernel: closest
+//! hits must name the same triangle at a distance within 1e-4 (relative), any-hit queries must
+//! agree on occlusion. Mismatches are counted and reported, not fatal: Embree's triangle test
+//! is not the watertight one, so rays through shared edges or grazing triangles may differ.
+//! Timing: 2 warm-up rounds, then interleaved rounds (one run of each contender per round,
+//! the order rotated each round), median ns/ray of wall clock and of the thread's CPU time,
+//! and each contender's ratio to Embree.
+//!
+//! Needs `--features embree` (links the system's libembree3; Debian: libembree-dev).
+//! Scenes from /work/shared/scenes (or $BVHQ_SHARED/scenes), viewpoints from the `.views.json`
+//! beside each; `BVHQ_EMBREE_SCENES=a,b` picks scenes, `BVHQ_EMBREE_ROUNDS=N` the measured
+//! rounds (default 9), `BVHQ_EMBREE_RES=WxH` the image size (default 192x144, 1 sample per
+//! pixel for every ray kind).
+//!
+//! Run: `cargo bench -p bvhq-trace --features embree --bench embree`.
+
+use bvhq_build::wide::{collapse, CollapseKind, CollapseParams};
+use bvhq_core::Scene;
+use bvhq_trace::scalar::trace_rays;
+use bvhq_trace::wide_kernel::trace_wide_with;
+use bvhq_trace::{machine_info, Hit, Isa, Query, Ray, RayKind, RayParams, RaySet, TraceLayout, WideLayout};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// A hand-written binding of the dozen Embree 3 calls this harness needs. Bindings on
+/// crates.io could not be searched from the development machine (`cargo search` had no
+/// registry access), and the Embree 3 crates known there are not kept up to date; the
+/// declarations below follow /usr/include/embree3 (3.13) field by field.
+#[allow(non_camel_case_types, non_snake_case, dead_code)]
+mod ffi {
+    use std::ffi::{c_char, c_uint, c_void};
+
+    pub type RTCDevice = *mut c_void;
+    pub type RTCScene = *mut c_void;
+    pub type RTCGeometry = *mut c_void;
+
+    pub const RTC_GEOMETRY_TYPE_TRIANGLE: c_uint = 0;
+    pub const RTC_BUFFER_TYPE_INDEX: c_uint = 0;
+    pub const RTC_BUFFER_TYPE_VERTEX: c_uint = 1;
+    pub const RTC_FORMAT_UINT3: c_uint = 0x5003;
+    pub const RTC_FORMAT_FLOAT3: c_uint = 0x9003;
+    pub const RTC_INVALID_GEOMETRY_ID: c_uint = u32::MAX;
+    pub const RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT: c_uint = 0;
+
+    /// `struct RTCIntersectContext` with RTC_MAX_INSTANCE_LEVEL_COUNT = 1 and RTC_MIN_WIDTH
+    /// off (rtcore_config.h of the installed build).
+    #[repr(C)]
+    pub struct RTCIntersectContext {
+        pub flags: c_uint,
+        pub filter: *const c_void,
+        pub instID: [c_uint; 1],
+    }
+
+    #[repr(C, align(16))]
+    #[derive(Clone, Copy)]
+    pub struct RTCRay {
+        pub org: [f32; 3],
+        pub tnear: f32,
+        pub dir: [f32; 3],
+        pub time: f32,
+        pub tfar: f32,
+        pub mask: c_uint,
+        pub id: c_uint,
+        pub flags: c_uint,
+    }
+
+    #[repr(C, align(16))]
+    #[derive(Clone, Copy)]
+    pub struct RTCHit {
+        pub Ng: [f32; 3],
+        pub u: f32,
+        pub v: f32,
+        pub primID: c_uint,
+        pub geomID: c_uint,
+        pub instID: [c_uint; 1],
+    }
+
+    #[repr(C)]
+    #[derive(Clone, Copy)]
+    pub struct RTCRayHit {
+        pub ray: RTCRay,
+        pub hit: RTCHit,
+    }
+
+    #[link(name = "embree3")]
+    extern "C" {
+        pub fn rtcNewDevice(config: *const c_char) -> RTCDevice;
+        pub fn rtcReleaseDevice(device: RTCDevice);
+        pub fn rtcGetDeviceError(device: RTCDevice) -> c_uint;
+        pub fn rtcNewScene(device: RTCDevice) -> RTCScene;
+        pub fn rtcReleaseScene(scene: RTCScene);
+        pub fn rtcNewGeometry(device: RTCDevice, kind: c_uint) -> RTCGeometry;
+        pub fn rtcReleaseGeometry(geometry: RTCGeometry);
+        pub fn rtcSetNewGeometryBuffer(
+            geometry: RTCGeometry,
+            kind: c_uint,
+            slot: c_uint,
+            format: c_uint,
+            byte_stride: usize,
+            item_count: usize,
+        ) -> *mut c_void;
+        pub fn rtcCommitGeometry(geometry: RTCGeometry);
+        pub fn rtcAttachGeometry(scene: RTCScene, geometry: RTCGeometry) -> c_uint;
+        pub fn rtcCommitScene(scene: RTCScene);
+        pub fn rtcIntersect1(scene: RTCScene, context: *mut RTCIntersectContext, rayhit: *mut RTCRayHit);
+        pub fn rtcOccluded1(scene: RTCScene, context: *mut RTCIntersectContext, ray: *mut RTCRay);
+    }
+
+    /// `rtcInitIntersectContext` (an inline function of the header).
+    pub fn init_context() -> RTCIntersectContext {
+        RTCIntersectContext {
+            flags: RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT,
+            filter: std::ptr::null(),
+            instID: [RTC_INVALID_GEOMETRY_ID],
+        }
+    }
+}
+
+/// An Embree device and scene holding one triangle mesh, released on drop.
+struct Embree {
+    device: ffi::RTCDevice,
+    scene: ffi::RTCScene,
+}
+
+impl Embree {
+    /// The scene's triangles in id order (Embree's primID = bvhq's triangle id), built with
+    /// Embree's defaults; one build thread, so that the build does not crowd the machine.
+    fn new(scene: &Scene) -> Embree {
+        // SAFETY: the calls follow the Embree 3 API: every pointer passed is valid for the
+        // call, the buffers returned by rtcSetNewGeometryBuffer hold `item_count` items of
+        // `byte_stride` bytes and are filled within those bounds.
+        unsafe {
+            let device = ffi::rtcNewDevice(c"threads=1".as_ptr());
+            assert!(!device.is_null(), "rtcNewDevice failed");
+            let es = ffi::rtcNewScene(device);
+            let geom = ffi::rtcNewGeometry(device, ffi::RTC_GEOMETRY_TYPE_TRIANGLE);
+            let nv = scene.positions.len();
+            let vb = ffi::rtcSetNewGeometryBuffer(geom, ffi::RTC_BUFFER_TYPE_VERTEX, 0, ffi::RTC_FORMAT_FLOAT3, 12, nv)
+                as *mut f32;
+            assert!(!vb.is_null(), "vertex buffer");
+            for (i, p) in scene.positions.iter().enumerate() {
+                *vb.add(3 * i) = p.x;
+                *vb.add(3 * i + 1) = p.y;
+                *vb.add(3 * i + 2) = p.z;
+            }
+            let nt = scene.indices.len();
+            let ib = ffi::rtcSetNewGeometryBuffer(geom, ffi::RTC_BUFFER_TYPE_INDEX, 0, ffi::RTC_FORMAT_UINT3, 12, nt)
+                as *mut u32;
+            assert!(!ib.is_null(), "index buffer");
+            for (i, t) in scene.indices.iter().enumerate() {
+                for (k, &v) in t.iter().enumerate() {
+                    *ib.add(3 * i + k) = v;
+                }
+            }
+            ffi::rtcCommitGeometry(geom);
+            ffi::rtcAttachGeometry(es, geom);
+            ffi::rtcReleaseGeometry(geom);
+            ffi::rtcCommitScene(es);
+            assert_eq!(ffi::rtcGetDeviceError(device), 0, "Embree reported an error while building");
+            Embree { device, scene: es }
+        }
+    }
+
+    /// Closest hits of `rays` (t = tfar, triangle = primID).
+    fn intersect(&self, rays: &[Ray], out: &mut [Hit]) {
+        let mut ctx = ffi::init_context();
+        for (r, o) in rays.iter().zip(out.iter_mut()) {
+            let mut rh = ffi::RTCRayHit {
+                ray: ffi::RTCRay {
+                    org: r.org,
+                    tnear: r.t_min,
+                    dir: r.dir,
+                    time: 0.0,
+                    tfar: r.t_max,
+                    mask: u32::MAX,
+                    id: 0,
+                    flags: 0,
+                },
+                hit: ffi::RTCHit {
+                    Ng: [0.0; 3],
+                    u: 0.0,
+                    v: 0.0,
+                    primID: ffi::RTC_INVALID_GEOMETRY_ID,
+                    geomID: ffi::RTC_INVALID_GEOMETRY_ID,
+                    instID: [ffi::RTC_INVALID_GEOMETRY_ID],
+                },
+            };
+            // SAFETY: the scene is committed; `ctx` and `rh` are valid, aligned structures.
+            unsafe { ffi::rtcIntersect1(self.scene, &mut ctx, &mut rh) };
+            *o = if rh.hit.geomID == ffi::RTC_INVALID_GEOMETRY_ID {
+                Hit { t: r.t_max, tri: Hit::NONE }
+            } else {
+                Hit { t: rh.ray.tfar, tri: rh.hit.primID }
+            };
+        }
+    }
+
+    /// Occlusion of `rays`: a hit (triangle 0, t = 0: Embree does not say which) or a miss.
+    fn occluded(&self, rays: &[Ray], out: &mut [Hit]) {
+        let mut ctx = ffi::init_context();
+        for (r, o) in rays.iter().zip(out.iter_mut()) {
+            let mut ray = ffi::RTCRay {
+                org: r.org,
+                tnear: r.t_min,
+                dir: r.dir,
+                time: 0.0,
+                tfar: r.t_max,
+                mask: u32::MAX,
+                id: 0,
+                flags: 0,
+            };
+            // SAFETY: the scene is committed; `ctx` and `ray` are valid, aligned structures.
+            unsafe { ffi::rtcOccluded1(self.scene, &mut ctx, &mut ray) };
+            *o =
+                if ray.tfar == f32::NEG_INFINITY { Hit { t: 0.0, tri: 0 } } else { Hit { t: r.t_max, tri: Hit::NONE } };
+        }
+    }
+}
+
+impl Drop for Embree {
+    fn drop(&mut self) {
+        // SAFETY: both handles were made by `new` and are released once.
+        unsafe {
+            ffi::rtcReleaseScene(self.scene);
+            ffi::rtcReleaseDevice(self.device);
+        }
+    }
+}
+
+fn scenes_dir() -> PathBuf {
+    match std::env::var("BVHQ_SHARED") {
+        Ok(s) => PathBuf::from(s).join("scenes"),
+        Err(_) => PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/scenes")),
+    }
+}
+
+/// CPU time of the calling thread (Linux), which excludes time spent waiting for a core.
+fn thread_cpu_ns() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes the timespec it is given.
+    if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) } == 0 {
+        ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64
+    } else {
+        f64::NAN
+    }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    if v.is_empty() {
+        f64::NAN
+    } else if v.len() % 2 == 1 {
+        v[v.len() / 2]
+    } else {
+        0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
+    }
+}
+
+/// How a contender's hits differ from the reference's.
+#[derive(Default, Debug)]
+struct Mismatch {
+    /// Closest: hit vs miss; any: occluded vs not.
+    hit_or_miss: usize,
+    /// Closest: another triangle.
+    triangle: usize,
+    /// Closest: the same triangle at a distance off by more than 1e-4 (relative).
+    distance: usize,
+}
+
+fn compare(reference: &[Hit], got: &[Hit], query: Query) -> Mismatch {
+    let mut m = Mismatch::default();
+    for (r, g) in reference.iter().zip(got) {
+        if r.is_hit() != g.is_hit() {
+            m.hit_or_miss += 1;
+        } else if query == Query::Closest && r.is_hit() {
+            if r.tri != g.tri {
+                m.triangle += 1;
+            } else if (r.t - g.t).abs() > 1e-4 * r.t.abs().max(f32::MIN_POSITIVE) {
+                m.distance += 1;
+            }
+        }
+    }
+    m
+}
+
+type Run<'a> = (String, Box<dyn Fn(&mut [Hit]) + 'a>);
+
+fn main() {
+    let dir = scenes_dir();
+    if !dir.exists() {
+        eprintln!("bench embree: {} is absent, skipping", dir.display());
+        return;
+    }
+    let names = std::env::var("BVHQ_EMBREE_SCENES")
+        .unwrap_or_else(|_| "tinybvh-bunny,stanford-dragon,bitterli-country-kitchen,obvhs-kitchen".into());
+    let rounds: usize = std::env::var("BVHQ_EMBREE_ROUNDS").ok().and_then(|v| v.parse().ok()).unwrap_or(9);
+    let (w, h) = std::env::var("BVHQ_EMBREE_RES")
+        .ok()
+        .and_then(|s| s.split_once('x').and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?))))
+        .unwrap_or((192u32, 144u32));
+    let m = machine_info();
+    println!(
+        "machine: {} ({} logical CPUs, features {:?}), wide ISA {:?}",
+        m.cpu,
+        m.logical_cpus,
+        m.features,
+        Isa::best()
+    );
+    println!("rays: {w}x{h} per viewpoint, 1 sample per pixel; {rounds} measured rounds after 2 warm-up rounds");
+    println!();
+    println!("| scene | rays | contender | wall ns/ray | cpu ns/ray | ratio to Embree (wall, cpu) | mismatches (hit/miss, triangle, distance) |");
+    println!("|---|---|---|---:|---:|---|---|");
+    for name in names.split(',') {
+        let scene = match bvhq_scenes::load_scene(&dir.join(format!("{name}.ply"))) {
+            Ok(s) => s,
+            Err(e) => {
+                eprintln!("bench embree: cannot load {name}: {e}; skipping");
+                continue;
+            }
+        };
+        let t0 = Instant::now();
+        let tree = bvhq_build::make_builder("sweep_sah", &[]).and_then(|b| b.build(&scene)).expect("sweep_sah builds");
+        let binary = TraceLayout::from_bvh(&tree, &scene).unwrap();
+        let mut df = tree.clone();
+        df.reorder_depth_first();
+        let mut wides = Vec::new();
+        for (kind, width) in [(CollapseKind::Greedy, 4), (CollapseKind::Greedy, 8), (CollapseKind::Dp, 8)] {
+            let wide = collapse(&df, &CollapseParams::new(kind, width)).expect("collapse");
+            wides.push((format!("bvhq_wide{width}_{}", kind.name()), WideLayout::from_wide(&wide, &scene).unwrap()));
+        }
+        let t_bvhq = t0.elapsed().as_secs_f64();
+        let t0 = Instant::now();
+        let embree = Embree::new(&scene);
+        let t_embree = t0.elapsed().as_secs_f64();
+        eprintln!(
+            "{name}: {} triangles; bvhq sweep_sah + collapses {t_bvhq:.1} s, Embree build (1 thread) {t_embree:.1} s",
+            scene.triangle_count()
+        );
+        for kind in [RayKind::Primary, RayKind::Diffuse, RayKind::Shadow, RayKind::Ao] {
+            let p = RayParams { kind, width: w, height: h, spp: 1, ..RayParams::default() };
+            let rays = RaySet::generate(&scene, &tree, &p).unwrap();
+            let q = rays.query();
+            let rs = &rays.rays;
+            let mut runs: Vec<Run> = Vec::new();
+            let embree_name = if q == Query::Closest { "embree_intersect1" } else { "embree_occluded1" };
+            runs.push((
+                embree_name.into(),
+                Box::new(
+                    |out: &mut [Hit]| {
+                        if q == Query::Closest {
+                            embree.intersect(rs, out)
+                        } else {
+                            embree.occluded(rs, out)
+                        }
+                    },
+                ),
+            ));
+            runs.push((
+                "bvhq_scalar_binary".into(),
+                Box::new(|out: &mut [Hit]| out.copy_from_slice(&trace_rays(&binary, rs, q, false).hits)),
+            ));
+            for (wname, layout) in &wides {
+                runs.push((
+                    wname.clone(),
+                    Box::new(move |out: &mut [Hit]| {
+                        out.copy_from_slice(&trace_wide_with(layout, rs, q, Isa::best(), false).hits)
+                    }),
+                ));
+            }
+            // Checks against bvhq's scalar kernel.
+            let reference = trace_rays(&binary, rs, q, false).hits;
+            let mut out = vec![Hit { t: 0.0, tri: Hit::NONE }; rs.len()];
+            let mut mismatches = Vec::new();
+            for (_, f) in &runs {
+                f(&mut out);
+                mismatches.push(compare(&reference, &out, q));
+            }
+            // Interleaved timing, order rotated every round.
+            let n = rs.len().max(1) as f64;
+            let mut wall = vec![Vec::new(); runs.len()];
+            let mut cpu = vec![Vec::new(); runs.len()];
+            for round in 0..rounds + 2 {
+                for k in 0..runs.len() {
+                    let i = (k + round) % runs.len();
+                    let c0 = thread_cpu_ns();
+                    let t = Instant::now();
+                    (runs[i].1)(&mut out);
+                    let dt = t.elapsed().as_nanos() as f64;
+                    let dc = thread_cpu_ns() - c0;
+                    std::hint::black_box(&out);
+                    if round >= 2 {
+                        wall[i].push(dt / n);
+                        cpu[i].push(dc / n);
+                    }
+                }
+            }
+            let wall: Vec<f64> = wall.iter_mut().map(|v| median(v)).collect();
+            let cpu: Vec<f64> = cpu.iter_mut().map(|v| median(v)).collect();
+            for i in 0..runs.len() {
+                let mm = &mismatches[i];
+                println!(
+                    "| {name} | {} {} | {} | {:.1} | {:.1} | {:.2}, {:.2} | {}, {}, {} |",
+                    rs.len(),
+                    kind.name(),
+                    runs[i].0,
+                    wall[i],
+                    cpu[i],
+                    wall[i] / wall[0],
+                    cpu[i] / cpu[0],
+                    mm.hit_or_miss,
+                    mm.triangle,
+                    mm.distance
+                );
+            }
+            for (wname, layout) in &wides {
+                let c = trace_wide_with(layout, rs, q, Isa::best(), true).counters.unwrap();
+                let k = c.len().max(1) as f64;
+                let s = |f: fn(&bvhq_trace::WideCounters) -> u32| c.iter().map(|x| f(x) as f64).sum::<f64>() / k;
+                eprintln!(
+                    "   {name} {} {wname}: per ray {:.1} wide nodes, {:.1} boxes, {:.1} leaves, {:.1} triangles",
+                    kind.name(),
+                    s(|x| x.nodes),
+                    s(|x| x.boxes),
+                    s(|x| x.leaves),
+                    s(|x| x.tris)
+                );
+            }
+        }
+    }
+}

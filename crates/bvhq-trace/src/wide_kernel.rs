@@ -1,0 +1,569 @@
+//! The wide kernels: one ray at a time through a [`WideLayout`] (4 or 8 children per node, as
+//! Embree's BVH4/BVH8 kernels), closest hit ([`trace_wide`]) and any hit (occlusion, for
+//! shadow and AO rays), every child box of a node tested at once.
+//!
+//! Per ray, the setup is done once ([`RayPre`]: reciprocal direction, Woop's shear). At an
+//! inner node the `W` slab tests run in SIMD lanes: per axis, one load of the near plane row
+//! and one of the far plane row (chosen by the direction's sign), `(plane − org)·inv` as in
+//! the binary kernels' reference test [`crate::scalar::test_children`] (the same operations
+//! in the same order, the far distances with the conservative reciprocal `inv_far`, a NaN
+//! slab distance losing every max / min), and the hit lanes as a bit mask. The hit children
+//! are then visited nearest first: one hit child is entered directly; of two, the nearer is
+//! entered and the other pushed; three or more are pushed and sorted by entry distance
+//! (insertion sort on the stack, as Embree's BVH8 kernels sort at run time), and the nearest
+//! is popped. Order: entry distance, then child slot. A stack entry is a child and its entry
+//! distance; a popped entry farther than the current hit (times [`HIT_SLACK`]) is skipped,
+//! and box tests cull against the same limit.
+//!
+//! Leaves test their triangles four at a time from the layout's pre-gathered blocks with the
+//! watertight test of Woop, Benthin & Wald: lane `l` performs exactly the operations of
+//! [`intersect`] (an exact-zero edge function is redone by [`intersect`] itself) and every
+//! line hit takes its distance from [`plane_distance`], so hit distances are bit-identical to
+//! the binary kernels' and the closest hit (smallest distance, ties to the smallest triangle
+//! id) equals theirs and the brute-force reference's, whatever the tree.
+//!
+//! Instruction sets: the box test is compiled for AVX2 (W = 8: one 256-bit register per
+//! plane row; W = 4: 128-bit), for AVX-512 (the same code compiled with AVX-512F/BW/VL
+//! enabled, so the compiler may use the wider register file and mask registers; it is chosen
+//! only when the CPU reports those features and is **untested on the development machine**,
+//! an AMD EPYC without AVX-512), and portably (plain lane loops). The ISA is detected once
+//! per call ([`Isa::best`]); the paths compute the same values, so hits and counters agree
+//! (tested). The triangle test uses SSE on x86-64 (baseline) and [`intersect`] elsewhere.
+//!
+//! Bounds checks: nodes and blocks are read without them. Invariants (made by
+//! [`WideLayout::from_wide`], whose arrays are private): every inner child index is below
+//! the node count, and every leaf's blocks `index .. index + ⌈count / 4⌉` lie inside the
+//! block array; unused lanes have the empty box, which no ray enters, so their (unused)
+//! child is never followed. The stack has [`WideLayout::stack_size`] entries, which bounds
+//! the pending siblings: at most `W − 1` per level of the current path plus the `W` pushed at
+//! the deepest node before one is popped.
+
+use crate::counters::RayCounters;
+use crate::layout::ChildRef;
+use crate::rays::{Query, Ray, RaySet};
+use crate::scalar::{fmax, fmin, Hit, StackEntry, TraceResult};
+use crate::simd::Isa;
+use crate::triangle::{closer, intersect, plane_distance, RayPre, HIT_SLACK};
+use crate::wide_layout::{TriBlock, WideLayout, WideNodes, WideTraceNode, TRI_BLOCK};
+
+/// Per-ray counters of a wide traversal.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct WideCounters {
+    /// Wide inner nodes visited (their child boxes tested).
+    pub nodes: u32,
+    /// Child boxes tested: the children of the visited nodes (unused lanes not counted).
+    pub boxes: u32,
+    /// Leaves visited (their triangles tested).
+    pub leaves: u32,
+    /// Triangle tests.
+    pub tris: u32,
+}
+
+impl WideCounters {
+    /// As the binary kernels' counters: `inner` counts wide nodes visited.
+    pub fn ray_counters(&self) -> RayCounters {
+        RayCounters { inner: self.nodes, leaves: self.leaves, tris: self.tris }
+    }
+}
+
+/// Hits for every ray and, when asked for, the wide counters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WideResult {
+    /// One hit per ray, as [`crate::scalar::trace_scalar`] reports them.
+    pub hits: Vec<Hit>,
+    /// Per-ray counters, when counting.
+    pub counters: Option<Vec<WideCounters>>,
+}
+
+const PORTABLE: u8 = 0;
+const AVX2: u8 = 1;
+const AVX512: u8 = 2;
+
+/// The per-ray constants of the box test.
+#[derive(Clone, Copy)]
+struct BoxConsts {
+    org: [f32; 3],
+    inv: [f32; 3],
+    inv_far: [f32; 3],
+    /// The plane rows of the near and far slab planes per axis: `axis + 3·side`, below 6.
+    near_row: [usize; 3],
+    far_row: [usize; 3],
+    t_min: f32,
+}
+
+impl BoxConsts {
+    #[inline(always)]
+    fn new(pre: &RayPre) -> BoxConsts {
+        BoxConsts {
+            org: pre.org,
+            inv: pre.inv,
+            inv_far: pre.inv_far,
+            near_row: [0, 1, 2].map(|a| a + 3 * (pre.neg[a] & 1)),
+            far_row: [0, 1, 2].map(|a| a + 3 * ((pre.neg[a] & 1) ^ 1)),
+            t_min: pre.t_min,
+        }
+    }
+}
+
+/// Entry distances of a node's lanes, aligned for one vector store.
+#[derive(Clone, Copy)]
+#[repr(C, align(32))]
+struct Lanes<const W: usize>([f32; W]);
+
+/// Slab tests of all `W` children of `node`: the hit mask (bit c for child c) and each lane's
+/// entry distance in `dist`; per lane exactly [`crate::scalar::test_children`]'s values.
+///
+/// # Safety
+/// With `ISA` = AVX2 or AVX-512 the CPU must have the features that path is compiled with
+/// (the caller is compiled for them), and `W` must be 4 or 8.
+#[inline(always)]
+unsafe fn test_node<const W: usize, const ISA: u8>(
+    b: &BoxConsts,
+    node: &WideTraceNode<W>,
+    far_limit: f32,
+    dist: &mut Lanes<W>,
+) -> u32 {
+    #[cfg(target_arch = "x86_64")]
+    if ISA != PORTABLE {
+        use std::arch::x86_64::*;
+        // SAFETY: the caller guarantees AVX2 (or AVX-512); the loads read plane row r < 6
+        // (BoxConsts::new) of the node, W floats at byte offset 4·W·r from the 64-byte
+        // aligned node start: 16-byte (W = 4) or 32-byte (W = 8) aligned, inside the node;
+        // the store writes W floats into the 32-byte aligned `dist`.
+        unsafe {
+            let p = node.planes.as_ptr() as *const f32;
+            if W == 8 {
+                let mut near = _mm256_set1_ps(b.t_min);
+                let mut far = _mm256_set1_ps(far_limit);
+                for a in 0..3 {
+                    let o = _mm256_set1_ps(b.org[a]);
+                    let tn = _mm256_mul_ps(
+                        _mm256_sub_ps(_mm256_load_ps(p.add(8 * b.near_row[a])), o),
+                        _mm256_set1_ps(b.inv[a]),
+                    );
+                    let tf = _mm256_mul_ps(
+                        _mm256_sub_ps(_mm256_load_ps(p.add(8 * b.far_row[a])), o),
+                        _mm256_set1_ps(b.inv_far[a]),
+                    );
+                    // The slab distance is the first operand: its NaN loses (as fmax / fmin).
+                    near = _mm256_max_ps(tn, near);
+                    far = _mm256_min_ps(tf, far);
+                }
+                _mm256_store_ps(dist.0.as_mut_ptr(), near);
+                return _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(near, far)) as u32;
+            } else {
+                let mut near = _mm_set1_ps(b.t_min);
+                let mut far = _mm_set1_ps(far_limit);
+                for a in 0..3 {
+                    let o = _mm_set1_ps(b.org[a]);
+                    let tn = _mm_mul_ps(_mm_sub_ps(_mm_load_ps(p.add(4 * b.near_row[a])), o), _mm_set1_ps(b.inv[a]));
+                    let tf = _mm_mul_ps(_mm_sub_ps(_mm_load_ps(p.add(4 * b.far_row[a])), o), _mm_set1_ps(b.inv_far[a]));
+                    near = _mm_max_ps(tn, near);
+                    far = _mm_min_ps(tf, far);
+                }
+                _mm_store_ps(dist.0.as_mut_ptr(), near);
+                return _mm_movemask_ps(_mm_cmple_ps(near, far)) as u32;
+            }
+        }
+    }
+    let _ = ISA;
+    let mut mask = 0u32;
+    for c in 0..W {
+        let mut near = b.t_min;
+        let mut far = far_limit;
+        for a in 0..3 {
+            near = fmax((node.planes[b.near_row[a]][c] - b.org[a]) * b.inv[a], near);
+            far = fmin((node.planes[b.far_row[a]][c] - b.org[a]) * b.inv_far[a], far);
+        }
+        dist.0[c] = near;
+        mask |= ((near <= far) as u32) << c;
+    }
+    mask
+}
+
+/// The four triangles of a block: the mask of lanes (below `valid`) whose line hits their
+/// triangle, and each hit lane's [`plane_distance`]. Lane `l` computes what [`intersect`]
+/// computes for `blk.tri(l)`, in the same order (the operations of
+/// [`crate::triangle::intersect4`], with the corners loaded as rows instead of transposed).
+#[inline(always)]
+fn intersect_block(pre: &RayPre, blk: &TriBlock, valid: usize) -> (u32, [f32; TRI_BLOCK]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        // SAFETY: SSE is part of the x86-64 baseline; every load reads one 16-byte aligned
+        // row `blk.v[corner][axis]` (the block is 16-byte aligned, rows are 16 bytes), the
+        // store writes 4 floats into `t`.
+        unsafe {
+            let valid_mask = (1u32 << valid.min(4)) - 1;
+            let kx = pre.k[0].min(2);
+            let ky = pre.k[1].min(2);
+            let kz = pre.k[2].min(2);
+            let (okx, oky, okz) = (_mm_set1_ps(pre.org_k[0]), _mm_set1_ps(pre.org_k[1]), _mm_set1_ps(pre.org_k[2]));
+            let (sx, sy, sz) = (_mm_set1_ps(pre.shear[0]), _mm_set1_ps(pre.shear[1]), _mm_set1_ps(pre.shear[2]));
+            let v = &blk.v;
+            let ld = |c: usize, a: usize| _mm_load_ps(v[c][a].as_ptr());
+            let (akx, aky, akz) = (_mm_sub_ps(ld(0, kx), okx), _mm_sub_ps(ld(0, ky), oky), _mm_sub_ps(ld(0, kz), okz));
+            let (bkx, bky, bkz) = (_mm_sub_ps(ld(1, kx), okx), _mm_sub_ps(ld(1, ky), oky), _mm_sub_ps(ld(1, kz), okz));
+            let (ckx, cky, ckz) = (_mm_sub_ps(ld(2, kx), okx), _mm_sub_ps(ld(2, ky), oky), _mm_sub_ps(ld(2, kz), okz));
+            let ax = _mm_sub_ps(akx, _mm_mul_ps(sx, akz));
+            let ay = _mm_sub_ps(aky, _mm_mul_ps(sy, akz));
+            let bx = _mm_sub_ps(bkx, _mm_mul_ps(sx, bkz));
+            let by = _mm_sub_ps(bky, _mm_mul_ps(sy, bkz));
+            let cx = _mm_sub_ps(ckx, _mm_mul_ps(sx, ckz));
+            let cy = _mm_sub_ps(cky, _mm_mul_ps(sy, ckz));
+            let u = _mm_sub_ps(_mm_mul_ps(cx, by), _mm_mul_ps(cy, bx));
+            let vv = _mm_sub_ps(_mm_mul_ps(ax, cy), _mm_mul_ps(ay, cx));
+            let w = _mm_sub_ps(_mm_mul_ps(bx, ay), _mm_mul_ps(by, ax));
+            let zero = _mm_setzero_ps();
+            let any_zero = _mm_or_ps(_mm_or_ps(_mm_cmpeq_ps(u, zero), _mm_cmpeq_ps(vv, zero)), _mm_cmpeq_ps(w, zero));
+            let any_neg = _mm_or_ps(_mm_or_ps(_mm_cmplt_ps(u, zero), _mm_cmplt_ps(vv, zero)), _mm_cmplt_ps(w, zero));
+            let any_pos = _mm_or_ps(_mm_or_ps(_mm_cmpgt_ps(u, zero), _mm_cmpgt_ps(vv, zero)), _mm_cmpgt_ps(w, zero));
+            let exact_zero = _mm_movemask_ps(any_zero) as u32 & valid_mask;
+            let det = _mm_add_ps(_mm_add_ps(u, vv), w);
+            let miss = _mm_or_ps(_mm_and_ps(any_neg, any_pos), _mm_cmpeq_ps(det, zero));
+            let mut hit = !(_mm_movemask_ps(miss) as u32) & valid_mask;
+            if hit | exact_zero == 0 {
+                return (0, [0.0; TRI_BLOCK]);
+            }
+            let t_scaled = _mm_add_ps(
+                _mm_add_ps(_mm_mul_ps(u, _mm_mul_ps(sz, akz)), _mm_mul_ps(vv, _mm_mul_ps(sz, bkz))),
+                _mm_mul_ps(w, _mm_mul_ps(sz, ckz)),
+            );
+            let mut t = [0.0f32; TRI_BLOCK];
+            _mm_storeu_ps(t.as_mut_ptr(), _mm_div_ps(t_scaled, det));
+            if exact_zero != 0 {
+                finish_exact_zeros(pre, blk, exact_zero, &mut hit, &mut t);
+            }
+            let mut rest = hit & !exact_zero;
+            while rest != 0 {
+                let l = rest.trailing_zeros() as usize;
+                rest &= rest - 1;
+                t[l] = plane_distance(pre, &blk.tri(l), t[l]);
+            }
+            (hit, t)
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let mut hit = 0u32;
+        let mut t = [0.0f32; TRI_BLOCK];
+        for l in 0..valid.min(TRI_BLOCK) {
+            if let Some(h) = intersect(pre, &blk.tri(l)) {
+                hit |= 1 << l;
+                t[l] = h.t;
+            }
+        }
+        (hit, t)
+    }
+}
+
+/// Lanes with an exact-zero edge function, redone by [`intersect`] (its f64 fallback).
+#[cold]
+#[inline(never)]
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+#[allow(clippy::needless_range_loop)] // the lane indexes the mask and `t`
+fn finish_exact_zeros(pre: &RayPre, blk: &TriBlock, lanes: u32, hit: &mut u32, t: &mut [f32; TRI_BLOCK]) {
+    for l in 0..TRI_BLOCK {
+        if lanes & (1 << l) != 0 {
+            match intersect(pre, &blk.tri(l)) {
+                Some(h) => {
+                    *hit |= 1 << l;
+                    t[l] = h.t;
+                }
+                None => *hit &= !(1 << l),
+            }
+        }
+    }
+}
+
+/// Tests a leaf's triangles in block order, keeping the closest hit; true when an any-hit
+/// query found its occluder.
+///
+/// # Safety
+/// `leaf` is a leaf of the layout whose blocks are `blocks` (see the module notes).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn test_leaf<const COUNT: bool, const ANY: bool>(
+    pre: &RayPre,
+    blocks: &[TriBlock],
+    leaf: ChildRef,
+    best_t: &mut f32,
+    best_id: &mut u32,
+    far_limit: &mut f32,
+    counters: &mut WideCounters,
+) -> bool {
+    let n = leaf.leaf_len() as usize;
+    let first = leaf.index as usize;
+    let mut done = 0usize;
+    let mut bi = 0usize;
+    while done < n {
+        // SAFETY: the leaf's blocks lie inside `blocks` (the caller's guarantee).
+        let blk = unsafe { blocks.get_unchecked(first + bi) };
+        let valid = (n - done).min(TRI_BLOCK);
+        let (mut mask, t) = intersect_block(pre, blk, valid);
+        while mask != 0 {
+            let l = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            if closer(t[l], blk.id[l], pre.t_min, *best_t, *best_id) {
+                *best_t = t[l];
+                *best_id = blk.id[l];
+                *far_limit = *best_t * HIT_SLACK;
+                if ANY {
+                    if COUNT {
+                        counters.tris += l as u32 + 1;
+                    }
+                    return true;
+                }
+            }
+        }
+        if COUNT {
+            counters.tris += valid as u32;
+        }
+        done += valid;
+        bi += 1;
+    }
+    false
+}
+
+/// Traces one ray (see the module notes for the order and the culling).
+///
+/// # Safety
+/// `nodes`, `blocks` and `root` are those of one [`WideLayout`]; `stack` has at least its
+/// [`WideLayout::stack_size`] entries; with `ISA` = AVX2 / AVX-512 the CPU has that path's
+/// features (the caller is compiled for them).
+#[inline(always)]
+unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY: bool>(
+    nodes: &[WideTraceNode<W>],
+    blocks: &[TriBlock],
+    root: ChildRef,
+    ray: &Ray,
+    stack: &mut [StackEntry],
+    counters: &mut WideCounters,
+) -> Hit {
+    let pre = RayPre::new(ray);
+    let boxes = BoxConsts::new(&pre);
+    let mut best_t = ray.t_max;
+    let mut best_id = Hit::NONE;
+    let mut far_limit = best_t * HIT_SLACK;
+    let mut sp = 0usize;
+    let mut cur = root;
+    let mut dist = Lanes([0.0f32; W]);
+    let st = stack.as_mut_ptr();
+    // SAFETY (all `st` accesses): `sp` stays below the stack size (module notes).
+    let entry = |r: ChildRef, t: f32| StackEntry { index: r.index, count: r.count, t };
+    loop {
+        if !cur.is_leaf() {
+            // SAFETY: an inner child index is below the node count (module notes).
+            let node = unsafe { nodes.get_unchecked(cur.index as usize) };
+            // SAFETY: the ISA's features, as the caller guarantees.
+            let mut mask = unsafe { test_node::<W, ISA>(&boxes, node, far_limit, &mut dist) };
+            if COUNT {
+                counters.nodes += 1;
+                counters.boxes += node.child_count() as u32;
+            }
+            if mask != 0 {
+                let c0 = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if mask == 0 {
+                    cur = node.child_ref(c0 & (W - 1));
+                    continue;
+                }
+                let c1 = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                let (c0, c1) = (c0 & (W - 1), c1 & (W - 1));
+                if mask == 0 {
+                    let (t0, t1) = (dist.0[c0], dist.0[c1]);
+                    let (near, far, t_far) = if t1 < t0 { (c1, c0, t0) } else { (c0, c1, t1) };
+                    // SAFETY: see `st`.
+                    unsafe { st.add(sp).write(entry(node.child_ref(far), t_far)) };
+                    sp += 1;
+                    cur = node.child_ref(near);
+                    continue;
+                }
+                // Three or more: push all, sort the pushed run so that the nearest (then the
+                // lowest slot) is on top, and pop it.
+                let base = sp;
+                // SAFETY: see `st`.
+                unsafe {
+                    st.add(sp).write(entry(node.child_ref(c0), dist.0[c0]));
+                    st.add(sp + 1).write(entry(node.child_ref(c1), dist.0[c1]));
+                    sp += 2;
+                    while mask != 0 {
+                        let c = mask.trailing_zeros() as usize & (W - 1);
+                        mask &= mask - 1;
+                        st.add(sp).write(entry(node.child_ref(c), dist.0[c]));
+                        sp += 1;
+                    }
+                    sort_run(st, base, sp);
+                    sp -= 1;
+                    let e = *st.add(sp);
+                    cur = ChildRef { index: e.index, count: e.count };
+                }
+                continue;
+            }
+        } else {
+            if COUNT {
+                counters.leaves += 1;
+            }
+            // SAFETY: `cur` is a leaf of this layout.
+            if unsafe {
+                test_leaf::<COUNT, ANY>(&pre, blocks, cur, &mut best_t, &mut best_id, &mut far_limit, counters)
+            } {
+                return Hit { t: best_t, tri: best_id };
+            }
+        }
+        // Pop the next entry that is not farther than the current hit.
+        loop {
+            if sp == 0 {
+                return Hit { t: best_t, tri: best_id };
+            }
+            sp -= 1;
+            // SAFETY: see `st`.
+            let e = unsafe { *st.add(sp) };
+            if e.t <= far_limit {
+                cur = ChildRef { index: e.index, count: e.count };
+                break;
+            }
+        }
+    }
+}
+
+/// Sorts `st[base..end]` so that entry distances decrease towards the top (`end − 1`), equal
+/// distances with the earlier-pushed (lower slot) entry above: the pop order is (distance,
+/// slot).
+///
+/// # Safety
+/// `st[base..end]` are initialised entries of one allocation.
+#[inline(always)]
+unsafe fn sort_run(st: *mut StackEntry, base: usize, end: usize) {
+    // SAFETY: indices stay in base..end (the caller's guarantee).
+    unsafe {
+        for i in base + 1..end {
+            let e = *st.add(i);
+            let mut j = i;
+            while j > base && (*st.add(j - 1)).t <= e.t {
+                *st.add(j) = *st.add(j - 1);
+                j -= 1;
+            }
+            *st.add(j) = e;
+        }
+    }
+}
+
+/// Traces `rays` into `hits` (and `counters` when `COUNT`).
+///
+/// # Safety
+/// As [`trace_ray`]: the layout's arrays; the ISA's features.
+#[inline(always)]
+unsafe fn trace_slice<const W: usize, const ISA: u8, const COUNT: bool, const ANY: bool>(
+    nodes: &[WideTraceNode<W>],
+    blocks: &[TriBlock],
+    layout: &WideLayout,
+    rays: &[Ray],
+    hits: &mut [Hit],
+    counters: &mut [WideCounters],
+) {
+    let mut stack = vec![StackEntry::default(); layout.stack_size()];
+    let mut dummy = WideCounters::default();
+    for (i, ray) in rays.iter().enumerate() {
+        let c = if COUNT { &mut counters[i] } else { &mut dummy };
+        // SAFETY: as this function's; the stack has the layout's stack size.
+        hits[i] = unsafe { trace_ray::<W, ISA, COUNT, ANY>(nodes, blocks, layout.root, ray, &mut stack, c) };
+    }
+}
+
+/// [`trace_slice`] compiled for AVX2 + FMA.
+///
+/// # Safety
+/// The CPU has every feature of [`crate::simd::AVX2_FEATURES`] (the list below); the arrays
+/// are the layout's.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx,avx2,fma,bmi1,bmi2,popcnt")]
+unsafe fn trace_slice_avx2<const W: usize, const COUNT: bool, const ANY: bool>(
+    nodes: &[WideTraceNode<W>],
+    blocks: &[TriBlock],
+    layout: &WideLayout,
+    rays: &[Ray],
+    hits: &mut [Hit],
+    counters: &mut [WideCounters],
+) {
+    // SAFETY: as this function's.
+    unsafe { trace_slice::<W, AVX2, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters) }
+}
+
+/// [`trace_slice`] compiled for AVX-512 (untested on the development machine).
+///
+/// # Safety
+/// The CPU has every feature of [`crate::simd::AVX512_FEATURES`] (the list below); the
+/// arrays are the layout's.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx,avx2,fma,bmi1,bmi2,popcnt,avx512f,avx512bw,avx512vl")]
+unsafe fn trace_slice_avx512<const W: usize, const COUNT: bool, const ANY: bool>(
+    nodes: &[WideTraceNode<W>],
+    blocks: &[TriBlock],
+    layout: &WideLayout,
+    rays: &[Ray],
+    hits: &mut [Hit],
+    counters: &mut [WideCounters],
+) {
+    // SAFETY: as this function's.
+    unsafe { trace_slice::<W, AVX512, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters) }
+}
+
+/// Runs the instantiation for `isa` (supported: checked by the caller).
+fn dispatch<const W: usize, const COUNT: bool, const ANY: bool>(
+    nodes: &[WideTraceNode<W>],
+    layout: &WideLayout,
+    rays: &[Ray],
+    isa: Isa,
+    hits: &mut [Hit],
+    counters: &mut [WideCounters],
+) {
+    let blocks = layout.blocks();
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU has the AVX-512 features (`isa` is supported); the arrays are the
+        // layout's.
+        Isa::Avx512 => unsafe { trace_slice_avx512::<W, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU has the AVX2 features; the arrays are the layout's.
+        Isa::Avx2 => unsafe { trace_slice_avx2::<W, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters) },
+        // SAFETY: the portable path needs no feature; the arrays are the layout's.
+        _ => unsafe { trace_slice::<W, PORTABLE, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters) },
+    }
+}
+
+/// Traces `rays` with the given instruction set (the best supported one at most: an ISA this
+/// CPU lacks is replaced by [`Isa::best`]), with wide counters when `counters`.
+pub fn trace_wide_with(layout: &WideLayout, rays: &[Ray], query: Query, isa: Isa, counters: bool) -> WideResult {
+    let isa = if isa.supported() { isa } else { Isa::best() };
+    let mut hits = vec![Hit { t: 0.0, tri: Hit::NONE }; rays.len()];
+    let mut c = if counters { vec![WideCounters::default(); rays.len()] } else { Vec::new() };
+    macro_rules! go {
+        ($w:literal, $nodes:expr) => {
+            match (counters, query) {
+                (false, Query::Closest) => dispatch::<$w, false, false>($nodes, layout, rays, isa, &mut hits, &mut c),
+                (false, Query::Any) => dispatch::<$w, false, true>($nodes, layout, rays, isa, &mut hits, &mut c),
+                (true, Query::Closest) => dispatch::<$w, true, false>($nodes, layout, rays, isa, &mut hits, &mut c),
+                (true, Query::Any) => dispatch::<$w, true, true>($nodes, layout, rays, isa, &mut hits, &mut c),
+            }
+        };
+    }
+    match layout.nodes() {
+        WideNodes::W4(n) => go!(4, n),
+        WideNodes::W8(n) => go!(8, n),
+    }
+    WideResult { hits, counters: counters.then_some(c) }
+}
+
+/// Traces rays of one query kind on the calling thread with the best instruction set.
+pub fn trace_wide_rays(layout: &WideLayout, rays: &[Ray], query: Query, counters: bool) -> TraceResult {
+    let r = trace_wide_with(layout, rays, query, Isa::best(), counters);
+    TraceResult { hits: r.hits, counters: r.counters.map(|c| c.iter().map(WideCounters::ray_counters).collect()) }
+}
+
+/// Traces a ray set single-threaded (closest or any hit, as the set says): the same result
+/// type as [`crate::scalar::trace_scalar`], counters with `inner` = wide nodes visited.
+pub fn trace_wide(layout: &WideLayout, rays: &RaySet, counters: bool) -> TraceResult {
+    trace_wide_rays(layout, &rays.rays, rays.query(), counters)
+}
