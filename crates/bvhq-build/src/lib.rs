@@ -8,6 +8,31 @@
 //! - `split/`: triangle splitting (the STreelet pre-pass),
 //! - `wide/`: collapses of a binary tree into a 4- or 8-wide one (greedy, SAH-optimal DP),
 //! - `params`: parameter parsing shared by all builders (`k=v` pairs over the defaults).
+//!
+//! Every builder returns a [`bvhq_core::Bvh`] that records its name and full parameter set;
+//! the tree passes [`bvhq_core::Bvh::validate`] against the builder's own leaf-size limit.
+//! Adding a builder of your own: docs/extending.md.
+//!
+//! ```
+//! use bvhq_build::{make_builder, registry, BuildError};
+//!
+//! let scene = bvhq_core::testing::random_soup(500, 0.05, 1);
+//! let over = [("max_leaf_size".to_string(), "4".to_string())];
+//! let builder = make_builder("binned_sah", &over)?;
+//! let bvh = builder.build(&scene)?;
+//! bvh.validate(&scene)?;
+//! assert_eq!(bvh.info.builder, "binned_sah");
+//! assert_eq!(bvh.info.params["max_leaf_size"], 4);
+//! assert!(bvh.nodes.iter().filter_map(|n| n.ref_range()).all(|r| r.len() <= 4));
+//!
+//! // Unknown names and out-of-range values are errors naming the parameter.
+//! let bad = [("bins".to_string(), "1".to_string())];
+//! assert!(matches!(make_builder("binned_sah", &bad), Err(BuildError::InvalidParam { .. })));
+//! assert!(registry().iter().any(|e| e.name == "sbvh"));
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+#![deny(missing_docs)]
 
 pub mod builders;
 pub mod common;
