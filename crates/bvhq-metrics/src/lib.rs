@@ -5,7 +5,8 @@
 //!   estimate; built on [`clip`] (triangle ∩ box area, the core's clipper),
 //! - [`lcv`]: leaf count variability, the standard deviation of leaves visited per ray,
 //! - [`ray_weighted`]: beyond the paper, the SAH and EPO weighted by a sample of traced rays
-//!   (RSAH, REPO, after Bittner & Havran's ray distribution heuristics).
+//!   (RSAH, REPO, after Bittner & Havran's ray distribution heuristics),
+//! - [`wide`]: SAH and EPO of wide (4-/8-wide) trees, one C_inn per wide-node visit.
 //!
 //! All metrics are in f64 and normalised as in the paper: SAH by the root box's area, EPO by
 //! the scene's total triangle area A(S); both weight inner nodes by C_inn and triangle tests by
