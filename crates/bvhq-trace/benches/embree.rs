@@ -23,7 +23,7 @@
 use bvhq_build::wide::{collapse, CollapseKind, CollapseParams};
 use bvhq_core::Scene;
 use bvhq_trace::scalar::trace_rays;
-use bvhq_trace::wide_kernel::trace_wide_with;
+use bvhq_trace::wide_kernel::{trace_wide_prefetch, trace_wide_with};
 use bvhq_trace::{machine_info, Hit, Isa, Query, Ray, RayKind, RayParams, RaySet, TraceLayout, WideLayout};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -373,6 +373,14 @@ fn main() {
                     }),
                 ));
             }
+            // The prefetch of hit children off, on the width-8 greedy tree.
+            let w8 = &wides[1].1;
+            runs.push((
+                format!("{}_no_prefetch", wides[1].0),
+                Box::new(move |out: &mut [Hit]| {
+                    out.copy_from_slice(&trace_wide_prefetch(w8, rs, q, Isa::best(), false, false).hits)
+                }),
+            ));
             // Checks against bvhq's scalar kernel.
             let reference = trace_rays(&binary, rs, q, false).hits;
             let mut out = vec![Hit { t: 0.0, tri: Hit::NONE }; rs.len()];

@@ -223,6 +223,69 @@ pub fn measure_interleaved(
         .collect()
 }
 
+/// [`measure_interleaved`] for wide layouts: the wide kernel ([`crate::wide_kernel`], counters
+/// off) with instruction set `isa` (an unsupported one is replaced by [`Isa::best`]), every
+/// layout timed in interleaved rounds with the same warm-up, repetitions, adaptation and
+/// pinning. The kernel name is `wide{W}_{isa}`, W the layouts' width.
+pub fn measure_interleaved_wide(
+    layouts: &[&crate::wide_layout::WideLayout],
+    rays: &RaySet,
+    isa: Isa,
+    params: &TimingParams,
+) -> Vec<Timing> {
+    let isa = if isa.supported() { isa } else { Isa::best() };
+    let pinned = params.pin && affinity::pin_current();
+    let n = rays.len().max(1) as f64;
+    let mut samples = vec![Vec::with_capacity(params.reps); layouts.len()];
+    let mut active: Vec<usize> = (0..layouts.len()).collect();
+    let cap = params.max_reps.max(params.reps);
+    let mut round = 0usize;
+    while !active.is_empty() {
+        for &i in &active {
+            let start = Instant::now();
+            let r = crate::wide_kernel::trace_wide_with(layouts[i], &rays.rays, rays.query(), isa, false);
+            let ns = start.elapsed().as_nanos() as f64;
+            std::hint::black_box(&r);
+            if round >= params.warmup {
+                samples[i].push(ns / n);
+            }
+        }
+        round += 1;
+        if round >= params.warmup + params.reps {
+            active.retain(|&i| {
+                params.target_ci > 0.0 && samples[i].len() < cap && !converged(&samples[i], params.target_ci)
+            });
+        }
+    }
+    if pinned {
+        affinity::unpin();
+    }
+    layouts
+        .iter()
+        .zip(samples)
+        .map(|(layout, s)| {
+            let mut sorted = s.clone();
+            sorted.sort_by(|a, b| a.total_cmp(b));
+            let (ci_low_ns_per_ray, ci_high_ns_per_ray) = median_ci(&s);
+            Timing {
+                ci_low_ns_per_ray,
+                ci_high_ns_per_ray,
+                converged: params.target_ci <= 0.0 || converged(&s, params.target_ci),
+                builder: layout.builder.clone(),
+                kernel: format!("wide{}_{}", layout.width, isa.name()),
+                rays: rays.len(),
+                median_ns_per_ray: quantile(&sorted, 0.5),
+                q1_ns_per_ray: quantile(&sorted, 0.25),
+                q3_ns_per_ray: quantile(&sorted, 0.75),
+                min_ns_per_ray: sorted.first().copied().unwrap_or(0.0),
+                max_ns_per_ray: sorted.last().copied().unwrap_or(0.0),
+                samples_ns_per_ray: s,
+                pinned,
+            }
+        })
+        .collect()
+}
+
 /// The machine a measurement ran on.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MachineInfo {
@@ -352,6 +415,30 @@ mod tests {
             let n = t.samples_ns_per_ray.len();
             assert!(n == 9 || (t.converged && t.ci_low_ns_per_ray == t.ci_high_ns_per_ray), "{n} runs");
             assert_eq!(t.converged, t.ci_high_ns_per_ray - t.ci_low_ns_per_ray <= 2e-12 * t.median_ns_per_ray);
+        }
+    }
+
+    #[test]
+    fn wide_timing_runs_every_layout_reps_times() {
+        let scene = bvhq_core::testing::random_soup(200, 0.1, 1);
+        let bvh = crate::brute::median_split_tree(&scene);
+        let rays =
+            RaySet::generate(&scene, &bvh, &crate::RayParams { width: 16, height: 12, ..Default::default() }).unwrap();
+        let wide = bvhq_core::WideBvh {
+            width: 4,
+            nodes: vec![bvhq_core::WideNode::leaf(scene.bounds(), 0, bvh.refs.len() as u32)],
+            refs: bvh.refs.clone(),
+            info: bvh.info.clone(),
+            collapse: serde_json::json!({"collapse": "manual"}),
+        };
+        let layout = crate::wide_layout::WideLayout::from_wide(&wide, &scene).unwrap();
+        let params = TimingParams { warmup: 1, reps: 3, pin: false, target_ci: 0.0, max_reps: 3 };
+        let t = measure_interleaved_wide(&[&layout, &layout], &rays, Isa::Portable, &params);
+        assert_eq!(t.len(), 2);
+        for t in t {
+            assert_eq!(t.samples_ns_per_ray.len(), 3);
+            assert_eq!(t.kernel, "wide4_portable");
+            assert!(t.median_ns_per_ray > 0.0);
         }
     }
 

@@ -339,6 +339,7 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
     ray: &Ray,
     stack: &mut [StackEntry],
     counters: &mut WideCounters,
+    prefetch: bool,
 ) -> Hit {
     let pre = RayPre::new(ray);
     let boxes = BoxConsts::new(&pre);
@@ -367,6 +368,9 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
                 if mask == 0 {
                     cur = node.child_ref(c0 & (W - 1));
                     continue;
+                }
+                if prefetch {
+                    prefetch_children(nodes, blocks, node, mask | 1 << c0);
                 }
                 let c1 = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
@@ -428,6 +432,37 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
     }
 }
 
+/// Cache hints for the hit children (bits of `mask`) of `node`: every line of an inner
+/// child's node, the first three lines of a leaf's first block. No effect on results.
+#[inline(always)]
+fn prefetch_children<const W: usize>(
+    nodes: &[WideTraceNode<W>],
+    blocks: &[TriBlock],
+    node: &WideTraceNode<W>,
+    mut mask: u32,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        while mask != 0 {
+            let c = mask.trailing_zeros() as usize & (W - 1);
+            mask &= mask - 1;
+            let r = node.child_ref(c);
+            let (addr, bytes) = if r.is_leaf() {
+                (blocks.as_ptr().wrapping_add(r.index as usize) as *const i8, 3 * 64)
+            } else {
+                (nodes.as_ptr().wrapping_add(r.index as usize) as *const i8, std::mem::size_of::<WideTraceNode<W>>())
+            };
+            for off in (0..bytes).step_by(64) {
+                // SAFETY: a prefetch never faults and reads nothing the program sees.
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(addr.wrapping_add(off)) };
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (nodes, blocks, node, mask);
+}
+
 /// Sorts `st[base..end]` so that entry distances decrease towards the top (`end − 1`), equal
 /// distances with the earlier-pushed (lower slot) entry above: the pop order is (distance,
 /// slot).
@@ -462,13 +497,14 @@ unsafe fn trace_slice<const W: usize, const ISA: u8, const COUNT: bool, const AN
     rays: &[Ray],
     hits: &mut [Hit],
     counters: &mut [WideCounters],
+    prefetch: bool,
 ) {
     let mut stack = vec![StackEntry::default(); layout.stack_size()];
     let mut dummy = WideCounters::default();
     for (i, ray) in rays.iter().enumerate() {
         let c = if COUNT { &mut counters[i] } else { &mut dummy };
         // SAFETY: as this function's; the stack has the layout's stack size.
-        hits[i] = unsafe { trace_ray::<W, ISA, COUNT, ANY>(nodes, blocks, layout.root, ray, &mut stack, c) };
+        hits[i] = unsafe { trace_ray::<W, ISA, COUNT, ANY>(nodes, blocks, layout.root, ray, &mut stack, c, prefetch) };
     }
 }
 
@@ -486,9 +522,10 @@ unsafe fn trace_slice_avx2<const W: usize, const COUNT: bool, const ANY: bool>(
     rays: &[Ray],
     hits: &mut [Hit],
     counters: &mut [WideCounters],
+    prefetch: bool,
 ) {
     // SAFETY: as this function's.
-    unsafe { trace_slice::<W, AVX2, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters) }
+    unsafe { trace_slice::<W, AVX2, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters, prefetch) }
 }
 
 /// [`trace_slice`] compiled for AVX-512 (untested on the development machine).
@@ -505,9 +542,10 @@ unsafe fn trace_slice_avx512<const W: usize, const COUNT: bool, const ANY: bool>
     rays: &[Ray],
     hits: &mut [Hit],
     counters: &mut [WideCounters],
+    prefetch: bool,
 ) {
     // SAFETY: as this function's.
-    unsafe { trace_slice::<W, AVX512, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters) }
+    unsafe { trace_slice::<W, AVX512, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters, prefetch) }
 }
 
 /// Runs the instantiation for `isa` (supported: checked by the caller).
@@ -518,34 +556,63 @@ fn dispatch<const W: usize, const COUNT: bool, const ANY: bool>(
     isa: Isa,
     hits: &mut [Hit],
     counters: &mut [WideCounters],
+    prefetch: bool,
 ) {
     let blocks = layout.blocks();
     match isa {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU has the AVX-512 features (`isa` is supported); the arrays are the
         // layout's.
-        Isa::Avx512 => unsafe { trace_slice_avx512::<W, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters) },
+        Isa::Avx512 => unsafe {
+            trace_slice_avx512::<W, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters, prefetch)
+        },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU has the AVX2 features; the arrays are the layout's.
-        Isa::Avx2 => unsafe { trace_slice_avx2::<W, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters) },
+        Isa::Avx2 => unsafe {
+            trace_slice_avx2::<W, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters, prefetch)
+        },
         // SAFETY: the portable path needs no feature; the arrays are the layout's.
-        _ => unsafe { trace_slice::<W, PORTABLE, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters) },
+        _ => unsafe { trace_slice::<W, PORTABLE, COUNT, ANY>(nodes, blocks, layout, rays, hits, counters, prefetch) },
     }
 }
+
+/// Whether the kernels prefetch the hit children's nodes and first triangle blocks when a
+/// node has two or more hit children (see docs/performance.md for the measurements).
+pub const PREFETCH_DEFAULT: bool = true;
 
 /// Traces `rays` with the given instruction set (the best supported one at most: an ISA this
 /// CPU lacks is replaced by [`Isa::best`]), with wide counters when `counters`.
 pub fn trace_wide_with(layout: &WideLayout, rays: &[Ray], query: Query, isa: Isa, counters: bool) -> WideResult {
+    trace_wide_prefetch(layout, rays, query, isa, counters, PREFETCH_DEFAULT)
+}
+
+/// [`trace_wide_with`] with the prefetching of hit children on or off (results unchanged).
+pub fn trace_wide_prefetch(
+    layout: &WideLayout,
+    rays: &[Ray],
+    query: Query,
+    isa: Isa,
+    counters: bool,
+    prefetch: bool,
+) -> WideResult {
     let isa = if isa.supported() { isa } else { Isa::best() };
     let mut hits = vec![Hit { t: 0.0, tri: Hit::NONE }; rays.len()];
     let mut c = if counters { vec![WideCounters::default(); rays.len()] } else { Vec::new() };
     macro_rules! go {
         ($w:literal, $nodes:expr) => {
             match (counters, query) {
-                (false, Query::Closest) => dispatch::<$w, false, false>($nodes, layout, rays, isa, &mut hits, &mut c),
-                (false, Query::Any) => dispatch::<$w, false, true>($nodes, layout, rays, isa, &mut hits, &mut c),
-                (true, Query::Closest) => dispatch::<$w, true, false>($nodes, layout, rays, isa, &mut hits, &mut c),
-                (true, Query::Any) => dispatch::<$w, true, true>($nodes, layout, rays, isa, &mut hits, &mut c),
+                (false, Query::Closest) => {
+                    dispatch::<$w, false, false>($nodes, layout, rays, isa, &mut hits, &mut c, prefetch)
+                }
+                (false, Query::Any) => {
+                    dispatch::<$w, false, true>($nodes, layout, rays, isa, &mut hits, &mut c, prefetch)
+                }
+                (true, Query::Closest) => {
+                    dispatch::<$w, true, false>($nodes, layout, rays, isa, &mut hits, &mut c, prefetch)
+                }
+                (true, Query::Any) => {
+                    dispatch::<$w, true, true>($nodes, layout, rays, isa, &mut hits, &mut c, prefetch)
+                }
             }
         };
     }
