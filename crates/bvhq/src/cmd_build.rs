@@ -213,7 +213,7 @@ pub fn refuse_overwrite(output: &Path, inputs: &[PathBuf]) -> Result<(), CliErro
 
 /// The scene source recorded in a tree file: a zoo spec as given, a file as an absolute path
 /// so that the tree can be used from any folder.
-fn recorded_source(spec: &str) -> String {
+pub fn recorded_source(spec: &str) -> String {
     if scene_files(spec).is_empty() {
         return spec.to_string();
     }
@@ -391,15 +391,17 @@ pub fn export(a: ExportArgs) -> Result<(), CliError> {
     refuse_overwrite(&a.json, &t.input_files(&a.tree))?;
     let (bvh, scene) = (t.bvh, t.scene);
     let m = tree_metrics(&bvh, &scene, CostModel::default());
-    let json = export_json(&bvh, &m);
+    let json = export_json(&bvh, &m, &t.extra);
     let bytes = serde_json::to_vec_pretty(&json).map_err(|e| CliError::other(e.to_string()))?;
     write_output(&a.json, &bytes)?;
     println!("wrote {}", a.json.display());
     Ok(())
 }
 
-/// The documented JSON form of a tree (docs/formats.md).
-pub fn export_json(bvh: &Bvh, m: &TreeMetrics) -> serde_json::Value {
+/// The documented JSON form of a tree (docs/formats.md): `m` are the metrics as computed now,
+/// `extra` the tree file's extra record, carried verbatim (with the full `info`) so that
+/// `bvhq import` writes the same `.bvhq` file back, byte for byte.
+pub fn export_json(bvh: &Bvh, m: &TreeMetrics, extra: &serde_json::Value) -> serde_json::Value {
     let nodes: Vec<serde_json::Value> = bvh
         .nodes
         .iter()
@@ -427,6 +429,8 @@ pub fn export_json(bvh: &Bvh, m: &TreeMetrics) -> serde_json::Value {
         "params": bvh.info.params,
         "scene": {"name": bvh.info.scene_name, "hash": bvh.info.scene_hash, "triangles": bvh.info.scene_triangles},
         "metrics": m,
+        "info": bvh.info,
+        "extra": extra,
         "root": 0,
         "nodes": nodes,
         "references": refs,

@@ -6,6 +6,7 @@
 #![forbid(unsafe_code)]
 
 mod cmd_build;
+mod cmd_import;
 mod cmd_scenes;
 mod cmd_study;
 mod cmd_trace;
@@ -39,6 +40,9 @@ enum Command {
     Validate(cmd_build::ValidateArgs),
     /// Write a tree file as documented JSON.
     Export(cmd_build::ExportArgs),
+    /// Write a .bvhq file from the JSON form of a tree (made by `export` or another tool),
+    /// checked against its scene.
+    Import(cmd_import::ImportArgs),
     /// Build a scene with every builder (or some) and print the metrics table.
     Compare(cmd_build::CompareArgs),
     /// Build-time benchmark of builders (Mtris/s and SAH).
@@ -69,6 +73,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Metrics(a) => cmd_build::metrics(a),
         Command::Validate(a) => cmd_build::validate(a),
         Command::Export(a) => cmd_build::export(a),
+        Command::Import(a) => cmd_import::import(a),
         Command::Compare(a) => cmd_build::compare(a),
         Command::Bench(a) => cmd_build::bench(a),
         Command::Rays(a) => cmd_trace::rays(a),
