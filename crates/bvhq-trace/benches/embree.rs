@@ -1,8 +1,10 @@
 //! bvhq's kernels side by side with Embree 3 (`rtcIntersect1`, `rtcOccluded1`) on the same
 //! triangles and the same rays, single thread, in one run: Embree with its default build
 //! (BVH8 on AVX2, medium build quality) against bvhq's binary scalar kernel on a `sweep_sah`
-//! tree and the wide kernels on that tree collapsed to widths 4 and 8 (greedy and
-//! SAH-optimal DP collapses of `bvhq_build::wide`).
+//! tree and the wide kernels on that tree collapsed by `bvhq_build::wide` to width 4 (greedy)
+//! and width 8 (greedy, and the SAH-optimal DP with its default parameters; the greedy one
+//! also with the prefetch of hit children off). Counters per ray of the wide trees go to
+//! stderr.
 //!
 //! Before timing, every contender's hits are checked against bvhq's scalar kernel: closest
 //! hits must name the same triangle at a distance within 1e-4 (relative), any-hit queries must
