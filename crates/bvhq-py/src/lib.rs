@@ -11,7 +11,12 @@
 //! `Bvh::validate_structure` / `Bvh::validate` for trees, the tree and ray file readers for
 //! files, `RayParams::check` and `make_builder` for parameters. Their errors become
 //! `ValueError` (bad input) or `OSError` (a file that cannot be read or written), never a
-//! panic. Building, metrics, ray generation and tracing run with the GIL released.
+//! panic. Building, metrics, ray generation, tracing and the study run with the GIL released.
+//!
+//! The study (`bvhq.study`) runs `bvhq_study::runner::run_study_with_trees`, the CLI's
+//! `bvhq study`, in-process: its configuration is the CLI's `StudyConfig`, made here from a
+//! few arguments and named options, so that a study from Python writes the same cells (and
+//! the same `config.json`) as one from the CLI.
 
 use bvhq_core::{treefile, Aabb, BuildInfo, Bvh, InputError, Node, NodeKind, Reference, Scene, Vec3};
 use bvhq_metrics::CostModel;
@@ -111,9 +116,12 @@ impl PyScene {
         Array2::from_shape_vec((self.inner.indices.len(), 3), flat).expect("shape").into_pyarray(py)
     }
 
-    /// `SceneInfo` as JSON.
-    fn info_json(&self) -> String {
-        json_string(&self.inner.info())
+    /// `SceneInfo` with the `shape` statistics as JSON, the object `bvhq scenes info --json`
+    /// prints (made the same way, through a JSON value, so every number has the same digits).
+    fn info_json(&self) -> PyResult<String> {
+        let mut v = serde_json::to_value(self.inner.info()).map_err(value_error)?;
+        v["shape"] = serde_json::to_value(bvhq_scenes::shape::shape(&self.inner)).map_err(value_error)?;
+        Ok(json_string(&v))
     }
 
     /// The viewpoints as JSON.
@@ -607,6 +615,101 @@ impl PyRays {
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// The study
+
+/// Options of `bvhq.study` that set a field of `StudyConfig.timing`, `.cost` or `.rays`; any
+/// other option names a top-level field of `StudyConfig`.
+const TIMING_OPTIONS: [&str; 4] = ["warmup", "pin", "target_ci", "max_reps"];
+const COST_OPTIONS: [&str; 2] = ["c_inn", "c_tri"];
+const RAY_OPTIONS: [(&str, &str); 4] =
+    [("ray_kind", "kind"), ("light", "light"), ("ao_fraction", "ao_fraction"), ("offset", "offset")];
+/// Fields set by the arguments of `bvhq.study` themselves (not options).
+const ARGUMENT_FIELDS: [&str; 6] = ["scenes", "builders", "kernels", "rays", "timing", "out"];
+
+/// The `StudyConfig` of `bvhq.study`: diffuse rays of `width` × `height` × `spp`, `reps` timed
+/// repetitions after one warm-up round, unrotated, no layout test and no images unless the
+/// options ask for them; every other field as the CLI sets it. `options` (a JSON object)
+/// override fields by name.
+#[allow(clippy::too_many_arguments)]
+fn study_config(
+    scenes: Vec<String>,
+    builders: Vec<String>,
+    kernels: Vec<String>,
+    (width, height, spp): (u32, u32, u32),
+    reps: usize,
+    seed: u64,
+    out: PathBuf,
+    options: &serde_json::Value,
+) -> PyResult<bvhq_study::runner::StudyConfig> {
+    let rays = RayParams { kind: RayKind::Diffuse, width, height, spp, seed, ..RayParams::default() };
+    let timing = TimingParams { reps, warmup: 1, max_reps: reps, ..TimingParams::default() };
+    let mut cfg = serde_json::json!({
+        "scenes": scenes, "builders": builders, "kernels": kernels, "viewpoints": [],
+        "rays": rays, "simd_width": 32, "timing": timing,
+        "rotated": false, "rotated_kernels": [], "rotated_ray_stride": 1,
+        "layout_test": false, "layout_seed": 1, "image_width": 0, "image_height": 0,
+        "cost": CostModel::default(), "ray_builder": "binned_sah", "shard": null, "out": out,
+    });
+    let opts = options.as_object().ok_or_else(|| value_error("options: must be a dict"))?;
+    let mut adapt = false;
+    for (k, v) in opts {
+        if TIMING_OPTIONS.contains(&k.as_str()) {
+            adapt |= k == "target_ci" && v.as_f64().is_some_and(|x| x > 0.0);
+            cfg["timing"][k] = v.clone();
+        } else if COST_OPTIONS.contains(&k.as_str()) {
+            cfg["cost"][k] = v.clone();
+        } else if let Some((_, field)) = RAY_OPTIONS.iter().find(|(o, _)| o == k) {
+            cfg["rays"][*field] = v.clone();
+        } else if cfg.get(k).is_some() && !ARGUMENT_FIELDS.contains(&k.as_str()) {
+            cfg[k] = v.clone();
+        } else {
+            let mut known: Vec<&str> = cfg
+                .as_object()
+                .map(|o| o.keys().map(|k| k.as_str()).filter(|k| !ARGUMENT_FIELDS.contains(k)).collect())
+                .unwrap_or_default();
+            known.extend(TIMING_OPTIONS.iter().chain(&COST_OPTIONS).chain(RAY_OPTIONS.iter().map(|(o, _)| o)));
+            known.sort_unstable();
+            return Err(value_error(format!("unknown option '{k}' (options: {})", known.join(", "))));
+        }
+    }
+    if adapt && !opts.contains_key("max_reps") {
+        cfg["timing"]["max_reps"] = (4 * reps).into();
+    }
+    serde_json::from_value(cfg).map_err(|e| value_error(format!("options: {e}")))
+}
+
+/// Runs the study (`bvhq study`) with the tree files `trees` measured beside the builders;
+/// returns the rows of this build in the `out` folder as a JSON list of objects (the
+/// columns of results.csv, in order). Bad input, a tree whose scene is not in the study
+/// included, is a `ValueError`.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (scenes, builders, kernels, width, height, spp, reps, seed, out, options_json, trees))]
+fn study(
+    py: Python<'_>,
+    scenes: Vec<String>,
+    builders: Vec<String>,
+    kernels: Vec<String>,
+    width: u32,
+    height: u32,
+    spp: u32,
+    reps: usize,
+    seed: u64,
+    out: PathBuf,
+    options_json: &str,
+    trees: Vec<PathBuf>,
+) -> PyResult<String> {
+    let options: serde_json::Value =
+        serde_json::from_str(options_json).map_err(|e| value_error(format!("options: not JSON: {e}")))?;
+    let cfg = study_config(scenes, builders, kernels, (width, height, spp), reps, seed, out, &options)?;
+    let run = py.detach(|| bvhq_study::runner::run_study_with_trees(&cfg, &trees)).map_err(|e| match e {
+        bvhq_study::runner::StudyError::Input(m) => value_error(m),
+        bvhq_study::runner::StudyError::Run(m) => pyo3::exceptions::PyRuntimeError::new_err(m),
+    })?;
+    Ok(json_string(&run.rows))
+}
+
 #[pymodule]
 fn _bvhq(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyScene>()?;
@@ -618,6 +721,7 @@ fn _bvhq(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(builders_json, m)?)?;
     m.add_function(wrap_pyfunction!(build, m)?)?;
     m.add_function(wrap_pyfunction!(load_tree, m)?)?;
+    m.add_function(wrap_pyfunction!(study, m)?)?;
     m.add("C_INN", bvhq_core::C_INN)?;
     m.add("C_TRI", bvhq_core::C_TRI)?;
     Ok(())

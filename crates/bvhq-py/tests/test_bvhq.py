@@ -465,3 +465,85 @@ def test_threads_share_a_tree(scene):
     for g in got:
         assert np.array_equal(g.hits.tri, want.hits.tri) and np.array_equal(g.hits.t, want.hits.t)
     assert metrics[0] == metrics[1] == t.metrics()
+
+
+def test_python_tree_exports_and_imports_through_the_cli(scene, tmp_path):
+    """A tree saved from Python, exported to JSON and imported by the CLI is the same file."""
+    nodes, refs = median_split(scene)
+    t = bvhq.Tree.from_arrays(scene, nodes, refs, builder="median_split", params={"leaf_size": 4})
+    p = tmp_path / "median.bvhq"
+    t.save(p)
+    cli("export", str(p), "--json", str(tmp_path / "median.json"))
+    exported = json.loads((tmp_path / "median.json").read_text())
+    assert exported["info"] == t.info and exported["metrics"] == t.metrics()
+    cli("import", str(tmp_path / "median.json"), "--out", str(tmp_path / "back.bvhq"))
+    assert (tmp_path / "back.bvhq").read_bytes() == p.read_bytes()
+
+
+# ---------------------------------------------------------------------------------------------
+# the study
+
+STUDY = dict(res=(16, 12), spp=1, reps=1)
+
+
+def as_records(rows):
+    return rows.to_dict("records") if hasattr(rows, "to_dict") else rows
+
+
+def test_study_measures_python_trees_beside_builders(scene, tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pandas", None)  # no pandas: a list of dicts
+    nodes, refs = median_split(scene)
+    mine = bvhq.Tree.from_arrays(scene, nodes, refs, builder="median_split", params={"leaf_size": 4})
+    out = tmp_path / "s"
+    rows = bvhq.study([ZOO_SPEC], builders=["binned_sah"], trees={"median": mine}, out=out, **STUDY)
+    assert isinstance(rows, list)
+    assert sorted(r["builder"] for r in rows) == ["binned_sah", "file:median"]
+    row = next(r for r in rows if r["builder"] == "file:median")
+    params = json.loads(row["builder_params"])
+    assert params["builder"] == "median_split" and params["params"] == {"leaf_size": 4}
+    assert len(params["file_hash"]) == 32
+    assert row["sah"] == mine.metrics()["sah"] and row["epo"] == mine.metrics()["epo"]
+    assert row["scene_hash"] == scene.hash and row["kernel"] == "scalar" and row["rotation_deg"] == 0
+    assert row["rays"] > 0 and row["ns_per_ray"] > 0
+    assert list(rows[0]) == list(row)  # the columns of results.csv, in order
+    assert list(row)[:3] == ["program_version", "build_id", "scene"]
+    config = json.loads((out / "config.json").read_text())
+    assert config["trees"][0]["name"] == "file:median" and config["rays"]["width"] == 16
+    # the same tree as a file, in a list, on a Scene object; a re-run into `out` measures nothing new
+    p = tmp_path / "median.bvhq"
+    mine.save(p)
+    again = bvhq.study(scene, builders="binned_sah", trees=[p], out=out, **STUDY)
+    assert sorted(r["builder"] for r in again) == ["binned_sah", "file:median"]
+    assert {r["ns_per_ray"] for r in again} == {r["ns_per_ray"] for r in rows}
+    # with pandas (a stand-in module), a DataFrame of the same rows and columns
+    made = {}
+
+    class FakePandas:
+        @staticmethod
+        def DataFrame(data, columns=None):
+            made["rows"], made["columns"] = data, columns
+            return "frame"
+
+    monkeypatch.setitem(sys.modules, "pandas", FakePandas)
+    assert bvhq.study(ZOO_SPEC, builders=["binned_sah"], out=out, **STUDY) == "frame"
+    assert made["columns"] == list(made["rows"][0]) and made["columns"][:2] == ["program_version", "build_id"]
+
+
+def test_study_refuses_bad_input(scene):
+    other = bvhq.build(bvhq.zoo("scanned", 1000, 2), "lbvh")
+    with pytest.raises(ValueError, match=r"lbvh\.bvhq: built for scene .* not among the study's scenes"):
+        bvhq.study([ZOO_SPEC], builders=["binned_sah"], trees=[other], **STUDY)
+    with pytest.raises(ValueError, match=r"unknown option 'no_such' \(options: .*layout_test"):
+        bvhq.study(ZOO_SPEC, builders=["binned_sah"], no_such=1, **STUDY)
+    with pytest.raises(ValueError, match="made from arrays"):
+        bvhq.study(bvhq.Scene(scene.vertices, scene.indices), builders=["lbvh"], **STUDY)
+    with pytest.raises(ValueError, match="unknown builder"):
+        bvhq.study(ZOO_SPEC, builders=["no_such_builder"], **STUDY)
+    with pytest.raises(ValueError, match="unknown kernel 'gpu'"):
+        bvhq.study(ZOO_SPEC, builders=["lbvh"], kernels="gpu", **STUDY)
+    with pytest.raises(ValueError, match="trees: expected a bvhq.Tree or a path"):
+        bvhq.study(ZOO_SPEC, builders=["lbvh"], trees=[42], **STUDY)
+    with pytest.raises(ValueError, match="trees: name 'a/b'"):
+        bvhq.study(ZOO_SPEC, builders=["lbvh"], trees={"a/b": other}, **STUDY)

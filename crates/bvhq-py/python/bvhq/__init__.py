@@ -9,14 +9,20 @@ and :data:`REF_DTYPE`, and turns the records into dicts.
 
 Errors: bad input (arrays, parameters, malformed files, invalid trees) raises ``ValueError``
 with a message naming the place (``vertex 3``, ``node 5``, ``reference 2``); a file that
-cannot be read or written raises ``OSError``. Building, metrics, ray generation and tracing
-release the GIL.
+cannot be read or written raises ``OSError``. Building, metrics, ray generation, tracing and
+the study release the GIL.
+
+:func:`study` runs the CLI's ``bvhq study`` in-process (the same Rust library, not a
+subprocess): builders and trees made here (:class:`Tree`) measured side by side, the rows
+returned as a pandas ``DataFrame`` when pandas is installed, else as a list of dicts.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
+import tempfile
 from typing import Any, Dict, List, Mapping, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -42,6 +48,7 @@ __all__ = [
     "load_tree",
     "open_scene",
     "rays",
+    "study",
     "zoo",
     "zoo_kinds",
 ]
@@ -78,6 +85,7 @@ _MAX_COORDINATE = 1e12
 
 
 def _path(path: PathLike, what: str) -> str:
+    """A path argument as a string; ``ValueError`` naming ``what`` for anything else."""
     try:
         return os.fspath(path)
     except TypeError:
@@ -85,6 +93,7 @@ def _path(path: PathLike, what: str) -> str:
 
 
 def _uint(name: str, value: Any, bits: int = 32) -> int:
+    """An integer argument in 0 .. 2**bits - 1 (bools refused); ``ValueError`` naming it."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
         raise ValueError(f"{name}: expected an integer, got {value!r}")
     v = int(value)
@@ -94,6 +103,7 @@ def _uint(name: str, value: Any, bits: int = 32) -> int:
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
+    """``a``, made read-only (arrays bvhq returns are never written to)."""
     a.flags.writeable = False
     return a
 
@@ -103,6 +113,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 
 def _vertices(vertices: Any) -> np.ndarray:
+    """Vertices as contiguous float32 (N, 3); coordinates beyond ±1e12 refused before the cast."""
     v = np.asarray(vertices)
     if v.dtype.kind != "f":
         raise ValueError(f"vertices: dtype {v.dtype}, expected float32 (or another float type)")
@@ -122,6 +133,7 @@ def _vertices(vertices: Any) -> np.ndarray:
 
 
 def _indices(indices: Any) -> np.ndarray:
+    """Triangle indices as contiguous uint32 (M, 3); negative or too large values refused."""
     i = np.asarray(indices)
     if i.dtype.kind not in "iu":
         raise ValueError(f"indices: dtype {i.dtype}, expected uint32 (or another integer type)")
@@ -150,6 +162,7 @@ class Scene:
     __slots__ = ("_s", "_vertices", "_indices")
 
     def __init__(self, vertices: Any, indices: Any, name: str = "numpy") -> None:
+        """See the class documentation."""
         if not isinstance(name, str):
             raise ValueError(f"name: expected a string, got {name!r}")
         self._s = _bvhq.Scene(_vertices(vertices), _indices(indices), name)
@@ -158,6 +171,7 @@ class Scene:
 
     @classmethod
     def _wrap(cls, raw: Any) -> "Scene":
+        """Wraps an object of the compiled module (no copy)."""
         s = cls.__new__(cls)
         s._s = raw
         s._vertices = None
@@ -205,7 +219,8 @@ class Scene:
 
     @property
     def info(self) -> Dict[str, Any]:
-        """Metadata as ``bvhq scenes info`` prints it (counts, bounds, total area, viewpoints)."""
+        """Metadata as ``bvhq scenes info --json`` prints it (counts, bounds, total area, viewpoints,
+        ``shape`` statistics)."""
         return json.loads(self._s.info_json())
 
     @property
@@ -214,6 +229,7 @@ class Scene:
         return json.loads(self._s.viewpoints_json())
 
     def __repr__(self) -> str:
+        """A short description for the REPL."""
         return f"Scene({self.name!r}, {self.triangle_count} triangles, hash {self.hash})"
 
 
@@ -260,6 +276,7 @@ def builders() -> List[Dict[str, Any]]:
 
 
 def _param_value(v: Any) -> str:
+    """A builder parameter value as the ``value`` of the CLI's ``--param key=value``."""
     if isinstance(v, str):
         return v
     if isinstance(v, (bool, np.bool_)):
@@ -294,6 +311,7 @@ def build(scene: Scene, builder: str, collapse: Union[None, str, int] = None, **
 
 
 def _field(arr: np.ndarray, what: str, name: str, kind: str) -> np.ndarray:
+    """The column ``name`` of a structured array, its dtype checked against ``kind`` (box, bool, index)."""
     names = arr.dtype.names or ()
     if name not in names:
         raise ValueError(f"{what}: no field '{name}' (fields: {', '.join(names)}; use bvhq.{what.upper()[:-1]}_DTYPE)")
@@ -322,6 +340,7 @@ def _index_column(col: np.ndarray, use: np.ndarray, what: str, item: str, name: 
 
 
 def _structured(arr: Any, what: str) -> np.ndarray:
+    """``arr`` if it is a one-dimensional structured NumPy array, else ``ValueError``."""
     if not isinstance(arr, np.ndarray):
         raise ValueError(f"{what}: expected a NumPy structured array, got {type(arr).__name__}")
     if arr.dtype.names is None:
@@ -332,6 +351,7 @@ def _structured(arr: Any, what: str) -> np.ndarray:
 
 
 def _boxes(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Box corners as one contiguous float32 (N, 2, 3) array: [min, max]."""
     return np.ascontiguousarray(np.stack([lo, hi], axis=1), dtype=np.float32)
 
 
@@ -370,6 +390,7 @@ class TraceResult:
 
     def __init__(self, hits: Hits, counters: Optional[Counters], lcv: Optional[float],
                  timing: Optional[Dict[str, Any]], simd_stats: Optional[Dict[str, Any]], kernel: str) -> None:
+        """See the class documentation."""
         self.hits = hits
         self.counters = counters
         self.lcv = lcv
@@ -379,6 +400,7 @@ class TraceResult:
         self.kernel = kernel
 
     def __repr__(self) -> str:
+        """A short description for the REPL."""
         n = len(self.hits.tri)
         hit = int((self.hits.tri != MISS).sum())
         return f"TraceResult({self.kernel}, {n} rays, {hit} hit, lcv={self.lcv}, ns_per_ray={self.ns_per_ray})"
@@ -395,10 +417,12 @@ class Tree:
     __slots__ = ("_t", "scene", "_nodes", "_refs")
 
     def __init__(self) -> None:
+        """Not for direct use: see the class documentation."""
         raise TypeError("make a Tree with bvhq.build, bvhq.load_tree or bvhq.Tree.from_arrays")
 
     @classmethod
     def _wrap(cls, raw: Any, scene: Scene) -> "Tree":
+        """Wraps an object of the compiled module (no copy)."""
         t = cls.__new__(cls)
         t._t = raw
         t.scene = scene
@@ -563,6 +587,7 @@ class Tree:
         )
 
     def __repr__(self) -> str:
+        """A short description for the REPL."""
         info = self.info
         return f"Tree({info['builder']!r} on {info['scene_name']!r}, {len(self.nodes)} nodes, {len(self.refs)} refs)"
 
@@ -588,16 +613,19 @@ class Rays:
     __slots__ = ("_r", "_arrays")
 
     def __init__(self) -> None:
+        """Not for direct use: see the class documentation."""
         raise TypeError("make Rays with bvhq.rays or bvhq.load_rays")
 
     @classmethod
     def _wrap(cls, raw: Any) -> "Rays":
+        """Wraps an object of the compiled module (no copy)."""
         r = cls.__new__(cls)
         r._r = raw
         r._arrays = None
         return r
 
     def _get(self, i: int) -> np.ndarray:
+        """The ``i``-th of (org, dir, t_min, t_max), fetched once."""
         if self._arrays is None:
             self._arrays = tuple(_readonly(a) for a in self._r.arrays())
         return self._arrays[i]
@@ -648,9 +676,11 @@ class Rays:
         self._r.save(_path(path, "path"))
 
     def __len__(self) -> int:
+        """Number of rays."""
         return len(self._r)
 
     def __repr__(self) -> str:
+        """A short description for the REPL."""
         h = self.header
         return f"Rays({h['kind']}, {h['rays']} rays, scene {h['scene_name']!r})"
 
@@ -726,3 +756,156 @@ def load_rays(path: PathLike) -> Rays:
     """Reads a ``.rays`` file (as ``bvhq rays`` or :meth:`Rays.save` writes it). ``OSError``
     when it cannot be read, ``ValueError`` when it is malformed."""
     return Rays._wrap(_bvhq.Rays.load(_path(path, "path")))
+
+
+# ---------------------------------------------------------------------------------------------
+# The study
+
+_TREE_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+def _study_scene(s: Any) -> str:
+    """A study scene as the spec the runner opens: a zoo spec or a file path; a :class:`Scene`
+    by its source when the CLI can reopen it (a zoo spec or an existing file)."""
+    if isinstance(s, Scene):
+        src = s.source
+        if src.startswith("zoo:") or os.path.isfile(src):
+            return src
+        raise ValueError(
+            f"scenes: {s!r} was made from arrays ({src}); the study opens scenes by file or zoo spec, "
+            "so write it to a file first"
+        )
+    return _path(s, "scenes")
+
+
+def _study_trees(trees: Any, folder: str) -> List[str]:
+    """The tree files for the study: paths as given (a folder: its ``.bvhq`` files), and
+    :class:`Tree` objects (or renamed files) saved into ``folder`` as ``NAME.bvhq``, NAME being
+    the mapping key, else the tree's builder (``_2``, ``_3``, ... when repeated)."""
+    if trees is None:
+        return []
+    if isinstance(trees, (str, os.PathLike)):
+        p = os.fspath(trees)
+        if os.path.isdir(p):
+            files = sorted(os.path.join(p, f) for f in os.listdir(p) if f.endswith(".bvhq"))
+            if not files:
+                raise ValueError(f"trees: {p}: the folder holds no .bvhq tree file")
+            return files
+        return [p]
+    if isinstance(trees, Tree):
+        items: List[Tuple[Optional[str], Any]] = [(None, trees)]
+    elif isinstance(trees, Mapping):
+        items = [(k, v) for k, v in trees.items()]
+    elif isinstance(trees, (list, tuple)):
+        items = [(None, v) for v in trees]
+    else:
+        raise ValueError(f"trees: expected a Tree, a path, or a list or dict of them, got {type(trees).__name__}")
+    files: List[str] = []
+    used: Dict[str, int] = {}
+    for key, t in items:
+        if key is not None and (not isinstance(key, str) or not _TREE_NAME.match(key)):
+            raise ValueError(f"trees: name {key!r}: use letters, digits, '_', '-' and '.' (it names the file and the rows)")
+        if isinstance(t, Tree):
+            name = key if key is not None else re.sub(r"[^A-Za-z0-9_.-]", "_", t.info["builder"]) or "tree"
+        elif isinstance(t, (str, os.PathLike)):
+            if key is None:
+                files.append(os.fspath(t))
+                continue
+            name = key
+        else:
+            raise ValueError(f"trees: expected a bvhq.Tree or a path, got {type(t).__name__}")
+        used[name] = used.get(name, 0) + 1
+        if used[name] > 1:
+            if key is not None:
+                raise ValueError(f"trees: name {key!r} given twice")
+            name = f"{name}_{used[name]}"
+        path = os.path.join(folder, f"{name}.bvhq")
+        if isinstance(t, Tree):
+            t.save(path)
+        else:
+            with open(os.fspath(t), "rb") as src, open(path, "wb") as dst:
+                dst.write(src.read())
+        files.append(path)
+    return files
+
+
+#: :func:`builders` under another name, for :func:`study`, whose ``builders`` argument hides it.
+_registered_builders = builders
+
+
+def study(
+    scenes: Union[PathLike, Scene, Sequence[Union[PathLike, Scene]]],
+    builders: Optional[Sequence[str]] = None,
+    trees: Union[None, PathLike, Tree, Sequence[Union[Tree, PathLike]], Mapping[str, Union[Tree, PathLike]]] = None,
+    kernels: Union[str, Sequence[str]] = ("scalar",),
+    res: Tuple[int, int] = (64, 48),
+    spp: int = 4,
+    reps: int = 3,
+    seed: int = 1,
+    out: Optional[PathLike] = None,
+    **options: Any,
+) -> Any:
+    """Runs the study of ``bvhq study`` in-process (``bvhq_study::runner``, the CLI's code)
+    and returns its result rows.
+
+    - ``scenes``: zoo specs (``"zoo:city:10000:1"``), scene files, or :class:`Scene` objects
+      that came from either.
+    - ``builders``: registered builder names (default: all of them, as the CLI).
+    - ``trees``: trees made elsewhere, measured beside the builders on the scene each was
+      built for (found by its content hash among ``scenes``; a tree of another scene raises
+      ``ValueError``): a :class:`Tree`, a ``.bvhq`` path, a folder of ``.bvhq`` files, or a
+      list of them, or a dict ``{name: Tree or path}``. Their rows' ``builder`` is
+      ``file:NAME`` (NAME: the dict key, the file's stem, or the tree's builder), their
+      ``builder_params`` the tree's recorded builder and parameters and the file's content
+      hash. They are never rotated (a tree cannot be rebuilt for the rotated scene).
+    - ``kernels``: any of ``scalar``, ``simd``, ``throughput``.
+    - ``res``, ``spp``, ``seed``: the diffuse rays (``res`` per viewpoint, ``spp`` bounces per
+      pixel); ``reps``: timed repetitions per cell (median reported), after one warm-up round.
+    - ``out``: the study folder (cells, trees, rays, ``config.json``; ``bvhq report OUT``
+      writes the report). A re-run into the same folder measures only missing cells. Default:
+      a temporary folder, removed afterwards.
+    - ``options``: further fields of the study's configuration by name: ``rotated`` (False:
+      the §4.4 rotated scenes), ``rotated_kernels``, ``rotated_ray_stride``, ``layout_test``
+      (False: the §6 node-layout test), ``layout_seed``, ``image_width`` / ``image_height``
+      (0: no Figure 2 images), ``viewpoints``, ``simd_width`` (32), ``ray_builder``,
+      ``shard`` (``(K, N)``), ``warmup`` (1), ``pin``, ``target_ci``, ``max_reps``, ``c_inn``,
+      ``c_tri``, ``ray_kind``, ``light``, ``ao_fraction``. An unknown option raises
+      ``ValueError`` listing them.
+
+    Returns a pandas ``DataFrame`` (one row per scene x builder x rotation x layout x kernel,
+    the columns of ``results.csv``, in order) when pandas can be imported, otherwise a list of
+    dicts with the same keys. pandas is optional, never required. Bad input raises
+    ``ValueError`` before anything is measured.
+    """
+    if isinstance(scenes, (str, os.PathLike, Scene)):
+        scenes = [scenes]
+    specs = [_study_scene(s) for s in scenes]
+    if builders is None:
+        names = [b["name"] for b in _registered_builders()]
+    elif isinstance(builders, str):
+        names = [builders]
+    else:
+        names = [str(b) for b in builders]
+    ks = [kernels] if isinstance(kernels, str) else [str(k) for k in kernels]
+    try:
+        w, h = res
+    except (TypeError, ValueError):
+        raise ValueError(f"res {res!r}: expected (width, height)") from None
+    w, h = _uint("res width", w), _uint("res height", h)
+    spp_, reps_, seed_ = _uint("spp", spp), _uint("reps", reps), _uint("seed", seed, 64)
+    try:
+        opts = json.dumps(options, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"options: not JSON-serialisable: {e}") from None
+    with tempfile.TemporaryDirectory(prefix="bvhq-study-") as tmp:
+        tree_dir = os.path.join(tmp, "trees")
+        os.mkdir(tree_dir)
+        files = _study_trees(trees, tree_dir)
+        folder = os.path.join(tmp, "out") if out is None else _path(out, "out")
+        rows = json.loads(_bvhq.study(specs, names, ks, w, h, spp_, reps_, seed_, folder, opts, files))
+    try:
+        import pandas  # type: ignore[import-not-found]
+    except ImportError:
+        return rows
+    return pandas.DataFrame(rows, columns=list(rows[0]) if rows else None)
+

@@ -90,3 +90,16 @@ def zoo_kinds_json() -> str: ...
 def builders_json() -> str: ...
 def build(scene: Scene, builder: str, params: List[Tuple[str, str]], collapse: Optional[str] = ...) -> Tree: ...
 def load_tree(path: str, scene: Scene) -> Tree: ...
+def study(
+    scenes: List[str],
+    builders: List[str],
+    kernels: List[str],
+    width: int,
+    height: int,
+    spp: int,
+    reps: int,
+    seed: int,
+    out: str,
+    options_json: str,
+    trees: List[str],
+) -> str: ...
