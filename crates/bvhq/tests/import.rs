@@ -66,6 +66,32 @@ fn export_then_import_gives_the_same_tree_file() {
     assert_eq!(j["extra"]["scene_source"], ZOO);
 }
 
+/// Numbers of the tree file's extra record keep their last digit through export and import:
+/// 2000 values of 17 significant digits (a parser that is one unit in the last place off on
+/// any of them changes the file).
+#[test]
+fn extra_numbers_keep_every_digit_through_export_and_import() {
+    let d = tempfile::tempdir().unwrap();
+    let (_, js) = built_and_exported(d.path(), "binned_sah", &[]);
+    let mut j = read_json(&d.path().join(&js));
+    let probe: Vec<f64> =
+        (1..=2000).map(|i| (i as f64 * 0.618_033_988_749_894_9).sin() * 10f64.powi(i % 9 - 4)).collect();
+    j["extra"]["probe"] = json!(probe);
+    std::fs::write(d.path().join("probe.json"), serde_json::to_vec(&j).unwrap()).unwrap();
+    ok(d.path(), &["import", "probe.json", "--out", "b.bvhq"]);
+    ok(d.path(), &["export", "b.bvhq", "--json", "b.json"]);
+    let back: Vec<f64> = read_json(&d.path().join("b.json"))["extra"]["probe"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let differ = probe.iter().zip(&back).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+    assert_eq!(differ, 0, "{differ} of {} numbers changed", probe.len());
+    ok(d.path(), &["import", "b.json", "--out", "c.bvhq"]);
+    assert!(std::fs::read(d.path().join("b.bvhq")).unwrap() == std::fs::read(d.path().join("c.bvhq")).unwrap());
+}
+
 /// A tree JSON with only the documented required keys: two leaves of one triangle each.
 fn minimal_tree(hash: &str) -> Value {
     let t0 = json!({"min": [0.0, 0.0, 0.0], "max": [1.0, 1.0, 0.0]});
