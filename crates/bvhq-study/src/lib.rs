@@ -9,6 +9,8 @@
 //! - [`summary`]: the paper's tables computed from rows alone,
 //! - [`out_of_sample`]: the §4 models scored out of sample (leave one builder out, leave one
 //!   scene out, bootstrap intervals), their means over scenes and `validation.csv` lines,
+//! - [`ray_distribution`]: beyond the paper, RSAH / REPO over a separate ray sample and the
+//!   SAH's ray model measured,
 //! - [`work`]: time explained by counted work (per-operation costs, calibrated SAH, verdict),
 //! - [`validation`]: the fitting tools (NNLS, OLS, leave-one-out, MAPE, bootstrap intervals),
 //! - [`report`]: report.md, report.html (self-contained), results.csv, results.json,
@@ -22,6 +24,7 @@ pub mod identity;
 pub mod images;
 pub mod layout_test;
 pub mod out_of_sample;
+pub mod ray_distribution;
 pub mod record;
 pub mod report;
 pub mod runner;

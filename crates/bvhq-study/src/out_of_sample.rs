@@ -25,6 +25,29 @@ use std::collections::BTreeMap;
 /// SAH, EPO, LCV).
 pub const MODELS: [&str; 3] = ["SAH", "SAH+EPO", "SAH+EPO+LCV"];
 
+/// Beyond the paper: the same models with the ray-distribution metrics of
+/// [`crate::ray_distribution`] (RSAH for SAH, REPO for EPO), computed from a ray sample
+/// separate from the timed rays. In sample and leave one builder out only (no fixed weights
+/// across scenes); present for the scenes whose every row has them.
+pub const BEYOND_PAPER_MODELS: [&str; 3] = ["RSAH", "RSAH+REPO", "RSAH+REPO+LCV"];
+
+/// Whether a model is one of [`BEYOND_PAPER_MODELS`].
+pub fn is_beyond_paper(model: &str) -> bool {
+    BEYOND_PAPER_MODELS.contains(&model)
+}
+
+/// The metric columns of a model on a scene fit (`None` when the fit lacks them).
+fn named_columns<'a>(f: &'a SceneFit, model: &str) -> Option<Vec<&'a [f64]>> {
+    if let Some(i) = MODELS.iter().position(|m| *m == model) {
+        return Some(model_columns(f, i));
+    }
+    let i = BEYOND_PAPER_MODELS.iter().position(|m| *m == model)?;
+    if f.rsah.len() != f.samples() || f.repo.len() != f.samples() {
+        return None;
+    }
+    Some([f.rsah.as_slice(), f.repo.as_slice(), f.lcv.as_slice()][..i + 1].to_vec())
+}
+
 /// Bootstrap resamples (of builders) for the interval of each in-sample correlation, and their
 /// seed: the intervals are a deterministic function of the rows.
 pub const BOOTSTRAP_RESAMPLES: usize = 1000;
@@ -82,7 +105,8 @@ pub struct ValidationRow {
     pub scene: String,
     pub rotation_deg: f64,
     pub kernel: String,
-    /// `SAH`, `SAH+EPO` or `SAH+EPO+LCV`.
+    /// `SAH`, `SAH+EPO` or `SAH+EPO+LCV`; beyond the paper `RSAH`, `RSAH+REPO`,
+    /// `RSAH+REPO+LCV` ([`BEYOND_PAPER_MODELS`]).
     pub model: String,
     pub builders: usize,
     /// In-sample: the correlation of Table 1 (the best non-negative blend on these builders).
@@ -181,8 +205,9 @@ pub fn validation_rows(fits: &[SceneFit]) -> Vec<ValidationRow> {
     let mut out = Vec::new();
     for f in fits {
         let x = &f.ns_per_ray;
-        for (model, name) in MODELS.iter().enumerate() {
-            let cols = model_columns(f, model);
+        for name in MODELS.iter().chain(&BEYOND_PAPER_MODELS) {
+            let Some(cols) = named_columns(f, name) else { continue };
+            let paper = MODELS.iter().position(|m| m == name);
             let ci = bootstrap_interval(x.len(), BOOTSTRAP_RESAMPLES, 0.95, BOOTSTRAP_SEED, |idx| {
                 let xr: Vec<f64> = idx.iter().map(|&i| x[i]).collect();
                 let cr: Vec<Vec<f64>> = cols.iter().map(|c| idx.iter().map(|&i| c[i]).collect()).collect();
@@ -193,10 +218,13 @@ pub fn validation_rows(fits: &[SceneFit]) -> Vec<ValidationRow> {
             let score = |w: &[f64]| pearson(x, &combine(&cols, w));
             let (fixed_in, fixed_out, fixed_w) = if f.rotation_deg != 0.0 {
                 (None, None, None)
-            } else if model == 0 {
+            } else if paper.is_none() {
+                (None, None, None)
+            } else if paper == Some(0) {
                 // One column: every positive weight is the same predictor.
                 (pearson(x, &f.sah), fixed_loso_exists(&fixed_loso, f).then(|| pearson(x, &f.sah)).flatten(), None)
             } else {
+                let model = paper.unwrap_or(0);
                 let all = fixed_all.get(&(f.kernel.clone(), model)).cloned().flatten();
                 let loso = fixed_loso.get(&(f.kernel.clone(), f.scene.clone(), model)).cloned().flatten();
                 (
@@ -285,12 +313,15 @@ impl ValidationMean {
 pub(crate) fn validation_means(rows: &[ValidationRow], kernels: &[String]) -> Vec<ValidationMean> {
     let mut out = Vec::new();
     for kernel in kernels {
-        for model in MODELS {
+        for model in MODELS.iter().chain(&BEYOND_PAPER_MODELS).copied() {
             let v: Vec<[Option<f64>; STATISTICS]> = rows
                 .iter()
                 .filter(|r| &r.kernel == kernel && r.model == model && r.rotation_deg == 0.0)
                 .map(ValidationRow::statistics)
                 .collect();
+            if v.is_empty() && is_beyond_paper(model) {
+                continue;
+            }
             let means = std::array::from_fn(|i| mean_of_present(v.iter().map(|s| s[i])));
             out.push(ValidationMean::from_statistics(kernel, model, v.len(), means));
         }
@@ -346,6 +377,28 @@ mod tests {
 
     fn val<'a>(s: &'a Summary, scene: &str, kernel: &str, model: &str) -> &'a ValidationRow {
         s.validation.iter().find(|v| v.scene == scene && v.kernel == kernel && v.model == model).unwrap()
+    }
+
+    /// Beyond the paper: with RSAH and REPO in the rows, ns = 3·RSAH + 2·REPO + 5 is predicted
+    /// exactly by the centred RSAH+REPO fit out of sample, the models are labelled, have no
+    /// fixed weights, and a scene without the columns has no such rows.
+    #[test]
+    fn ray_distribution_models_are_scored_out_of_sample() {
+        let mut rows = scene_rows("a", "scalar", 8, |r| r.sah);
+        for (i, r) in rows.iter_mut().enumerate() {
+            r.rsah = Some(10.0 + ((i * 5) % 7) as f64 + 0.3 * i as f64);
+            r.repo = Some(1.0 + ((i * 3) % 4) as f64);
+            r.ns_per_ray = 3.0 * r.rsah.unwrap() + 2.0 * r.repo.unwrap() + 5.0;
+        }
+        rows.extend(scene_rows("bb", "scalar", 8, |r| r.sah));
+        let s = summarise(&rows);
+        let v = val(&s, "a", "scalar", "RSAH+REPO");
+        assert!((v.loo_centred_r.unwrap() - 1.0).abs() < 1e-9 && v.loo_centred_mape.unwrap() < 1e-9, "{v:?}");
+        assert!(val(&s, "a", "scalar", "RSAH").loo_centred_mape.unwrap() > 1e-3);
+        assert_eq!((v.fixed_in_sample_r, v.fixed_out_of_sample_r), (None, None));
+        assert!(s.validation.iter().all(|v| v.scene != "bb" || !is_beyond_paper(&v.model)));
+        let m = s.validation_means.iter().find(|m| m.model == "RSAH+REPO").unwrap();
+        assert_eq!(m.scenes, 1);
     }
 
     /// ns = 2·SAH + 3·EPO + 10 exactly: the centred fit predicts every left-out builder

@@ -40,6 +40,35 @@ pub struct ResultRow {
     pub epo_leaf: f64,
     /// Eq. 2 of the paper: EPO without removing the node's own geometry.
     pub eq2: f64,
+    /// Beyond the paper ([`bvhq_metrics::ray_weighted`]): the SAH weighted by a separate
+    /// sample of this study's rays ([`crate::ray_distribution`]), segments clipped at the
+    /// closest hit. Empty in rows written before it was recorded.
+    #[serde(default)]
+    pub rsah: Option<f64>,
+    /// The same with unclipped segments (to t_max).
+    #[serde(default)]
+    pub rsah_open: Option<f64>,
+    /// Beyond the paper: the EPO over the sample's hit points instead of uniform surface area.
+    #[serde(default)]
+    pub repo: Option<f64>,
+    /// The generation parameters of that sample (JSON text): the timed rays' with another
+    /// seed and a quarter of the rays.
+    #[serde(default)]
+    pub metric_ray_params: Option<String>,
+    /// Rays in that sample.
+    #[serde(default)]
+    pub metric_rays: Option<u64>,
+    /// The SAH's ray model measured on that sample: correlation over the children of inner
+    /// nodes of SA(child)/SA(parent) with the fraction of the rays meeting the parent's box that
+    /// also meet the child's (unclipped segments).
+    #[serde(default)]
+    pub sah_ratio_r: Option<f64>,
+    /// Fraction of the sample's rays that miss the root box.
+    #[serde(default)]
+    pub metric_root_miss: Option<f64>,
+    /// Fraction of the sample's rays whose segment up to the closest hit meets no leaf box.
+    #[serde(default)]
+    pub metric_no_leaf: Option<f64>,
     pub nodes: u64,
     pub leaves: u64,
     pub references: u64,
@@ -171,6 +200,14 @@ impl ResultRow {
             epo_inner: 0.5,
             epo_leaf: 0.5,
             eq2: 1.0,
+            rsah: None,
+            rsah_open: None,
+            repo: None,
+            metric_ray_params: None,
+            metric_rays: None,
+            sah_ratio_r: None,
+            metric_root_miss: None,
+            metric_no_leaf: None,
             nodes: 1,
             leaves: 1,
             references: 1,
@@ -250,13 +287,27 @@ mod tests {
     fn rows_without_the_newer_columns_read_back() {
         let mut v = serde_json::to_value(ResultRow::example()).unwrap();
         let m = v.as_object_mut().unwrap();
-        for k in
-            ["sah_inner", "sah_leaf", "rays_in_flight", "ci_low_ns_per_ray", "ci_high_ns_per_ray", "timing_converged"]
-        {
+        for k in [
+            "sah_inner",
+            "sah_leaf",
+            "rays_in_flight",
+            "ci_low_ns_per_ray",
+            "ci_high_ns_per_ray",
+            "timing_converged",
+            "rsah",
+            "rsah_open",
+            "repo",
+            "metric_ray_params",
+            "metric_rays",
+            "sah_ratio_r",
+            "metric_root_miss",
+            "metric_no_leaf",
+        ] {
             assert!(m.remove(k).is_some(), "{k}");
         }
         let r: ResultRow = serde_json::from_value(v).unwrap();
         assert_eq!((r.sah_inner, r.sah_leaf, r.ci_low_ns_per_ray, r.ci_high_ns_per_ray), (None, None, None, None));
         assert_eq!((r.rays_in_flight, r.timing_converged), (1, true));
+        assert_eq!((r.rsah, r.rsah_open, r.repo, r.metric_rays), (None, None, None, None));
     }
 }

@@ -155,6 +155,7 @@ pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str, notices: &[S
     let _ = writeln!(out, "\nPaper: scalar α = 0.71 (mean 0.980); SIMD α = 0.14, β = 0.76 (mean 0.981). These weights are fitted on the scenes they are scored on (in-sample); the left-out-scene column below scores each scene with weights fitted on the others.\n");
     out.push_str(&out_of_sample_markdown(s));
     out.push_str(&work_markdown(s));
+    out.push_str(&ray_model_markdown(s));
 
     let _ = writeln!(out, "## Table 1: per scene\n");
     let _ = writeln!(
@@ -326,6 +327,95 @@ pub fn out_of_sample_markdown(s: &Summary) -> String {
     for v in s.validation.iter().filter(|v| v.rotation_deg == 0.0) {
         let head = [v.scene.clone(), v.kernel.clone(), v.model.clone(), v.builders.to_string()];
         let _ = writeln!(out, "{}", md_row(head.into_iter().chain(oos_cells(&v.statistics()))));
+    }
+    out.push('\n');
+    out
+}
+
+/// Beyond the paper: the SAH's ray model measured on a separate ray sample, and how the
+/// ray-distribution metrics (RSAH, REPO) follow the counted work. Empty when no row has them.
+pub fn ray_model_markdown(s: &Summary) -> String {
+    let mut out = String::new();
+    let has_models = s.validation.iter().any(|v| crate::out_of_sample::is_beyond_paper(&v.model));
+    if s.ray_model.is_empty() && !has_models {
+        return out;
+    }
+    let _ = writeln!(
+        out,
+        "## Where the SAH's ray model fails (beyond the paper)
+"
+    );
+    let _ = writeln!(
+        out,
+        "The SAH assumes uniformly distributed lines through the root box, so that P(hit child | hit parent) = SA(child)/SA(parent). These numbers measure that assumption with a ray sample *separate from the timed rays* (the same generator and kind, another seed, a quarter of the rays: `metric_ray_params` in results.csv), on one tree per scene (binned_sah when present): the correlation over the children of inner nodes of SA(child)/SA(parent) with the measured fraction of the parent's rays that meet the child (unclipped segments), the fraction of rays that miss the root box, and the fraction whose segment up to its closest hit meets no leaf box. The ray model departs strongly when that correlation is below {} or either fraction above {:.0}%.\n",
+        crate::ray_distribution::RATIO_R_STRONG,
+        100.0 * crate::ray_distribution::MISS_FRACTION_STRONG
+    );
+    let _ = writeln!(
+        out,
+        "| scene | tree | sample rays | r(SA ratio, measured ratio) | miss the root | meet no leaf | verdict |"
+    );
+    let _ = writeln!(out, "|---|---|---:|---:|---:|---:|---|");
+    for r in &s.ray_model {
+        let _ = writeln!(
+            out,
+            "{}",
+            md_row([
+                r.scene.clone(),
+                r.builder.clone(),
+                r.rays.map(|n| n.to_string()).unwrap_or("–".into()),
+                f(r.sah_ratio_r, 3),
+                pct(r.root_miss),
+                pct(r.no_leaf),
+                r.verdict.clone(),
+            ])
+        );
+    }
+    let strong: Vec<String> = s
+        .ray_model
+        .iter()
+        .filter(|r| r.strong)
+        .map(|r| {
+            format!(
+                "{} (r {}, {} miss the root, {} meet no leaf)",
+                r.scene,
+                f(r.sah_ratio_r, 2),
+                pct(r.root_miss),
+                pct(r.no_leaf)
+            )
+        })
+        .collect();
+    let _ = writeln!(
+        out,
+        "\nScenes where the ray model departs strongly: {}.\n",
+        if strong.is_empty() { "none".to_string() } else { strong.join("; ") }
+    );
+    let _ = writeln!(
+        out,
+        "### Ray-distribution metrics and counted work\n\nRSAH = Σ_inner C_inn·p(n) + Σ_leaf C_tri·T(n)·p(n) with p(n) the fraction of the sample's segments that meet box(n): clipped at the closest hit (RSAH, the work of an ideal ordered traversal) or running to t_max (RSAH_open, the SAH's assumption with the sample's rays); REPO weighs each node by the sample's hit points inside its box on geometry outside its subtree instead of uniform surface area. The models `RSAH`, `RSAH+REPO` and `RSAH+REPO+LCV` of *Out of sample* are beyond the paper; like the paper's, their in-sample fits are nested, so a larger in-sample r for a larger model is no evidence — compare the out-of-sample columns.\n"
+    );
+    let _ = writeln!(out, "| scene | kernel | r(SAH, work) | r(RSAH, work) | r(RSAH_open, work) | r(EPO, work) | r(REPO, work) | r(SAH, time) | r(RSAH, time) |");
+    let _ = writeln!(out, "|---|---|{}", "---:|".repeat(7));
+    for w in s.work.iter().filter(|w| w.rotation_deg == 0.0 && w.rsah_work_r.is_some()) {
+        let _ = writeln!(
+            out,
+            "{}",
+            md_row(
+                [w.scene.clone(), w.kernel.clone()].into_iter().chain(
+                    [
+                        w.sah_work_r,
+                        w.rsah_work_r,
+                        w.rsah_open_work_r,
+                        w.epo_work_r,
+                        w.repo_work_r,
+                        w.sah_time_r,
+                        w.rsah_time_r
+                    ]
+                    .into_iter()
+                    .map(|v| f(v, 3))
+                )
+            )
+        );
     }
     out.push('\n');
     out

@@ -17,15 +17,9 @@
 //!
 //! Every parameter, builder, kernel, scene and viewpoint is checked before the output folder
 //! is made ([`check_study`]).
-//!
-//! Trees made elsewhere (`bvhq import`, Python's `Tree.save`, `bvhq build` with other
-//! parameters) are measured beside the builders ([`run_study_with_trees`], [`UserTree`]): each
-//! on the scene it was built for, found by its hash among the study's scenes, in rows named
-//! `file:STEM` whose cells are keyed by the tree file's content hash, so a changed file is
-//! measured again. They cannot be rebuilt for the rotated scenes (§4.4), so they enter the
-//! unrotated study only.
 
 use crate::layout_test::permuted_layout;
+use crate::ray_distribution::{ray_distribution_cell, RayDistributionCell};
 use crate::record::ResultRow;
 use crate::store::{key_of, Store};
 use bvhq_core::{treefile, Bvh, Scene};
@@ -76,11 +70,42 @@ pub struct StudyConfig {
     pub ray_builder: String,
     /// `K/N`: run only the scenes whose index i has i mod N == K − 1.
     pub shard: Option<(usize, usize)>,
+    /// The ray-distribution metrics (RSAH, REPO; [`crate::ray_distribution`]) use a separate
+    /// sample of rays: `rays` with the seed plus this offset …
+    #[serde(default = "metric_ray_seed_offset")]
+    pub metric_ray_seed_offset: u64,
+    /// … and width and height divided by this (2: a quarter of the rays).
+    #[serde(default = "metric_ray_divisor")]
+    pub metric_ray_divisor: u32,
+    /// The preset the settings came from (`quick`, `default`, `full`, `real`; empty when
+    /// none was named).
+    #[serde(default)]
+    pub preset: String,
     pub out: PathBuf,
 }
 
 fn one() -> u32 {
     1
+}
+
+/// Default [`StudyConfig::metric_ray_seed_offset`].
+pub const METRIC_RAY_SEED_OFFSET: u64 = 1000;
+/// Default [`StudyConfig::metric_ray_divisor`].
+pub const METRIC_RAY_DIVISOR: u32 = 2;
+
+fn metric_ray_seed_offset() -> u64 {
+    METRIC_RAY_SEED_OFFSET
+}
+
+fn metric_ray_divisor() -> u32 {
+    METRIC_RAY_DIVISOR
+}
+
+impl StudyConfig {
+    /// The generation parameters of the ray-distribution metrics' sample.
+    pub fn metric_rays(&self) -> RayParams {
+        crate::ray_distribution::metric_ray_params(&self.rays, self.metric_ray_seed_offset, self.metric_ray_divisor)
+    }
 }
 
 /// The kernels a study can measure: `scalar` (one ray at a time), `simd` (lockstep packets of
@@ -216,6 +241,10 @@ pub fn check_study(cfg: &StudyConfig) -> Result<(), String> {
         return Err(format!("SIMD width {}: must be one of {:?}", cfg.simd_width, bvhq_trace::simd::WIDTHS));
     }
     cfg.rays.check()?;
+    if cfg.metric_ray_divisor == 0 || cfg.metric_ray_divisor > 64 {
+        return Err(format!("metric ray divisor {}: must be 1 to 64", cfg.metric_ray_divisor));
+    }
+    cfg.metric_rays().check()?;
     for spec in &scenes {
         let scene = bvhq_scenes::open_scene(spec).map_err(|e| e.to_string())?;
         let scene = select_viewpoints(scene, &cfg.viewpoints).map_err(|e| format!("{spec}: {e}"))?;
@@ -229,21 +258,14 @@ pub fn check_study(cfg: &StudyConfig) -> Result<(), String> {
 /// Runs the study: checks everything ([`check_study`]), then measures every cell of this
 /// build that the store lacks. Returns the rows of this build in the store afterwards.
 pub fn run_study(cfg: &StudyConfig) -> Result<StudyRun, StudyError> {
-    run_study_with_trees(cfg, &[])
-}
-
-/// [`run_study`] with the tree files `tree_files` measured beside the builders, each on its
-/// own scene ([`user_trees`] reads and checks them all before anything is written).
-pub fn run_study_with_trees(cfg: &StudyConfig, tree_files: &[PathBuf]) -> Result<StudyRun, StudyError> {
     check_study(cfg).map_err(StudyError::Input)?;
-    let user = user_trees(cfg, tree_files).map_err(StudyError::Input)?;
     let run = |e: String| StudyError::Run(e);
     let store = Store::open(&cfg.out)
         .map_err(|e| StudyError::Input(format!("{}: cannot make the study folder: {e}", cfg.out.display())))?;
     let id = crate::identity::current();
     let mut cfg_json = serde_json::to_value(cfg).map_err(|e| run(e.to_string()))?;
     cfg_json["build"] = serde_json::to_value(id).map_err(|e| run(e.to_string()))?;
-    cfg_json["trees"] = user.iter().map(UserTree::record).collect();
+    cfg_json["metric_rays"] = serde_json::to_value(cfg.metric_rays()).map_err(|e| run(e.to_string()))?;
     let cfg_bytes = serde_json::to_vec_pretty(&cfg_json).map_err(|e| run(e.to_string()))?;
     bvhq_core::output::write_file(&cfg.out.join("config.json"), &cfg_bytes)
         .map_err(|e| StudyError::Input(e.to_string()))?;
@@ -258,15 +280,13 @@ pub fn run_study_with_trees(cfg: &StudyConfig, tree_files: &[PathBuf]) -> Result
         }
         let mut line = String::new();
         for (rot, scene) in &variants {
-            let n = run_scene(cfg, &store, &spec, scene, *rot, &machine, &user).map_err(run)?;
+            let n = run_scene(cfg, &store, &spec, scene, *rot, &machine).map_err(run)?;
             line.push_str(&format!("{} rot {rot}: {n} cells measured; ", scene.name));
         }
         eprintln!("{spec}: {line}{:.1} s", t0.elapsed().as_secs_f64());
     }
     let stored = store.rows().map_err(|e| run(e.to_string()))?;
     let (rows, other): (Vec<ResultRow>, Vec<ResultRow>) = stored.rows.into_iter().partition(|r| r.build_id == id.id);
-    // Rows of an earlier content of a tree file measured now are superseded by the new ones.
-    let rows = rows.into_iter().filter(|r| !user.iter().any(|u| u.supersedes(r))).collect();
     Ok(StudyRun { rows, other_build_rows: other.len(), unreadable: stored.unreadable })
 }
 
@@ -286,9 +306,14 @@ fn select_viewpoints(mut scene: Scene, names: &[String]) -> Result<Scene, String
 
 /// Rays for a scene: loaded from the store or generated and stored.
 fn scene_rays(cfg: &StudyConfig, store: &Store, scene: &Scene) -> Result<RaySet, String> {
+    scene_rays_of(cfg, &cfg.rays, store, scene)
+}
+
+/// Rays of `params` for a scene: loaded from the store or generated and stored.
+fn scene_rays_of(cfg: &StudyConfig, params: &RayParams, store: &Store, scene: &Scene) -> Result<RaySet, String> {
     let key = key_of(&(
         scene.hash(),
-        &cfg.rays,
+        params,
         scene.viewpoints.iter().map(|v| &v.name).collect::<Vec<_>>(),
         &cfg.ray_builder,
         &crate::identity::current().id,
@@ -301,7 +326,7 @@ fn scene_rays(cfg: &StudyConfig, store: &Store, scene: &Scene) -> Result<RaySet,
     }
     let builder = bvhq_build::make_builder(&cfg.ray_builder, &[]).map_err(|e| e.to_string())?;
     let bvh = builder.build(scene).map_err(|e| e.to_string())?;
-    let rays = RaySet::generate(scene, &bvh, &cfg.rays).map_err(|e| e.to_string())?;
+    let rays = RaySet::generate(scene, &bvh, params).map_err(|e| e.to_string())?;
     rays.write(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     Ok(rays)
 }
@@ -339,134 +364,6 @@ fn tree_cell(cfg: &StudyConfig, store: &Store, scene: &Scene, builder: &str) -> 
     Ok((bvh, cell))
 }
 
-/// A tree file made elsewhere, read and checked against its scene by [`user_trees`].
-#[derive(Clone, Debug)]
-pub struct UserTree {
-    /// The rows' builder name: `file:` and the file's stem.
-    pub name: String,
-    /// The tree file.
-    pub path: PathBuf,
-    /// blake3 of the whole file (32 hex digits): part of every cell key of this tree.
-    pub file_hash: String,
-    /// The tree, valid for the scene of hash `bvh.info.scene_hash`.
-    pub bvh: Bvh,
-    /// The tree file's extra record (`build_seconds`, when recorded, is used for the rows).
-    pub extra: serde_json::Value,
-}
-
-/// The prefix of the builder name of a tree made elsewhere (`file:my_tree`).
-pub const USER_TREE_PREFIX: &str = "file:";
-
-impl UserTree {
-    /// The parameters recorded in the rows (`builder_params`) and in every key: the file's
-    /// content hash and the builder and parameters the tree file records.
-    pub fn params(&self) -> serde_json::Value {
-        serde_json::json!({"file_hash": self.file_hash, "builder": self.bvh.info.builder, "params": self.bvh.info.params})
-    }
-
-    /// True for a row of a tree of this name on this tree's scene but of another file content.
-    fn supersedes(&self, row: &ResultRow) -> bool {
-        let hash = || {
-            serde_json::from_str::<serde_json::Value>(&row.builder_params).ok()?["file_hash"].as_str().map(String::from)
-        };
-        row.builder == self.name
-            && row.scene_hash == self.bvh.info.scene_hash
-            && hash().as_deref() != Some(&self.file_hash)
-    }
-
-    /// What `config.json` → `trees` records of it.
-    fn record(&self) -> serde_json::Value {
-        serde_json::json!({"name": self.name, "file": self.path, "file_hash": self.file_hash,
-            "scene_name": self.bvh.info.scene_name, "scene_hash": self.bvh.info.scene_hash})
-    }
-}
-
-/// Reads every tree file, checks it in full (the tree file reader, then `Bvh::validate`
-/// against its scene) and finds its scene by hash among the study's scenes (this shard's
-/// first; a tree of another shard's scene is left to that shard). A file that cannot be read,
-/// an invalid tree, two files of one stem, or a tree whose scene is not in the study is an
-/// error naming the file.
-pub fn user_trees(cfg: &StudyConfig, files: &[PathBuf]) -> Result<Vec<UserTree>, String> {
-    let mut out: Vec<UserTree> = Vec::new();
-    if files.is_empty() {
-        return Ok(out);
-    }
-    let shard = shard_scenes(cfg);
-    // (spec, scene) of every scene opened so far; the other shards' only when needed
-    let mut opened: Vec<(String, Scene)> = Vec::new();
-    for spec in &shard {
-        opened.push((spec.clone(), bvhq_scenes::open_scene(spec).map_err(|e| e.to_string())?));
-    }
-    let mut others_opened = false;
-    for path in files {
-        let file = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|e| format!("{file}: cannot read: {e}"))?;
-        let (bvh, extra) = treefile::from_bytes(&bytes, &file).map_err(|e| e.to_string())?;
-        let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("").to_string();
-        if stem.is_empty() {
-            return Err(format!("{file}: a tree file needs a name (its stem names the rows)"));
-        }
-        let name = format!("{USER_TREE_PREFIX}{stem}");
-        if let Some(twin) = out.iter().find(|u| u.name == name) {
-            return Err(format!(
-                "{file}: same name as {} (rows are named {name} by the file stem)",
-                twin.path.display()
-            ));
-        }
-        let find = |opened: &[(String, Scene)]| opened.iter().position(|(_, s)| s.hash() == bvh.info.scene_hash);
-        let mut at = find(&opened);
-        if at.is_none() && !others_opened {
-            for spec in cfg.scenes.iter().filter(|s| !shard.contains(s)) {
-                opened.push((spec.clone(), bvhq_scenes::open_scene(spec).map_err(|e| e.to_string())?));
-            }
-            others_opened = true;
-            at = find(&opened);
-        }
-        let Some(at) = at else {
-            return Err(format!(
-                "{file}: built for scene {} (hash {}), which is not among the study's scenes ({})",
-                bvh.info.scene_name,
-                bvh.info.scene_hash,
-                cfg.scenes.join(", ")
-            ));
-        };
-        let (spec, scene) = &opened[at];
-        bvh.validate(scene).map_err(|e| format!("{file}: invalid tree for {spec}: {e}"))?;
-        let file_hash = blake3::hash(&bytes).to_hex()[..32].to_string();
-        out.push(UserTree { name, path: path.clone(), file_hash, bvh, extra });
-    }
-    // a tree of another shard's scene is measured by that shard
-    out.retain(|u| opened.iter().take(shard.len()).any(|(_, s)| s.hash() == u.bvh.info.scene_hash));
-    Ok(out)
-}
-
-/// The tree cell of a tree made elsewhere: its metrics, stored under a key holding the file's
-/// content hash (with a copy of the file in `trees/`), computed once per file content.
-fn user_tree_cell(cfg: &StudyConfig, store: &Store, scene: &Scene, u: &UserTree) -> Result<TreeCell, String> {
-    let params = u.params();
-    let key = key_of(&(scene.hash(), &u.name, &params, &crate::identity::current().id, &cfg.cost));
-    if let Some(cell) = store.get::<TreeCell>("tree", &key) {
-        return Ok(cell);
-    }
-    let metrics = tree_metrics(&u.bvh, scene, cfg.cost);
-    let cell = TreeCell {
-        builder: u.name.clone(),
-        params,
-        build_seconds: u.extra["build_seconds"].as_f64().filter(|s| s.is_finite()).unwrap_or(0.0),
-        kept_start_tree: u.bvh.info.kept_start_tree,
-        epo: metrics.epo,
-        epo_inner: metrics.epo_inner,
-        epo_leaf: metrics.epo_leaf,
-        eq2: metrics.eq2,
-        metrics,
-    };
-    let copy = store.tree_path(&key);
-    let bytes = std::fs::read(&u.path).map_err(|e| format!("{}: cannot read: {e}", u.path.display()))?;
-    bvhq_core::output::write_file(&copy, &bytes).map_err(|e| format!("{}: {e}", copy.display()))?;
-    store.put("tree", &key, &cell).map_err(|e| e.to_string())?;
-    Ok(cell)
-}
-
 struct Job {
     builder: String,
     kernel: String,
@@ -482,7 +379,6 @@ fn run_scene(
     scene: &Scene,
     rot: f64,
     machine: &str,
-    user: &[UserTree],
 ) -> Result<usize, String> {
     let mut rays = scene_rays(cfg, store, scene)?;
     let ray_stride = if rot != 0.0 { cfg.rotated_ray_stride.max(1) } else { 1 };
@@ -500,12 +396,6 @@ fn run_scene(
         pb.inc(1);
     }
     pb.finish_and_clear();
-    // Trees made elsewhere, on the scene they were built for; never on a rotated scene.
-    for u in user.iter().filter(|u| rot == 0.0 && u.bvh.info.scene_hash == scene.hash()) {
-        let cell = user_tree_cell(cfg, store, scene, u)?;
-        let layout = TraceLayout::from_bvh(&u.bvh, scene).map_err(|e| format!("{}: {e}", u.path.display()))?;
-        trees.push((u.bvh.clone(), cell, layout));
-    }
     let mut layouts: Vec<(String, Vec<TraceLayout>)> =
         vec![("depth_first".into(), trees.iter().map(|t| t.2.clone()).collect())];
     if cfg.layout_test && rot == 0.0 {
@@ -565,6 +455,10 @@ fn run_scene(
     let measured = jobs.len();
     // Counters (deterministic) per tree, from the scalar kernel: mean visits and LCV.
     let mut counters: Vec<Option<CounterSummary>> = vec![None; trees.len()];
+    // Ray-distribution metrics per tree, from the separate metric sample (made when needed).
+    let metric_params = cfg.metric_rays();
+    let mut metric_sample: Option<RaySet> = None;
+    let mut distribution: Vec<Option<RayDistributionCell>> = vec![None; trees.len()];
     let mut lcvs = vec![0.0; trees.len()];
     let groups: Vec<(usize, String)> = {
         let mut g: Vec<(usize, String)> = jobs.iter().map(|(li, j)| (*li, j.kernel.clone())).collect();
@@ -592,6 +486,14 @@ fn run_scene(
                 counters[j.tree] = Some(CounterSummary::of(c));
             }
             let c = counters[j.tree].as_ref().unwrap();
+            if distribution[j.tree].is_none() {
+                if metric_sample.is_none() {
+                    metric_sample = Some(scene_rays_of(cfg, &metric_params, store, scene)?);
+                }
+                let sample = metric_sample.as_ref().expect("made above");
+                distribution[j.tree] = Some(ray_distribution_cell(&trees[j.tree].0, scene, layout, sample, cfg.cost)?);
+            }
+            let dist = distribution[j.tree].as_ref().expect("computed above");
             let simd = if kernel != "simd" {
                 None
             } else {
@@ -617,6 +519,14 @@ fn run_scene(
                 epo_inner: cell.epo_inner,
                 epo_leaf: cell.epo_leaf,
                 eq2: cell.eq2,
+                rsah: Some(dist.metrics.rsah),
+                rsah_open: Some(dist.metrics.rsah_open),
+                repo: Some(dist.metrics.repo),
+                metric_ray_params: Some(serde_json::to_string(&metric_params).unwrap_or_default()),
+                metric_rays: Some(dist.metrics.rays),
+                sah_ratio_r: Some(dist.sah_ratio_r).filter(|r| r.is_finite()),
+                metric_root_miss: Some(dist.metrics.root_miss_fraction),
+                metric_no_leaf: Some(dist.metrics.no_leaf_fraction),
                 nodes: cell.metrics.stats.nodes as u64,
                 leaves: cell.metrics.stats.leaves as u64,
                 references: cell.metrics.stats.references as u64,
@@ -705,6 +615,9 @@ mod tests {
             ray_builder: "binned_sah".into(),
             shard: None,
             out: PathBuf::from("/nonexistent/never-made"),
+            metric_ray_seed_offset: METRIC_RAY_SEED_OFFSET,
+            metric_ray_divisor: METRIC_RAY_DIVISOR,
+            preset: String::new(),
         }
     }
 

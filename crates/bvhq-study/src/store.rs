@@ -187,7 +187,7 @@ mod tests {
     #[test]
     fn csv_header_and_line_are_the_written_columns() {
         let header = "program_version,build_id,scene,scene_source,scene_hash,triangles,rotation_deg,builder,\
-                      builder_params,build_seconds,kept_start_tree,sah,sah_inner,sah_leaf,epo,epo_inner,epo_leaf,eq2,nodes,leaves,references,\
+                      builder_params,build_seconds,kept_start_tree,sah,sah_inner,sah_leaf,epo,epo_inner,epo_leaf,eq2,rsah,rsah_open,repo,metric_ray_params,metric_rays,sah_ratio_r,metric_root_miss,metric_no_leaf,nodes,leaves,references,\
                       duplicate_fraction,layout,kernel,simd_width,rays_in_flight,ray_kind,ray_params,ray_stride,rays,\
                       ns_per_ray,ns_per_ray_q1,ns_per_ray_q3,repetitions,ci_low_ns_per_ray,ci_high_ns_per_ray,\
                       timing_converged,mean_inner_visited,\
@@ -195,7 +195,7 @@ mod tests {
                       simd_inner_steps,simd_leaf_steps,machine";
         assert_eq!(ResultRow::csv_header(), header);
         let line = format!(
-            "\"{}\",\"git:0 exe:0 isa:portable\",\"s\",\"zoo:s\",\"0\",1,0.0,\"b\",\"{{}}\",0.0,false,1.0,0.5,0.5,1.0,0.5,0.5,1.0,1,1,1,\
+            "\"{}\",\"git:0 exe:0 isa:portable\",\"s\",\"zoo:s\",\"0\",1,0.0,\"b\",\"{{}}\",0.0,false,1.0,0.5,0.5,1.0,0.5,0.5,1.0,,,,,,,,,1,1,1,\
              0.0,\"depth_first\",\"scalar\",1,1,\"diffuse\",\"{{}}\",1,1,1.0,1.0,1.0,1,1.0,1.0,true,1.0,1.0,1.0,0.0,,,,,\"test\"",
             env!("CARGO_PKG_VERSION")
         );

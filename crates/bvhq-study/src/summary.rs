@@ -52,6 +52,14 @@ pub struct SceneFit {
     pub sah_inner: Vec<Option<f64>>,
     #[serde(default)]
     pub sah_leaf: Vec<Option<f64>>,
+    /// Beyond the paper: RSAH, RSAH_open and REPO per builder (the separate metric ray sample;
+    /// [`crate::ray_distribution`]); empty unless every row of the scene has them.
+    #[serde(default)]
+    pub rsah: Vec<f64>,
+    #[serde(default)]
+    pub rsah_open: Vec<f64>,
+    #[serde(default)]
+    pub repo: Vec<f64>,
 }
 
 impl SceneFit {
@@ -134,6 +142,9 @@ pub struct Summary {
     /// One work-to-time fit per kernel over every unrotated scene.
     #[serde(default)]
     pub work_global: Vec<GlobalWorkFit>,
+    /// Beyond the paper: the SAH's ray model measured per unrotated scene.
+    #[serde(default)]
+    pub ray_model: Vec<crate::ray_distribution::RayModelRow>,
 }
 
 fn min(v: &[f64]) -> Option<f64> {
@@ -143,6 +154,11 @@ fn min(v: &[f64]) -> Option<f64> {
 /// Rows of the main (depth-first layout) measurement.
 fn main_rows(rows: &[ResultRow]) -> impl Iterator<Item = &ResultRow> {
     rows.iter().filter(|r| r.layout == "depth_first")
+}
+
+/// Every value when all are present and finite, else none.
+fn all_present(v: impl Iterator<Item = Option<f64>>) -> Vec<f64> {
+    v.map(|x| x.filter(|x| x.is_finite())).collect::<Option<Vec<f64>>>().unwrap_or_default()
 }
 
 /// Fits per scene × rotation × kernel.
@@ -178,6 +194,9 @@ pub fn scene_fits(rows: &[ResultRow]) -> Vec<SceneFit> {
                 triangles_tested: rs.iter().map(|r| r.mean_triangles_tested).collect(),
                 sah_inner: rs.iter().map(|r| r.sah_inner).collect(),
                 sah_leaf: rs.iter().map(|r| r.sah_leaf).collect(),
+                rsah: all_present(rs.iter().map(|r| r.rsah)),
+                rsah_open: all_present(rs.iter().map(|r| r.rsah_open)),
+                repo: all_present(rs.iter().map(|r| r.repo)),
             }
         })
         .collect()
@@ -369,6 +388,7 @@ pub fn summarise(rows: &[ResultRow]) -> Summary {
         validation,
         work,
         work_global,
+        ray_model: crate::ray_distribution::ray_model_rows(rows),
         fits,
     }
 }

@@ -51,6 +51,17 @@ pub struct WorkFit {
     pub calibrated_sah_time_r: Option<f64>,
     /// Whether SAH is wrong about the work or time departs from the work (see [`diagnose`]).
     pub diagnosis: String,
+    /// Beyond the paper: the ray-distribution metrics' correlations with the counted work
+    /// (RSAH, RSAH_open, REPO of [`crate::ray_distribution`]; none when the rows lack them).
+    #[serde(default)]
+    pub rsah_work_r: Option<f64>,
+    #[serde(default)]
+    pub rsah_open_work_r: Option<f64>,
+    #[serde(default)]
+    pub repo_work_r: Option<f64>,
+    /// … and RSAH's correlation with time.
+    #[serde(default)]
+    pub rsah_time_r: Option<f64>,
 }
 
 /// How many statistics [`WorkFit::statistics`] lists.
@@ -110,6 +121,11 @@ pub fn diagnose(sah_work_r: Option<f64>, work_time_r: Option<f64>) -> String {
         _ => "unknown",
     }
     .to_string()
+}
+
+/// A metric column when it has one value per builder.
+fn present(v: &[f64], n: usize) -> Option<&[f64]> {
+    (v.len() == n && n > 0).then_some(v)
 }
 
 /// Counted work per ray with the SAH's constants.
@@ -227,6 +243,10 @@ pub fn work_fits(fits: &[SceneFit], kernels: &[String]) -> (Vec<WorkFit>, Vec<Gl
                 lcv_time_r: pearson(&f.lcv, y),
                 calibrated_sah_time_r: ratio.and_then(|r| calibrated_sah(f, r)).and_then(|c| pearson(&c, y)),
                 diagnosis: diagnose(sah_work_r, work_time_r),
+                rsah_work_r: present(&f.rsah, y.len()).and_then(|m| pearson(m, &work)),
+                rsah_open_work_r: present(&f.rsah_open, y.len()).and_then(|m| pearson(m, &work)),
+                repo_work_r: present(&f.repo, y.len()).and_then(|m| pearson(m, &work)),
+                rsah_time_r: present(&f.rsah, y.len()).and_then(|m| pearson(m, y)),
             }
         })
         .collect();
@@ -296,5 +316,25 @@ mod tests {
         assert_eq!(d("bb").diagnosis, "sah_wrong_about_work", "{:?}", d("bb"));
         assert_eq!(d("ccc").diagnosis, "time_departs_from_work", "{:?}", d("ccc"));
         assert!((d("ccc").sah_work_r.unwrap() - 1.0).abs() < 1e-12);
+        // rows without the ray-distribution metrics: no correlations for them
+        assert_eq!((d("a").rsah_work_r, d("a").repo_work_r), (None, None));
+    }
+
+    /// RSAH that is the counted work correlates 1 with it; REPO against it −1.
+    #[test]
+    fn ray_distribution_metrics_are_correlated_with_the_work() {
+        let work = |r: &ResultRow| bvhq_core::C_INN * r.mean_inner_visited + bvhq_core::C_TRI * r.mean_triangles_tested;
+        let mut rows = scene_rows("a", "scalar", 8, work);
+        for r in &mut rows {
+            r.rsah = Some(2.0 * work(r));
+            r.rsah_open = Some(3.0 * work(r) + 1.0);
+            r.repo = Some(100.0 - work(r));
+        }
+        let s = summarise(&rows);
+        let w = &s.work[0];
+        assert!((w.rsah_work_r.unwrap() - 1.0).abs() < 1e-12, "{w:?}");
+        assert!((w.rsah_open_work_r.unwrap() - 1.0).abs() < 1e-12, "{w:?}");
+        assert!((w.repo_work_r.unwrap() + 1.0).abs() < 1e-12, "{w:?}");
+        assert!((w.rsah_time_r.unwrap() - 1.0).abs() < 1e-12, "{w:?}");
     }
 }

@@ -1,7 +1,7 @@
 //! `bvhq study` (the main job) and `bvhq report`.
 
 use crate::error::CliError;
-use bvhq_study::runner::{StudyConfig, StudyError};
+use bvhq_study::runner::{run_study, StudyConfig, StudyError};
 use bvhq_study::store::Unreadable;
 use bvhq_trace::{RayKind, RayParams, TimingParams};
 use clap::Args;
@@ -13,8 +13,13 @@ pub struct StudyArgs {
     #[arg(long, conflicts_with = "full")]
     pub quick: bool,
     /// Scene sizes like the paper's and paper-like ray counts (hours).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "preset")]
     pub full: bool,
+    /// A named preset: `quick`, `default`, `full` (`--quick` and `--full` are shorthands), or
+    /// `real DIR`: every scene file in DIR at its native size (no zoo scenes), with the default
+    /// preset's ray and timing settings.
+    #[arg(long, num_args = 1..=2, value_names = ["NAME", "DIR"], conflicts_with = "quick")]
+    pub preset: Option<Vec<String>>,
     /// Comma-separated scenes: zoo specs (`zoo:KIND[:BUDGET[:SEED]]` or kind names), scene
     /// files, or folders of scene files. Default: the built-in set of the preset.
     #[arg(long)]
@@ -67,11 +72,6 @@ pub struct StudyArgs {
     /// Run the K-th of N deterministic shards of the scene list (`K/N`, 1-based).
     #[arg(long)]
     pub shard: Option<String>,
-    /// A folder of .bvhq tree files made elsewhere (`bvhq import`, Python's Tree.save) to
-    /// measure beside the builders, each on the scene it was built for; rows `file:STEM`
-    /// (unrotated scenes only).
-    #[arg(long, value_name = "DIR")]
-    pub trees: Option<PathBuf>,
     /// Output folder (re-running with the same folder skips finished cells).
     #[arg(long, default_value = "bvhq-study-out")]
     pub out: PathBuf,
@@ -161,7 +161,47 @@ fn expand_scenes(items: Vec<String>) -> Result<Vec<String>, CliError> {
     Ok(out)
 }
 
+/// The preset named by `--preset`, `--quick` or `--full` (`default` when none): its name and,
+/// for `real`, its scene folder.
+fn resolve_preset(a: &StudyArgs) -> Result<(String, Option<String>), CliError> {
+    let Some(p) = &a.preset else {
+        let name = if a.quick {
+            "quick"
+        } else if a.full {
+            "full"
+        } else {
+            "default"
+        };
+        return Ok((name.to_string(), None));
+    };
+    let name = p[0].as_str();
+    match (name, p.get(1)) {
+        ("quick" | "default" | "full", None) => Ok((name.to_string(), None)),
+        ("quick" | "default" | "full", Some(d)) => {
+            Err(CliError::usage(format!("--preset {name} {d}: only the `real` preset takes a folder")))
+        }
+        ("real", None) => Err(CliError::usage("--preset real DIR: give the folder of scene files")),
+        ("real", Some(d)) => {
+            if a.scenes.is_some() {
+                return Err(CliError::usage("--preset real DIR takes its scenes from DIR: leave out --scenes"));
+            }
+            if !Path::new(d).is_dir() {
+                return Err(CliError::usage(format!("--preset real {d}: not a folder")));
+            }
+            Ok(("real".to_string(), Some(d.clone())))
+        }
+        _ => Err(CliError::usage(format!("--preset {name}: expected quick, default, full or real DIR"))),
+    }
+}
+
 pub fn study(a: StudyArgs) -> Result<(), CliError> {
+    let (preset, real_dir) = resolve_preset(&a)?;
+    let mut a = a;
+    a.quick = preset == "quick";
+    a.full = preset == "full";
+    if let Some(d) = &real_dir {
+        a.scenes = Some(d.clone());
+    }
     let builders = crate::cmd_build::builder_names(&a.builders)?;
     let kernels = list(&a.kernels);
     let known = bvhq_study::runner::KERNELS;
@@ -289,12 +329,11 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
         ray_builder: "binned_sah".into(),
         shard,
         out: a.out.clone(),
+        metric_ray_seed_offset: bvhq_study::runner::METRIC_RAY_SEED_OFFSET,
+        metric_ray_divisor: bvhq_study::runner::METRIC_RAY_DIVISOR,
+        preset,
     };
-    let tree_files = match &a.trees {
-        Some(dir) => crate::cmd_import::tree_files(dir)?,
-        None => Vec::new(),
-    };
-    let run = bvhq_study::runner::run_study_with_trees(&cfg, &tree_files).map_err(|e| match e {
+    let run = run_study(&cfg).map_err(|e| match e {
         StudyError::Input(m) => CliError::usage(m),
         StudyError::Run(m) => CliError::other(m),
     })?;
@@ -317,8 +356,7 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
         eprintln!("bvhq: warning: {n}");
     }
     let images = bvhq_study::images::stored_images(&[a.out.as_path()]);
-    let note = notes(&cfg) + &crate::cmd_import::trees_note(&tree_files, cfg.rotated);
-    let summary = bvhq_study::report::write_report(&a.out, &run.rows, &note, &notices, &images)
+    let summary = bvhq_study::report::write_report(&a.out, &run.rows, &notes(&cfg), &notices, &images)
         .map_err(|e| CliError::usage(format!("{}: cannot write the report: {e}", a.out.display())))?;
     print_main_table(&summary);
     println!("report: {}", a.out.join("report.html").display());
@@ -333,8 +371,10 @@ fn notes(cfg: &StudyConfig) -> String {
     } else {
         String::new()
     };
+    let m = cfg.metric_rays();
+    let preset = if cfg.preset.is_empty() { String::new() } else { format!("Preset: {}. ", cfg.preset) };
     format!(
-        "Rays: {} {}×{} × {} spp, seed {}; SIMD width {}; throughput kernel {} rays in flight; {} timed repetitions per cell after {} warm-up round(s) (median, interleaved across builders){}; C_inn {}, C_tri {}.{rotated}",
+        "{preset}Rays: {} {}×{} × {} spp, seed {}; SIMD width {}; throughput kernel {} rays in flight; {} timed repetitions per cell after {} warm-up round(s) (median, interleaved across builders){}; C_inn {}, C_tri {}.{rotated} Ray-distribution metrics (beyond the paper): a separate sample, {}×{} × {} spp, seed {}, never the timed rays.",
         cfg.rays.kind.name(),
         cfg.rays.width,
         cfg.rays.height,
@@ -354,7 +394,11 @@ fn notes(cfg: &StudyConfig) -> String {
             String::new()
         },
         cfg.cost.c_inn,
-        cfg.cost.c_tri
+        cfg.cost.c_tri,
+        m.width,
+        m.height,
+        m.spp,
+        m.seed
     )
 }
 
