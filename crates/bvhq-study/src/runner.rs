@@ -17,6 +17,13 @@
 //!
 //! Every parameter, builder, kernel, scene and viewpoint is checked before the output folder
 //! is made ([`check_study`]).
+//!
+//! Trees made elsewhere (`bvhq import`, Python's `Tree.save`, `bvhq build` with other
+//! parameters) are measured beside the builders ([`run_study_with_trees`], [`UserTree`]): each
+//! on the scene it was built for, found by its hash among the study's scenes, in rows named
+//! `file:STEM` whose cells are keyed by the tree file's content hash, so a changed file is
+//! measured again. They cannot be rebuilt for the rotated scenes (§4.4), so they enter the
+//! unrotated study only.
 
 use crate::layout_test::permuted_layout;
 use crate::ray_distribution::{ray_distribution_cell, RayDistributionCell};
@@ -258,13 +265,21 @@ pub fn check_study(cfg: &StudyConfig) -> Result<(), String> {
 /// Runs the study: checks everything ([`check_study`]), then measures every cell of this
 /// build that the store lacks. Returns the rows of this build in the store afterwards.
 pub fn run_study(cfg: &StudyConfig) -> Result<StudyRun, StudyError> {
+    run_study_with_trees(cfg, &[])
+}
+
+/// [`run_study`] with the tree files `tree_files` measured beside the builders, each on its
+/// own scene ([`user_trees`] reads and checks them all before anything is written).
+pub fn run_study_with_trees(cfg: &StudyConfig, tree_files: &[PathBuf]) -> Result<StudyRun, StudyError> {
     check_study(cfg).map_err(StudyError::Input)?;
+    let user = user_trees(cfg, tree_files).map_err(StudyError::Input)?;
     let run = |e: String| StudyError::Run(e);
     let store = Store::open(&cfg.out)
         .map_err(|e| StudyError::Input(format!("{}: cannot make the study folder: {e}", cfg.out.display())))?;
     let id = crate::identity::current();
     let mut cfg_json = serde_json::to_value(cfg).map_err(|e| run(e.to_string()))?;
     cfg_json["build"] = serde_json::to_value(id).map_err(|e| run(e.to_string()))?;
+    cfg_json["trees"] = user.iter().map(UserTree::record).collect();
     cfg_json["metric_rays"] = serde_json::to_value(cfg.metric_rays()).map_err(|e| run(e.to_string()))?;
     let cfg_bytes = serde_json::to_vec_pretty(&cfg_json).map_err(|e| run(e.to_string()))?;
     bvhq_core::output::write_file(&cfg.out.join("config.json"), &cfg_bytes)
@@ -280,13 +295,15 @@ pub fn run_study(cfg: &StudyConfig) -> Result<StudyRun, StudyError> {
         }
         let mut line = String::new();
         for (rot, scene) in &variants {
-            let n = run_scene(cfg, &store, &spec, scene, *rot, &machine).map_err(run)?;
+            let n = run_scene(cfg, &store, &spec, scene, *rot, &machine, &user).map_err(run)?;
             line.push_str(&format!("{} rot {rot}: {n} cells measured; ", scene.name));
         }
         eprintln!("{spec}: {line}{:.1} s", t0.elapsed().as_secs_f64());
     }
     let stored = store.rows().map_err(|e| run(e.to_string()))?;
     let (rows, other): (Vec<ResultRow>, Vec<ResultRow>) = stored.rows.into_iter().partition(|r| r.build_id == id.id);
+    // Rows of an earlier content of a tree file measured now are superseded by the new ones.
+    let rows = rows.into_iter().filter(|r| !user.iter().any(|u| u.supersedes(r))).collect();
     Ok(StudyRun { rows, other_build_rows: other.len(), unreadable: stored.unreadable })
 }
 
@@ -364,6 +381,134 @@ fn tree_cell(cfg: &StudyConfig, store: &Store, scene: &Scene, builder: &str) -> 
     Ok((bvh, cell))
 }
 
+/// A tree file made elsewhere, read and checked against its scene by [`user_trees`].
+#[derive(Clone, Debug)]
+pub struct UserTree {
+    /// The rows' builder name: `file:` and the file's stem.
+    pub name: String,
+    /// The tree file.
+    pub path: PathBuf,
+    /// blake3 of the whole file (32 hex digits): part of every cell key of this tree.
+    pub file_hash: String,
+    /// The tree, valid for the scene of hash `bvh.info.scene_hash`.
+    pub bvh: Bvh,
+    /// The tree file's extra record (`build_seconds`, when recorded, is used for the rows).
+    pub extra: serde_json::Value,
+}
+
+/// The prefix of the builder name of a tree made elsewhere (`file:my_tree`).
+pub const USER_TREE_PREFIX: &str = "file:";
+
+impl UserTree {
+    /// The parameters recorded in the rows (`builder_params`) and in every key: the file's
+    /// content hash and the builder and parameters the tree file records.
+    pub fn params(&self) -> serde_json::Value {
+        serde_json::json!({"file_hash": self.file_hash, "builder": self.bvh.info.builder, "params": self.bvh.info.params})
+    }
+
+    /// True for a row of a tree of this name on this tree's scene but of another file content.
+    fn supersedes(&self, row: &ResultRow) -> bool {
+        let hash = || {
+            serde_json::from_str::<serde_json::Value>(&row.builder_params).ok()?["file_hash"].as_str().map(String::from)
+        };
+        row.builder == self.name
+            && row.scene_hash == self.bvh.info.scene_hash
+            && hash().as_deref() != Some(&self.file_hash)
+    }
+
+    /// What `config.json` → `trees` records of it.
+    fn record(&self) -> serde_json::Value {
+        serde_json::json!({"name": self.name, "file": self.path, "file_hash": self.file_hash,
+            "scene_name": self.bvh.info.scene_name, "scene_hash": self.bvh.info.scene_hash})
+    }
+}
+
+/// Reads every tree file, checks it in full (the tree file reader, then `Bvh::validate`
+/// against its scene) and finds its scene by hash among the study's scenes (this shard's
+/// first; a tree of another shard's scene is left to that shard). A file that cannot be read,
+/// an invalid tree, two files of one stem, or a tree whose scene is not in the study is an
+/// error naming the file.
+pub fn user_trees(cfg: &StudyConfig, files: &[PathBuf]) -> Result<Vec<UserTree>, String> {
+    let mut out: Vec<UserTree> = Vec::new();
+    if files.is_empty() {
+        return Ok(out);
+    }
+    let shard = shard_scenes(cfg);
+    // (spec, scene) of every scene opened so far; the other shards' only when needed
+    let mut opened: Vec<(String, Scene)> = Vec::new();
+    for spec in &shard {
+        opened.push((spec.clone(), bvhq_scenes::open_scene(spec).map_err(|e| e.to_string())?));
+    }
+    let mut others_opened = false;
+    for path in files {
+        let file = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|e| format!("{file}: cannot read: {e}"))?;
+        let (bvh, extra) = treefile::from_bytes(&bytes, &file).map_err(|e| e.to_string())?;
+        let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("").to_string();
+        if stem.is_empty() {
+            return Err(format!("{file}: a tree file needs a name (its stem names the rows)"));
+        }
+        let name = format!("{USER_TREE_PREFIX}{stem}");
+        if let Some(twin) = out.iter().find(|u| u.name == name) {
+            return Err(format!(
+                "{file}: same name as {} (rows are named {name} by the file stem)",
+                twin.path.display()
+            ));
+        }
+        let find = |opened: &[(String, Scene)]| opened.iter().position(|(_, s)| s.hash() == bvh.info.scene_hash);
+        let mut at = find(&opened);
+        if at.is_none() && !others_opened {
+            for spec in cfg.scenes.iter().filter(|s| !shard.contains(s)) {
+                opened.push((spec.clone(), bvhq_scenes::open_scene(spec).map_err(|e| e.to_string())?));
+            }
+            others_opened = true;
+            at = find(&opened);
+        }
+        let Some(at) = at else {
+            return Err(format!(
+                "{file}: built for scene {} (hash {}), which is not among the study's scenes ({})",
+                bvh.info.scene_name,
+                bvh.info.scene_hash,
+                cfg.scenes.join(", ")
+            ));
+        };
+        let (spec, scene) = &opened[at];
+        bvh.validate(scene).map_err(|e| format!("{file}: invalid tree for {spec}: {e}"))?;
+        let file_hash = blake3::hash(&bytes).to_hex()[..32].to_string();
+        out.push(UserTree { name, path: path.clone(), file_hash, bvh, extra });
+    }
+    // a tree of another shard's scene is measured by that shard
+    out.retain(|u| opened.iter().take(shard.len()).any(|(_, s)| s.hash() == u.bvh.info.scene_hash));
+    Ok(out)
+}
+
+/// The tree cell of a tree made elsewhere: its metrics, stored under a key holding the file's
+/// content hash (with a copy of the file in `trees/`), computed once per file content.
+fn user_tree_cell(cfg: &StudyConfig, store: &Store, scene: &Scene, u: &UserTree) -> Result<TreeCell, String> {
+    let params = u.params();
+    let key = key_of(&(scene.hash(), &u.name, &params, &crate::identity::current().id, &cfg.cost));
+    if let Some(cell) = store.get::<TreeCell>("tree", &key) {
+        return Ok(cell);
+    }
+    let metrics = tree_metrics(&u.bvh, scene, cfg.cost);
+    let cell = TreeCell {
+        builder: u.name.clone(),
+        params,
+        build_seconds: u.extra["build_seconds"].as_f64().filter(|s| s.is_finite()).unwrap_or(0.0),
+        kept_start_tree: u.bvh.info.kept_start_tree,
+        epo: metrics.epo,
+        epo_inner: metrics.epo_inner,
+        epo_leaf: metrics.epo_leaf,
+        eq2: metrics.eq2,
+        metrics,
+    };
+    let copy = store.tree_path(&key);
+    let bytes = std::fs::read(&u.path).map_err(|e| format!("{}: cannot read: {e}", u.path.display()))?;
+    bvhq_core::output::write_file(&copy, &bytes).map_err(|e| format!("{}: {e}", copy.display()))?;
+    store.put("tree", &key, &cell).map_err(|e| e.to_string())?;
+    Ok(cell)
+}
+
 struct Job {
     builder: String,
     kernel: String,
@@ -379,6 +524,7 @@ fn run_scene(
     scene: &Scene,
     rot: f64,
     machine: &str,
+    user: &[UserTree],
 ) -> Result<usize, String> {
     let mut rays = scene_rays(cfg, store, scene)?;
     let ray_stride = if rot != 0.0 { cfg.rotated_ray_stride.max(1) } else { 1 };
@@ -396,6 +542,12 @@ fn run_scene(
         pb.inc(1);
     }
     pb.finish_and_clear();
+    // Trees made elsewhere, on the scene they were built for; never on a rotated scene.
+    for u in user.iter().filter(|u| rot == 0.0 && u.bvh.info.scene_hash == scene.hash()) {
+        let cell = user_tree_cell(cfg, store, scene, u)?;
+        let layout = TraceLayout::from_bvh(&u.bvh, scene).map_err(|e| format!("{}: {e}", u.path.display()))?;
+        trees.push((u.bvh.clone(), cell, layout));
+    }
     let mut layouts: Vec<(String, Vec<TraceLayout>)> =
         vec![("depth_first".into(), trees.iter().map(|t| t.2.clone()).collect())];
     if cfg.layout_test && rot == 0.0 {

@@ -1,7 +1,7 @@
 //! `bvhq study` (the main job) and `bvhq report`.
 
 use crate::error::CliError;
-use bvhq_study::runner::{run_study, StudyConfig, StudyError};
+use bvhq_study::runner::{StudyConfig, StudyError};
 use bvhq_study::store::Unreadable;
 use bvhq_trace::{RayKind, RayParams, TimingParams};
 use clap::Args;
@@ -72,6 +72,11 @@ pub struct StudyArgs {
     /// Run the K-th of N deterministic shards of the scene list (`K/N`, 1-based).
     #[arg(long)]
     pub shard: Option<String>,
+    /// A folder of .bvhq tree files made elsewhere (`bvhq import`, Python's Tree.save) to
+    /// measure beside the builders, each on the scene it was built for; rows `file:STEM`
+    /// (unrotated scenes only).
+    #[arg(long, value_name = "DIR")]
+    pub trees: Option<PathBuf>,
     /// Output folder (re-running with the same folder skips finished cells).
     #[arg(long, default_value = "bvhq-study-out")]
     pub out: PathBuf,
@@ -333,7 +338,11 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
         metric_ray_divisor: bvhq_study::runner::METRIC_RAY_DIVISOR,
         preset,
     };
-    let run = run_study(&cfg).map_err(|e| match e {
+    let tree_files = match &a.trees {
+        Some(dir) => crate::cmd_import::tree_files(dir)?,
+        None => Vec::new(),
+    };
+    let run = bvhq_study::runner::run_study_with_trees(&cfg, &tree_files).map_err(|e| match e {
         StudyError::Input(m) => CliError::usage(m),
         StudyError::Run(m) => CliError::other(m),
     })?;
@@ -356,7 +365,8 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
         eprintln!("bvhq: warning: {n}");
     }
     let images = bvhq_study::images::stored_images(&[a.out.as_path()]);
-    let summary = bvhq_study::report::write_report(&a.out, &run.rows, &notes(&cfg), &notices, &images)
+    let note = notes(&cfg) + &crate::cmd_import::trees_note(&tree_files, cfg.rotated);
+    let summary = bvhq_study::report::write_report(&a.out, &run.rows, &note, &notices, &images)
         .map_err(|e| CliError::usage(format!("{}: cannot write the report: {e}", a.out.display())))?;
     print_main_table(&summary);
     println!("report: {}", a.out.join("report.html").display());
