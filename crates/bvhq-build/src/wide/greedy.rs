@@ -25,7 +25,7 @@ pub fn greedy(bvh: &bvhq_core::Bvh, width: u32) -> Result<WideBvh, BuildError> {
                 let n = &p.bvh.nodes[k as usize];
                 if !n.is_leaf() {
                     let a = area(&n.bounds);
-                    if best.map_or(true, |(_, ba)| a > ba) {
+                    if !matches!(best, Some((_, ba)) if a <= ba) {
                         best = Some((i, a));
                     }
                 }

@@ -117,8 +117,9 @@ impl CollapseParams {
     }
 }
 
-/// Collapses `bvh` as `params` say (checked first). The binary tree must pass
-/// [`Bvh::validate_structure`] (every built or read tree does); otherwise an error.
+/// Collapses `bvh` as `params` say (checked first). A binary tree whose indices are not
+/// sound (a child index out of range, a node reached twice from the root, a leaf range past
+/// the reference array or empty; [`Bvh::validate_structure`] rejects all of them) is an error.
 pub fn collapse(bvh: &Bvh, params: &CollapseParams) -> Result<WideBvh, BuildError> {
     params.check()?;
     match params.kind {
@@ -140,11 +141,54 @@ pub(crate) struct Prepared {
 }
 
 impl Prepared {
+    /// The depth-first copy of `bvh` (as [`Bvh::reorder_depth_first`] makes it, in the same
+    /// walk that checks what the collapse relies on: child indices in range, no node reached
+    /// twice, leaf ranges inside the reference array; an error otherwise).
     pub fn of(bvh: &Bvh) -> Result<Prepared, BuildError> {
-        bvh.validate_structure()
-            .map_err(|e| BuildError::Other(format!("collapse: the binary tree is invalid: {e}")))?;
-        let mut b = bvh.clone();
-        b.reorder_depth_first();
+        let bad = |what: String| BuildError::Other(format!("collapse: the binary tree is invalid: {what}"));
+        let n_old = bvh.nodes.len();
+        if n_old == 0 {
+            return Err(bad("it has no nodes".into()));
+        }
+        let mut seen = vec![false; n_old];
+        let mut nodes: Vec<bvhq_core::Node> = Vec::with_capacity(n_old);
+        let mut refs = Vec::with_capacity(bvh.refs.len());
+        // (old index, (new parent, is right child))
+        let mut stack: Vec<(u32, Option<(usize, bool)>)> = vec![(0, None)];
+        seen[0] = true;
+        while let Some((old, patch)) = stack.pop() {
+            let here = nodes.len() as u32;
+            if let Some((p, is_right)) = patch {
+                if let NodeKind::Inner { left, right } = &mut nodes[p].kind {
+                    *(if is_right { right } else { left }) = here;
+                }
+            }
+            let node = &bvh.nodes[old as usize];
+            match node.kind {
+                NodeKind::Inner { left, right } => {
+                    for c in [left, right] {
+                        if c as usize >= n_old {
+                            return Err(bad(format!("node {old}: child index {c} out of range")));
+                        }
+                        if std::mem::replace(&mut seen[c as usize], true) {
+                            return Err(bad(format!("node {c} is reached more than once from the root")));
+                        }
+                    }
+                    nodes.push(bvhq_core::Node::inner(node.bounds, u32::MAX, u32::MAX));
+                    stack.push((right, Some((here as usize, true))));
+                    stack.push((left, Some((here as usize, false))));
+                }
+                NodeKind::Leaf { first, count } => {
+                    if count == 0 || first as u64 + count as u64 > bvh.refs.len() as u64 {
+                        return Err(bad(format!("leaf {old}: empty or past the reference array")));
+                    }
+                    let start = refs.len() as u32;
+                    refs.extend_from_slice(&bvh.refs[first as usize..(first + count) as usize]);
+                    nodes.push(bvhq_core::Node::leaf(node.bounds, start, count));
+                }
+            }
+        }
+        let b = Bvh { nodes, refs, info: bvh.info.clone() };
         let n = b.nodes.len();
         let (mut first, mut count) = (vec![0u32; n], vec![0u32; n]);
         let mut largest_leaf = 0;
@@ -187,7 +231,7 @@ impl Prepared {
             match children(&self, b) {
                 Some(kids) => {
                     debug_assert!((2..=width as usize).contains(&kids.len()) && kids.len() <= MAX_WIDTH);
-                    nodes.push(WideNode::inner(bounds, &vec![u32::MAX; kids.len()]));
+                    nodes.push(WideNode::inner(bounds, &[u32::MAX; MAX_WIDTH][..kids.len()]));
                     for (slot, &k) in kids.iter().enumerate().rev() {
                         stack.push((k, Some((here as usize, slot))));
                     }
@@ -202,6 +246,10 @@ impl Prepared {
 /// Distinct triangle ids among references `first .. first + count` of `bvh`.
 pub(crate) fn distinct(bvh: &Bvh, first: u32, count: u32) -> u32 {
     let refs = &bvh.refs[first as usize..(first + count) as usize];
+    if refs.len() <= 32 {
+        // small ranges (every leaf, every subtree the DP may merge): no allocation
+        return (0..refs.len()).filter(|&i| !refs[..i].iter().any(|r| r.tri == refs[i].tri)).count() as u32;
+    }
     let mut ids: Vec<u32> = refs.iter().map(|r| r.tri).collect();
     ids.sort_unstable();
     ids.dedup();
