@@ -152,7 +152,7 @@ fn random_rays(scene: &Scene, n: usize, rng: &mut Rng) -> Vec<SampledRay> {
             let mut best: Option<(f32, u32)> = None;
             for t in 0..scene.triangle_count() {
                 if let Some(h) = intersect(o, d, scene.triangle(t)) {
-                    if h <= t_max && best.map_or(true, |(bt, _)| h < bt) {
+                    if h <= t_max && best.is_none_or(|(bt, _)| h < bt) {
                         best = Some((h, t as u32));
                     }
                 }

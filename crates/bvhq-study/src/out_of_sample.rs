@@ -216,9 +216,8 @@ pub fn validation_rows(fits: &[SceneFit]) -> Vec<ValidationRow> {
             let centred = leave_one_out(x, &cols, |y, c, i| nnls(y, c, i, true));
             let uncentred = leave_one_out(x, &cols, |y, c, i| nnls(y, c, i, false));
             let score = |w: &[f64]| pearson(x, &combine(&cols, w));
-            let (fixed_in, fixed_out, fixed_w) = if f.rotation_deg != 0.0 {
-                (None, None, None)
-            } else if paper.is_none() {
+            // No fixed weights on rotated scenes, nor for the models beyond the paper.
+            let (fixed_in, fixed_out, fixed_w) = if f.rotation_deg != 0.0 || paper.is_none() {
                 (None, None, None)
             } else if paper == Some(0) {
                 // One column: every positive weight is the same predictor.
