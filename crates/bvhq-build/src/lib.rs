@@ -1,5 +1,5 @@
 //! bvhq-build: every BVH builder and optimiser, behind the [`Builder`] trait and the name
-//! [`registry`]. The CLI and the study see builders only through the registry.
+//! [`registry`](mod@registry). The CLI and the study see builders only through the registry.
 //!
 //! - `builders/`: top-down and bottom-up constructions (lbvh, sweep_sah, binned_sah, sbvh,
 //!   agglo, ploc),

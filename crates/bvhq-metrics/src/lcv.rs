@@ -1,6 +1,6 @@
 //! LCV, leaf count variability (Aila, Karras & Laine 2013, §4.2): the population standard
 //! deviation, over a ray set, of the number of leaves each ray processes:
-//! LCV = sqrt(E[N_l²] − E[N_l]²). Computed in f64 with a two-pass formula for stability.
+//! LCV = sqrt(E\[N_l²\] − E\[N_l\]²). Computed in f64 with a two-pass formula for stability.
 
 /// Population standard deviation of per-ray leaf counts (0 for an empty set).
 pub fn leaf_count_variability(leaves_per_ray: &[u32]) -> f64 {

@@ -4,7 +4,7 @@
 //! the "scalar" measurements of Aila, Karras & Laine 2013: one active lane per warp, many warps
 //! per core).
 //!
-//! Each of the `K` slots holds one ray's [`RayState`] and its own stack. One round advances
+//! Each of the `K` slots holds one ray's `RayState` and its own stack. One round advances
 //! every busy slot by one step (an inner node's box tests, or a leaf and the pop after it); a
 //! slot whose ray is done stores the hit and takes the next ray at once. Every ray makes
 //! exactly the steps of the scalar kernel, so hits and counters equal the scalar kernel's ray

@@ -1,7 +1,7 @@
 //! Passes over an existing tree: optimisers started from another builder's output, and the
 //! SAH leaf collapse used by most of them.
 //!
-//! Every optimiser builder runs the same pipeline, [`optimise_from_start`]: build the start
+//! Every optimiser builder runs the same pipeline, `optimise_from_start`: build the start
 //! tree, optimise it, collapse both trees into SAH-optimal leaves, and return the optimised
 //! tree unless it came out worse than the start; then the collapsed start tree is returned
 //! and `BuildInfo::kept_start_tree` says so.

@@ -226,7 +226,7 @@ pub struct AnnealSchedule {
 /// Each step is a few dependent loads at a random place of a tree far larger than the caches
 /// (node, children, grandchildren), so the loop is bound by memory latency. The random stream
 /// does not depend on the tree, only on how many draws each step takes (two, or three when a
-/// worsening rotation is tested for acceptance), so [`Lookahead`] draws the stream ahead and
+/// worsening rotation is tested for acceptance), so `Lookahead` draws the stream ahead and
 /// prefetches the node (and its children) that every future position would pick if it were a
 /// node draw. The draws and their use are exactly those of the plain loop (tested against it).
 pub fn anneal(bvh: &mut Bvh, schedule: &AnnealSchedule, c_inn: f64, c_tri: f64) -> u64 {

@@ -78,8 +78,8 @@ impl WideAabb {
 
 /// Chopped binning of one polygon (SBVH): for every slab j in `first..=last` between
 /// `planes[j]` and `planes[j + 1]` on `axis`, grows `bins[j]` by the polygon's part in that
-/// closed slab, clamped to `within`. The polygon must lie within `planes[first]..=planes[last
-/// + 1]` (up to rounding). Each part is given by the polygon's vertices in the slab and its
+/// closed slab, clamped to `within`. The polygon must lie within
+/// `planes[first]..=planes[last + 1]` (up to rounding). Each part is given by the polygon's vertices in the slab and its
 /// edges' crossings with the two slab planes, so one pass over the edges serves every slab;
 /// the points are clamped to `within` and grow the f64 bins directly (rounded outward once,
 /// when the bins are read: the same f32 box as rounding every part, since outward rounding
