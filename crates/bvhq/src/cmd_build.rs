@@ -7,8 +7,11 @@
 //! command's inputs ([`refuse_overwrite`]).
 
 use crate::error::CliError;
+use bvhq_build::wide::{CollapseKind, CollapseParams};
 use bvhq_build::{params::split_kv, registry};
+use bvhq_core::WideBvh;
 use bvhq_core::{treefile, Bvh, Scene};
+use bvhq_metrics::wide::{wide_tree_metrics, WideMetrics};
 use bvhq_metrics::{tree_metrics_with_progress, CostModel, TreeMetrics};
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -36,6 +39,58 @@ pub struct BuildArgs {
     pub collapse: String,
     #[arg(long)]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub wide: WideArgs,
+}
+
+/// `--width` and `--wide-collapse`: a wide tree made from the binary one once it is built or
+/// loaded. Tree files stay binary (`.bvhq`); the collapse is deterministic and its parameters
+/// are printed and recorded with every wide result, so the wide tree is made again on demand.
+#[derive(Args, Clone, Debug)]
+pub struct WideArgs {
+    /// Collapse the binary tree to this width: 2 (the binary tree itself, the default), 4 or 8.
+    #[arg(long, default_value_t = 2)]
+    pub width: u32,
+    /// The collapse for --width 4 or 8: `dp` (SAH-optimal, Ylitie, Karras & Laine 2017; wide
+    /// leaves of up to 3 triangles) or `greedy` (Embree's: open the largest child).
+    #[arg(long = "wide-collapse", default_value = "dp")]
+    pub wide_collapse: String,
+}
+
+impl WideArgs {
+    /// The collapse asked for, `None` for width 2 (the binary tree); bad values are exit 2.
+    pub fn params(&self) -> Result<Option<CollapseParams>, CliError> {
+        let kind: CollapseKind = self.wide_collapse.parse().map_err(|e: bvhq_build::BuildError| {
+            CliError::usage(format!("--wide-collapse {}: {e}", self.wide_collapse))
+        })?;
+        let p = CollapseParams::new(kind, self.width);
+        p.check().map_err(|e| CliError::usage(format!("--width {}: {e}", self.width)))?;
+        Ok(if self.width == 2 { None } else { Some(p) })
+    }
+}
+
+/// Collapses `bvh` as `params` say and checks the result against `scene`; returns the wide
+/// tree and the collapse's wall-clock time in seconds.
+pub fn collapse_wide(bvh: &Bvh, scene: &Scene, params: &CollapseParams) -> Result<(WideBvh, f64), CliError> {
+    let t0 = Instant::now();
+    let w = bvhq_build::wide::collapse(bvh, params)?;
+    let secs = t0.elapsed().as_secs_f64();
+    w.validate(scene).map_err(|e| {
+        CliError::other(format!("{} collapse produced an invalid {}-wide tree: {e}", params.kind.name(), params.width))
+    })?;
+    Ok((w, secs))
+}
+
+fn print_wide_metrics(m: &WideMetrics) {
+    println!("wide tree     {}-wide, collapse {}", m.stats.width, m.collapse);
+    println!("SAH_W         {:.4}  (inner {:.4}, leaves {:.4}; C_inn per wide node)", m.sah, m.sah_inner, m.sah_leaf);
+    println!("EPO_W         {:.4}  (inner {:.4}, leaves {:.4})", m.epo, m.epo_inner, m.epo_leaf);
+    println!(
+        "wide nodes    {} ({} inner, {} leaves), {:.2} children per inner node",
+        m.stats.nodes, m.stats.inner_nodes, m.stats.leaves, m.stats.mean_children
+    );
+    println!("wide leaves   mean {:.2} references, max {} triangles", m.stats.mean_leaf_size, m.stats.max_leaf_size);
+    println!("wide depth    max {}", m.stats.max_depth);
 }
 
 #[derive(Args)]
@@ -50,6 +105,8 @@ pub struct MetricsArgs {
     pub c_tri: f64,
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub wide: WideArgs,
 }
 
 #[derive(Args)]
@@ -79,6 +136,9 @@ pub struct CompareArgs {
     /// Print a Markdown table.
     #[arg(long)]
     pub markdown: bool,
+    /// With --width 4 or 8: SAH_W, EPO_W, wide nodes and collapse time of every tree.
+    #[command(flatten)]
+    pub wide: WideArgs,
 }
 
 #[derive(Args)]
@@ -257,6 +317,7 @@ pub fn build(a: BuildArgs) -> Result<(), CliError> {
     // a malformed `--param` is bad input (exit 2), whatever error kind `split_kv` reports
     let kv = split_kv(&a.params).map_err(|e| CliError::usage(e.to_string()))?;
     let collapse = parse_collapse(&a.collapse)?;
+    let wide = a.wide.params()?;
     // make the builder first so that bad parameters fail before a scene is loaded
     bvhq_build::make_builder(&a.builder, &kv)?;
     refuse_overwrite(&a.out, &scene_files(&a.scene))?;
@@ -292,6 +353,12 @@ pub fn build(a: BuildArgs) -> Result<(), CliError> {
             "{}: kept start tree (the optimised tree's SAH was higher than the collapsed start tree's)",
             a.builder
         );
+    }
+    if let Some(p) = wide {
+        let (w, secs) = collapse_wide(&bvh, &scene, &p)?;
+        let wm = wide_tree_metrics(&w, &scene, CostModel::default(), None);
+        println!("collapsed in {secs:.3} s (the tree file holds the binary tree)");
+        print_wide_metrics(&wm);
     }
     Ok(())
 }
@@ -363,14 +430,30 @@ fn print_metrics(m: &TreeMetrics) {
 
 pub fn metrics(a: MetricsArgs) -> Result<(), CliError> {
     let cost = check_cost(a.c_inn, a.c_tri)?;
+    let wide = a.wide.params()?;
     let (bvh, scene, _) = load_tree_and_scene(&a.tree, &a.scene)?;
     let m = tree_metrics(&bvh, &scene, cost);
+    let wm = match wide {
+        Some(p) => {
+            let p = CollapseParams { c_inn: cost.c_inn, c_tri: cost.c_tri, ..p };
+            let (w, _) = collapse_wide(&bvh, &scene, &p)?;
+            Some(wide_tree_metrics(&w, &scene, cost, None))
+        }
+        None => None,
+    };
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({"info": bvh.info, "metrics": m})).unwrap());
+        let mut j = serde_json::json!({"info": bvh.info, "metrics": m});
+        if let Some(wm) = &wm {
+            j["wide"] = serde_json::json!(wm);
+        }
+        println!("{}", serde_json::to_string_pretty(&j).unwrap());
     } else {
         println!("tree          {} ({} on {})", a.tree.display(), bvh.info.builder, bvh.info.scene_name);
         println!("params        {}", bvh.info.params);
         print_metrics(&m);
+        if let Some(wm) = &wm {
+            print_wide_metrics(wm);
+        }
     }
     Ok(())
 }
@@ -439,6 +522,7 @@ pub fn export_json(bvh: &Bvh, m: &TreeMetrics, extra: &serde_json::Value) -> ser
 
 pub fn compare(a: CompareArgs) -> Result<(), CliError> {
     let names = builder_names(&a.builders)?;
+    let wide = a.wide.params()?;
     let scene = bvhq_scenes::open_scene(&a.scene)?;
     println!(
         "scene {} ({} triangles, hash {}), {} threads",
@@ -447,26 +531,27 @@ pub fn compare(a: CompareArgs) -> Result<(), CliError> {
         scene.hash(),
         rayon::current_num_threads()
     );
-    let header =
-        ["builder", "build s", "Mtris/s", "SAH", "EPO", "dup %", "nodes", "leaves", "leaf μ", "depth", "EPO s"];
+    let mut header =
+        vec!["builder", "build s", "Mtris/s", "SAH", "EPO", "dup %", "nodes", "leaves", "leaf μ", "depth", "EPO s"];
+    // column widths of the plain table, the builder's left-aligned
+    let mut widths = vec![12, 9, 8, 9, 9, 6, 9, 9, 6, 5, 8];
+    if let Some(p) = &wide {
+        println!("wide trees: {}-wide, {} collapse (SAH_W: C_inn per wide-node visit)", p.width, p.kind.name());
+        header.extend(["SAH_W", "EPO_W", "wide nodes", "collapse s"]);
+        widths.extend([9, 9, 10, 10]);
+    }
+    let plain_row = |cells: &[String]| {
+        let mut line = format!("{:<w$}", cells[0], w = widths[0]);
+        for (c, w) in cells[1..].iter().zip(&widths[1..]) {
+            line.push_str(&format!(" {c:>w$}"));
+        }
+        line
+    };
     if a.markdown {
         println!("| {} |", header.join(" | "));
         println!("|---|{}", "---:|".repeat(header.len() - 1));
     } else {
-        println!(
-            "{:<12} {:>9} {:>8} {:>9} {:>9} {:>6} {:>9} {:>9} {:>6} {:>5} {:>8}",
-            header[0],
-            header[1],
-            header[2],
-            header[3],
-            header[4],
-            header[5],
-            header[6],
-            header[7],
-            header[8],
-            header[9],
-            header[10]
-        );
+        println!("{}", plain_row(&header.iter().map(|h| h.to_string()).collect::<Vec<_>>()));
     }
     let mut kept_start_tree = Vec::new();
     for name in names {
@@ -477,7 +562,7 @@ pub fn compare(a: CompareArgs) -> Result<(), CliError> {
         let t0 = Instant::now();
         let m = tree_metrics(&bvh, &scene, CostModel::default());
         let metric_secs = t0.elapsed().as_secs_f64();
-        let cells = [
+        let mut cells = vec![
             format!("{secs:.3}"),
             format!("{:.2}", scene.triangle_count() as f64 / secs / 1e6),
             format!("{:.3}", m.sah),
@@ -489,14 +574,22 @@ pub fn compare(a: CompareArgs) -> Result<(), CliError> {
             m.stats.max_depth.to_string(),
             format!("{metric_secs:.2}"),
         ];
+        if let Some(p) = &wide {
+            let (w, collapse_secs) = collapse_wide(&bvh, &scene, p)?;
+            let wm = wide_tree_metrics(&w, &scene, CostModel::default(), None);
+            cells.extend([
+                format!("{:.3}", wm.sah),
+                format!("{:.3}", wm.epo),
+                wm.stats.nodes.to_string(),
+                format!("{collapse_secs:.3}"),
+            ]);
+        }
         if a.markdown {
             println!("| {name} | {} |", cells.join(" | "));
         } else {
-            let c = &cells;
-            println!(
-                "{:<12} {:>9} {:>8} {:>9} {:>9} {:>6} {:>9} {:>9} {:>6} {:>5} {:>8}",
-                name, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
-            );
+            let mut row = vec![name.clone()];
+            row.extend(cells);
+            println!("{}", plain_row(&row));
         }
     }
     if !kept_start_tree.is_empty() {

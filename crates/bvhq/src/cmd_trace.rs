@@ -74,6 +74,13 @@ pub struct TraceArgs {
     /// Write every number as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Also trace the tree collapsed to this width (4 or 8) with the wide kernel; 2 (the
+    /// default) traces the binary tree only. (`--width` is the SIMD packet width here.)
+    #[arg(long = "tree-width", default_value_t = 2)]
+    pub tree_width: u32,
+    /// The collapse for --tree-width 4 or 8: `dp` (default) or `greedy`.
+    #[arg(long = "wide-collapse", default_value = "dp")]
+    pub wide_collapse: String,
 }
 
 #[derive(Args)]
@@ -276,6 +283,7 @@ fn counters_json(r: &TraceResult) -> (CounterSummary, f64) {
 pub fn trace(a: TraceArgs) -> Result<(), CliError> {
     let ks = kernels(&a.kernel, &a.simd)?;
     let tp = a.timing.params()?;
+    let wide = crate::cmd_build::WideArgs { width: a.tree_width, wide_collapse: a.wide_collapse.clone() }.params()?;
     let loaded = load_tree(&a.tree, &a.scene, true)?;
     let mut inputs = loaded.input_files(&a.tree);
     inputs.push(a.rays.clone());
@@ -343,6 +351,32 @@ pub fn trace(a: TraceArgs) -> Result<(), CliError> {
     if a.throughput {
         let t = measure_interleaved(&[&layout], &rays, Kernel::ScalarParallel, &tp).remove(0);
         print_timing(&Kernel::ScalarParallel.name(), &t);
+        timings.push(t);
+    }
+    if let Some(p) = &wide {
+        let (w, secs) = crate::cmd_build::collapse_wide(&bvh, &scene, p)?;
+        let wl = bvhq_trace::WideLayout::from_wide(&w, &scene)?;
+        let wc = bvhq_trace::trace_wide(&wl, &rays, true);
+        let (ws, wlcv) = counters_json(&wc);
+        let differ = wc.hits.iter().zip(&counted.hits).filter(|(x, y)| x.is_hit() != y.is_hit()).count();
+        println!(
+            "wide      {}-wide {} collapse ({} nodes, {secs:.3} s): wide nodes {:.2} ± {:.2}, leaves {:.2} ± {:.2} \
+             (LCV {:.3}), triangles {:.2} ± {:.2}; {differ} rays differ from the binary tree in hit/miss",
+            p.width,
+            p.kind.name(),
+            w.nodes.len(),
+            ws.inner.mean,
+            ws.inner.sd,
+            ws.leaves.mean,
+            ws.leaves.sd,
+            wlcv,
+            ws.tris.mean,
+            ws.tris.sd
+        );
+        let t = bvhq_trace::measure_interleaved_wide(&[&wl], &rays, Isa::best(), &tp).remove(0);
+        print_timing(&t.kernel.clone(), &t);
+        report["wide"] = serde_json::json!({"width": p.width, "collapse": w.collapse, "counters": ws, "lcv": wlcv,
+            "hit_miss_differences": differ, "collapse_seconds": secs});
         timings.push(t);
     }
     println!(
