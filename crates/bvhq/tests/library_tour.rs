@@ -84,3 +84,17 @@ fn the_median_builder_validates_on_zoo_scenes_and_checks_its_parameters() {
     let typo = [("max_leaf".to_string(), "2".to_string())];
     assert!(matches!((median::entry().make)(&typo), Err(BuildError::UnknownParam { .. })));
 }
+
+#[test]
+fn the_guide_shows_the_median_builder_as_it_is_in_the_repository() {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
+    let src = std::fs::read_to_string(format!("{root}/crates/bvhq/examples/library_tour/median.rs")).unwrap();
+    let guide = std::fs::read_to_string(format!("{root}/docs/extending.md")).unwrap();
+    let start = src.find("use bvhq_build::common").unwrap();
+    let split = src.find("/// Parameters of the `median` builder").unwrap();
+    assert!(
+        guide.contains(src[start..split].trim()),
+        "docs/extending.md: the median builder's imports differ from median.rs"
+    );
+    assert!(guide.contains(src[split..].trim_end()), "docs/extending.md: the median builder differs from median.rs");
+}
