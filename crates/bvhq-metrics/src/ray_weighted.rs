@@ -150,10 +150,18 @@ pub fn box_contains(b: &Aabb, p: [f64; 3]) -> bool {
     (0..3).all(|a| p[a] >= b.min[a] as f64 && p[a] <= b.max[a] as f64)
 }
 
-/// The clipped end of a ray's segment: the hit distance (never beyond t_max), else t_max.
+/// Relative slack added to a hit distance where it clips a segment. Hit distances are f32
+/// (rounded to nearest), while box entries are computed here in f64: a ray hitting an
+/// axis-aligned wall enters the wall's flat leaf box exactly at its hit distance, and without
+/// the slack half of such hits would fall just short of their own leaf (in the interiors, a
+/// third of all rays). f32 rounding is below 6e-8 relative; the slack is 1e-6.
+pub const CLIP_SLACK: f64 = 1e-6;
+
+/// The clipped end of a ray's segment: the hit distance plus [`CLIP_SLACK`] (never beyond
+/// t_max), else t_max.
 pub fn clipped_end(ray: &SampledRay) -> f64 {
     match ray.hit {
-        Some((t, _)) => (t as f64).min(ray.t_max as f64),
+        Some((t, _)) => (t as f64 * (1.0 + CLIP_SLACK)).min(ray.t_max as f64),
         None => ray.t_max as f64,
     }
 }

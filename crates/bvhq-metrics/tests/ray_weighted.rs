@@ -325,3 +325,29 @@ fn open_rsah_of_uniform_lines_converges_to_the_sah() {
     let m2 = ray_weighted_metrics(&bvh, &scene, &point, COST).unwrap();
     assert!((m2.rsah_open - sah).abs() > 0.05 * sah, "{} vs {sah}", m2.rsah_open);
 }
+
+/// A ray hitting an axis-aligned wall enters the wall's flat leaf box exactly at its hit
+/// distance; with the distance rounded down to f32 the clipped segment must still meet that
+/// leaf, or interiors would show a third of their rays meeting no leaf.
+#[test]
+fn a_hit_on_a_flat_leaf_box_meets_its_leaf_whatever_the_rounding() {
+    let p = vec![Vec3::new(0.0, 0.0, 1.0), Vec3::new(4.0, 0.0, 1.0), Vec3::new(0.0, 4.0, 1.0)];
+    let s = Scene::new("wall", "<test>", p, vec![[0, 1, 2]]).unwrap();
+    let r0 = Reference { tri: 0, bounds: s.triangle_bounds(0) };
+    let bvh = Bvh { nodes: vec![Node::leaf(r0.bounds, 0, 1)], refs: vec![r0], info: BuildInfo::manual(&s) };
+    let mut rng = Rng::new(11);
+    let mut rays = Vec::new();
+    for _ in 0..500 {
+        let org = [rng.f32() * 0.5, rng.f32() * 0.5, rng.f32() * 0.5 - 0.7];
+        let dir = [rng.f32() * 0.3 + 0.05, rng.f32() * 0.3 + 0.05, 0.5 + rng.f32()];
+        // the exact distance to z = 1, then the f32 just below it (the worst rounding)
+        let t = (1.0 - org[2] as f64) / dir[2] as f64;
+        let t32 = t as f32;
+        let t_down = if t32 as f64 >= t { f32::from_bits(t32.to_bits() - 1) } else { t32 };
+        rays.push(ray(org, dir, f32::INFINITY, Some((t_down, 0))));
+    }
+    let m = ray_weighted_metrics(&bvh, &s, &rays, COST).unwrap();
+    assert_eq!(m.no_leaf_fraction, 0.0, "{m:?}");
+    // every ray meets the one leaf (one triangle) before its hit: RSAH = C_tri · 1
+    assert!((m.rsah - 1.0).abs() < 1e-12, "{m:?}");
+}

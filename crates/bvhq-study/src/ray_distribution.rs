@@ -79,12 +79,14 @@ pub fn ray_distribution_cell(
     Ok(RayDistributionCell { metrics, sah_ratio_r: agree.correlation })
 }
 
-/// Below this correlation of the SAH's conditional probabilities with the measured ones, or
-/// above [`MISS_FRACTION_STRONG`] of rays meeting no leaf, the ray model departs strongly.
-pub const RATIO_R_STRONG: f64 = 0.5;
-/// See [`RATIO_R_STRONG`].
+/// Above this fraction of the sample missing the root box or meeting no leaf, the ray model
+/// departs strongly: those rays cost work the SAH does not count, or none it does.
 pub const MISS_FRACTION_STRONG: f64 = 0.3;
-/// Below this correlation (and no strong departure) the ray model departs.
+/// Below this correlation of the SAH's conditional probabilities with the measured ones (and
+/// no strong departure) the ray model departs. The correlation alone never makes a strong
+/// departure: rays that start on surfaces inside the scene (diffuse, shadow, AO) meet every box
+/// around their origin whatever its area, so even a closed scanned model, whose metrics predict
+/// its times well, correlates at 0.2–0.4.
 pub const RATIO_R_WEAK: f64 = 0.8;
 
 /// The SAH's ray model measured on one scene.
@@ -108,14 +110,10 @@ pub struct RayModelRow {
     pub strong: bool,
 }
 
-/// One verdict from the three numbers (thresholds [`RATIO_R_STRONG`], [`RATIO_R_WEAK`],
-/// [`MISS_FRACTION_STRONG`]).
+/// One verdict from the three numbers (thresholds [`MISS_FRACTION_STRONG`], [`RATIO_R_WEAK`]).
 pub fn verdict(ratio_r: Option<f64>, root_miss: Option<f64>, no_leaf: Option<f64>) -> (String, bool) {
     let r = ratio_r.filter(|r| r.is_finite());
     let mut why = Vec::new();
-    if let Some(r) = r.filter(|&r| r < RATIO_R_STRONG) {
-        why.push(format!("SA ratios barely predict the measured ones (r {r:.2})"));
-    }
     if let Some(m) = root_miss.filter(|&m| m > MISS_FRACTION_STRONG) {
         why.push(format!("{:.0}% of rays miss the root box", 100.0 * m));
     }
@@ -123,6 +121,9 @@ pub fn verdict(ratio_r: Option<f64>, root_miss: Option<f64>, no_leaf: Option<f64
         why.push(format!("{:.0}% of rays meet no leaf", 100.0 * m));
     }
     if !why.is_empty() {
+        if let Some(r) = r {
+            why.push(format!("SA ratios against measured ones r {r:.2}"));
+        }
         return (format!("departs strongly: {}", why.join("; ")), true);
     }
     match r {
@@ -187,7 +188,11 @@ mod tests {
 
     #[test]
     fn verdicts() {
-        assert!(verdict(Some(0.3), Some(0.0), Some(0.1)).1);
+        // a low correlation alone is no strong departure (rays starting inside boxes)
+        let (v, strong) = verdict(Some(0.3), Some(0.0), Some(0.1));
+        assert!(!strong && v.starts_with("departs:"), "{v}");
+        let (v, strong) = verdict(Some(0.9), Some(0.4), Some(0.0));
+        assert!(strong && v.contains("40% of rays miss the root box") && v.contains("r 0.90"), "{v}");
         let (v, strong) = verdict(Some(0.95), Some(0.0), Some(0.55));
         assert!(strong && v.contains("55% of rays meet no leaf"), "{v}");
         let (v, strong) = verdict(Some(0.7), Some(0.0), Some(0.0));

@@ -347,9 +347,9 @@ pub fn ray_model_markdown(s: &Summary) -> String {
     );
     let _ = writeln!(
         out,
-        "The SAH assumes uniformly distributed lines through the root box, so that P(hit child | hit parent) = SA(child)/SA(parent). These numbers measure that assumption with a ray sample *separate from the timed rays* (the same generator and kind, another seed, a quarter of the rays: `metric_ray_params` in results.csv), on one tree per scene (binned_sah when present): the correlation over the children of inner nodes of SA(child)/SA(parent) with the measured fraction of the parent's rays that meet the child (unclipped segments), the fraction of rays that miss the root box, and the fraction whose segment up to its closest hit meets no leaf box. The ray model departs strongly when that correlation is below {} or either fraction above {:.0}%.\n",
-        crate::ray_distribution::RATIO_R_STRONG,
-        100.0 * crate::ray_distribution::MISS_FRACTION_STRONG
+        "The SAH assumes uniformly distributed lines through the root box, so that P(hit child | hit parent) = SA(child)/SA(parent). These numbers measure that assumption with a ray sample *separate from the timed rays* (the same generator and kind, another seed, a quarter of the rays: `metric_ray_params` in results.csv), on one tree per scene (binned_sah when present): the correlation over the children of inner nodes of SA(child)/SA(parent) with the measured fraction of the parent's rays that meet the child (unclipped segments), the fraction of rays that miss the root box, and the fraction whose segment up to its closest hit meets no leaf box. The ray model departs strongly when either fraction is above {:.0}%; a correlation below {} alone only makes it depart, since rays starting on surfaces meet every box around their origin whatever its area.\n",
+        100.0 * crate::ray_distribution::MISS_FRACTION_STRONG,
+        crate::ray_distribution::RATIO_R_WEAK
     );
     let _ = writeln!(
         out,
