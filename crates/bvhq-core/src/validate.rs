@@ -1,12 +1,14 @@
 //! `Bvh::validate`: every structural invariant of a tree against its scene, reporting the
 //! first one broken; `Bvh::validate_structure`: the invariants that need no scene, which the
-//! tree file reader checks on every read.
+//! tree file reader checks on every read. Wide trees ([`crate::WideBvh`]) go through the same
+//! checks, with their fan-out and width in place of the binary node count.
 //!
 //! Both walk the tree from the root with an explicit stack and a visited flag per node, so a
 //! corrupt file (a node that is its own child, a node shared by two parents) is reported
 //! instead of sending later passes round a cycle, and memory stays O(nodes + references).
 
-use crate::{Bvh, NodeKind, Scene};
+use crate::wide::MAX_WIDTH;
+use crate::{Aabb, BuildInfo, Bvh, NodeKind, Reference, Scene};
 use std::fmt;
 
 /// The first broken invariant found by [`Bvh::validate`].
@@ -128,6 +130,20 @@ pub enum ValidationError {
         /// The node.
         node: usize,
     },
+    /// A wide tree's width is not 2, 4 or 8.
+    BadWidth {
+        /// The recorded width.
+        width: u32,
+    },
+    /// A wide inner node with fewer than 2 or more than `width` children.
+    FanOut {
+        /// The node.
+        node: usize,
+        /// Its child count.
+        count: usize,
+        /// The tree's width.
+        width: u32,
+    },
 }
 
 impl fmt::Display for ValidationError {
@@ -163,89 +179,229 @@ impl fmt::Display for ValidationError {
             }
             NodeCount { nodes, leaves } => write!(f, "{nodes} nodes for {leaves} leaves (must be 2·leaves − 1)"),
             NonFiniteBounds { node } => write!(f, "node {node}: box is empty or not finite"),
+            BadWidth { width } => write!(f, "width {width} is not 2, 4 or 8"),
+            FanOut { node, count, width } => write!(f, "node {node} has {count} children (must be 2..={width})"),
         }
     }
 }
 
 impl std::error::Error for ValidationError {}
 
+/// What the checks read of one node, for binary and wide trees alike.
+pub(crate) enum NodeView {
+    /// An inner node: `children[..count]`.
+    Inner([u32; MAX_WIDTH], usize),
+    /// A leaf: references `first .. first + count`.
+    Leaf(u32, u32),
+}
+
+/// A tree the checks can walk: the binary [`Bvh`] and the wide [`crate::WideBvh`].
+pub(crate) trait CheckedTree {
+    /// Nodes in the array.
+    fn node_count(&self) -> usize;
+    /// The box of node `i`.
+    fn bounds(&self, i: usize) -> &Aabb;
+    /// Node `i`'s children or reference range.
+    fn view(&self, i: usize) -> NodeView;
+    /// The reference array.
+    fn references(&self) -> &[Reference];
+    /// The build record (scene, leaf limit, splitting).
+    fn build_info(&self) -> &BuildInfo;
+    /// The largest fan-out allowed (2 for a binary tree).
+    fn max_fan_out(&self) -> u32;
+}
+
+impl CheckedTree for Bvh {
+    fn node_count(&self) -> usize {
+        self.nodes.len()
+    }
+    fn bounds(&self, i: usize) -> &Aabb {
+        &self.nodes[i].bounds
+    }
+    fn view(&self, i: usize) -> NodeView {
+        match self.nodes[i].kind {
+            NodeKind::Inner { left, right } => {
+                let mut c = [u32::MAX; MAX_WIDTH];
+                c[0] = left;
+                c[1] = right;
+                NodeView::Inner(c, 2)
+            }
+            NodeKind::Leaf { first, count } => NodeView::Leaf(first, count),
+        }
+    }
+    fn references(&self) -> &[Reference] {
+        &self.refs
+    }
+    fn build_info(&self) -> &BuildInfo {
+        &self.info
+    }
+    fn max_fan_out(&self) -> u32 {
+        2
+    }
+}
+
+/// The structural check of [`Bvh::validate_structure`] and `WideBvh::validate_structure`; on
+/// success, the nodes in the order its depth-first walk visits them (so that [`validate_tree`]
+/// reports the first violation of its further checks in the same order).
+pub(crate) fn walk_structure<T: CheckedTree>(t: &T) -> Result<Vec<usize>, ValidationError> {
+    use ValidationError::*;
+    let n = t.node_count();
+    if n == 0 {
+        return Err(Empty);
+    }
+    let refs = t.references();
+    let mut seen = vec![false; n];
+    let mut ref_seen = vec![false; refs.len()];
+    let mut stack = vec![0usize];
+    let mut order = Vec::with_capacity(n);
+    seen[0] = true;
+    while let Some(i) = stack.pop() {
+        order.push(i);
+        let b = t.bounds(i);
+        if !b.is_finite() || b.is_empty() {
+            return Err(NonFiniteBounds { node: i });
+        }
+        match t.view(i) {
+            NodeView::Inner(children, count) => {
+                let width = t.max_fan_out();
+                if count < 2 || count > width as usize {
+                    return Err(FanOut { node: i, count, width });
+                }
+                for &c in &children[..count] {
+                    let ci = c as usize;
+                    if ci >= n {
+                        return Err(ChildOutOfRange { node: i, child: c });
+                    }
+                    if seen[ci] {
+                        return Err(ReachedTwice { node: ci });
+                    }
+                    seen[ci] = true;
+                    stack.push(ci);
+                }
+            }
+            NodeView::Leaf(first, count) => {
+                if count == 0 {
+                    return Err(EmptyLeaf { node: i });
+                }
+                if first as u64 + count as u64 > refs.len() as u64 {
+                    return Err(LeafRangeOutOfBounds { node: i });
+                }
+                let range = first as usize..first as usize + count as usize;
+                for (r, s) in ref_seen[range.clone()].iter_mut().enumerate() {
+                    if *s {
+                        return Err(RefCoverage { reference: range.start + r, times: 2 });
+                    }
+                    *s = true;
+                }
+            }
+        }
+    }
+    if let Some(i) = seen.iter().position(|&s| !s) {
+        return Err(Unreachable { node: i });
+    }
+    if let Some(r) = ref_seen.iter().position(|&s| !s) {
+        return Err(RefCoverage { reference: r, times: 0 });
+    }
+    let scene_triangles = t.build_info().scene_triangles;
+    for (ri, r) in refs.iter().enumerate() {
+        if r.tri >= scene_triangles {
+            return Err(BadTriangleId { reference: ri, tri: r.tri });
+        }
+        if r.bounds.is_empty() || !r.bounds.is_finite() {
+            return Err(RefBoundsBad { reference: ri });
+        }
+    }
+    Ok(order)
+}
+
+/// Every check of [`Bvh::validate`] but the binary node count, with `leaf_limit` distinct
+/// triangles per leaf; returns the number of leaves.
+pub(crate) fn validate_tree<T: CheckedTree>(
+    t: &T,
+    scene: &Scene,
+    leaf_limit: Option<u32>,
+) -> Result<usize, ValidationError> {
+    use ValidationError::*;
+    if t.node_count() == 0 {
+        return Err(Empty);
+    }
+    let info = t.build_info();
+    if info.scene_hash != scene.hash() {
+        return Err(SceneMismatch { tree: info.scene_hash.clone(), scene: scene.hash().to_string() });
+    }
+    if info.scene_triangles as usize != scene.triangle_count() {
+        return Err(SceneTriangles { tree: info.scene_triangles, scene: scene.triangle_count() });
+    }
+    // The structure holds from here on: every child and leaf range is in range, every node
+    // is reached once and every reference lies in exactly one leaf.
+    let order = walk_structure(t)?;
+    let all_refs = t.references();
+    let mut leaves = 0usize;
+    for i in order {
+        let bounds = t.bounds(i);
+        match t.view(i) {
+            NodeView::Inner(children, count) => {
+                for &c in &children[..count] {
+                    if !bounds.contains_aabb(t.bounds(c as usize)) {
+                        return Err(ChildOutsideParent { node: i, child: c });
+                    }
+                }
+            }
+            NodeView::Leaf(first, count) => {
+                leaves += 1;
+                let range = first as usize..(first + count) as usize;
+                let refs = &all_refs[range.clone()];
+                if let Some(max) = leaf_limit {
+                    // The limit counts distinct triangles (as the SAH does): fragments of one
+                    // split triangle in one leaf count once.
+                    let size = if count > max {
+                        let mut ids: Vec<u32> = refs.iter().map(|r| r.tri).collect();
+                        ids.sort_unstable();
+                        ids.dedup();
+                        ids.len() as u32
+                    } else {
+                        count
+                    };
+                    if size > max {
+                        return Err(LeafTooLarge { node: i, size, max });
+                    }
+                }
+                for (r, reference) in refs.iter().enumerate() {
+                    if !bounds.contains_aabb(&reference.bounds) {
+                        return Err(RefOutsideLeaf { node: i, reference: range.start + r });
+                    }
+                }
+            }
+        }
+    }
+    let mut tri_times = vec![0u32; scene.triangle_count()];
+    // triangle ids are below `info.scene_triangles`, which equals the scene's count
+    for (ri, r) in all_refs.iter().enumerate() {
+        if !scene.triangle_bounds(r.tri as usize).contains_aabb(&r.bounds) {
+            return Err(RefOutsideTriangle { reference: ri, tri: r.tri });
+        }
+        tri_times[r.tri as usize] += 1;
+    }
+    for (tri, &times) in tri_times.iter().enumerate() {
+        if times == 0 {
+            return Err(TriangleMissing { tri });
+        }
+        if times > 1 && !info.splits_references {
+            return Err(TriangleDuplicated { tri, times });
+        }
+    }
+    Ok(leaves)
+}
+
 impl Bvh {
     /// Checks the invariants that need no scene: at least one node; from the root, every
     /// child index in range and every node reached exactly once (no cycles, no shared
-    /// subtrees, no unreachable nodes); every node box finite; leaves non-empty with their
-    /// reference range inside the array; every reference in exactly one leaf, with a finite,
-    /// non-empty box and a triangle id below `info.scene_triangles`. After this, walks from
-    /// the root terminate and every index is safe to use.
+    /// subtrees, no unreachable nodes); every node box finite and non-empty; leaves non-empty
+    /// with their reference range inside the array; every reference in exactly one leaf, with
+    /// a finite, non-empty box and a triangle id below `info.scene_triangles`. After this,
+    /// walks from the root terminate and every index is safe to use.
     pub fn validate_structure(&self) -> Result<(), ValidationError> {
-        self.walk_structure().map(|_| ())
-    }
-
-    /// The structural check of [`Bvh::validate_structure`]; on success, the nodes in the order
-    /// its depth-first walk visits them (so that [`Bvh::validate`] reports the first violation
-    /// of its further checks in the same order).
-    fn walk_structure(&self) -> Result<Vec<usize>, ValidationError> {
-        use ValidationError::*;
-        let n = self.nodes.len();
-        if n == 0 {
-            return Err(Empty);
-        }
-        let mut seen = vec![false; n];
-        let mut ref_seen = vec![false; self.refs.len()];
-        let mut stack = vec![0usize];
-        let mut order = Vec::with_capacity(n);
-        seen[0] = true;
-        while let Some(i) = stack.pop() {
-            order.push(i);
-            let node = &self.nodes[i];
-            if !node.bounds.is_finite() {
-                return Err(NonFiniteBounds { node: i });
-            }
-            match node.kind {
-                NodeKind::Inner { left, right } => {
-                    for c in [left, right] {
-                        let ci = c as usize;
-                        if ci >= n {
-                            return Err(ChildOutOfRange { node: i, child: c });
-                        }
-                        if seen[ci] {
-                            return Err(ReachedTwice { node: ci });
-                        }
-                        seen[ci] = true;
-                        stack.push(ci);
-                    }
-                }
-                NodeKind::Leaf { first, count } => {
-                    if count == 0 {
-                        return Err(EmptyLeaf { node: i });
-                    }
-                    if first as u64 + count as u64 > self.refs.len() as u64 {
-                        return Err(LeafRangeOutOfBounds { node: i });
-                    }
-                    let range = first as usize..first as usize + count as usize;
-                    for (r, s) in ref_seen[range.clone()].iter_mut().enumerate() {
-                        if *s {
-                            return Err(RefCoverage { reference: range.start + r, times: 2 });
-                        }
-                        *s = true;
-                    }
-                }
-            }
-        }
-        if let Some(i) = seen.iter().position(|&s| !s) {
-            return Err(Unreachable { node: i });
-        }
-        if let Some(r) = ref_seen.iter().position(|&s| !s) {
-            return Err(RefCoverage { reference: r, times: 0 });
-        }
-        for (ri, r) in self.refs.iter().enumerate() {
-            if r.tri >= self.info.scene_triangles {
-                return Err(BadTriangleId { reference: ri, tri: r.tri });
-            }
-            if r.bounds.is_empty() || !r.bounds.is_finite() {
-                return Err(RefBoundsBad { reference: ri });
-            }
-        }
-        Ok(order)
+        walk_structure(self).map(|_| ())
     }
 
     /// Checks every invariant against `scene`; limits come from `self.info`
@@ -257,77 +413,10 @@ impl Bvh {
     /// each reference box inside its triangle's box; every triangle referenced (exactly once
     /// unless the builder splits references); node count = 2·leaves − 1.
     pub fn validate(&self, scene: &Scene) -> Result<(), ValidationError> {
-        use ValidationError::*;
-        if self.nodes.is_empty() {
-            return Err(Empty);
-        }
-        if self.info.scene_hash != scene.hash() {
-            return Err(SceneMismatch { tree: self.info.scene_hash.clone(), scene: scene.hash().to_string() });
-        }
-        if self.info.scene_triangles as usize != scene.triangle_count() {
-            return Err(SceneTriangles { tree: self.info.scene_triangles, scene: scene.triangle_count() });
-        }
-        // The structure holds from here on: every child and leaf range is in range, every node
-        // is reached once and every reference lies in exactly one leaf.
-        let order = self.walk_structure()?;
+        let leaves = validate_tree(self, scene, self.info.max_leaf_size)?;
         let n = self.nodes.len();
-        let mut leaves = 0usize;
-        for i in order {
-            let node = &self.nodes[i];
-            match node.kind {
-                NodeKind::Inner { left, right } => {
-                    for c in [left, right] {
-                        if !node.bounds.contains_aabb(&self.nodes[c as usize].bounds) {
-                            return Err(ChildOutsideParent { node: i, child: c });
-                        }
-                    }
-                }
-                NodeKind::Leaf { first, count } => {
-                    leaves += 1;
-                    if let Some(max) = self.info.max_leaf_size {
-                        // The limit counts distinct triangles (as the SAH does): fragments of one
-                        // split triangle in one leaf count once.
-                        let refs = &self.refs[first as usize..(first + count) as usize];
-                        let size = if count > max {
-                            let mut ids: Vec<u32> = refs.iter().map(|r| r.tri).collect();
-                            ids.sort_unstable();
-                            ids.dedup();
-                            ids.len() as u32
-                        } else {
-                            count
-                        };
-                        if size > max {
-                            return Err(LeafTooLarge { node: i, size, max });
-                        }
-                    }
-                    let range = first as usize..(first + count) as usize;
-                    for (r, reference) in self.refs[range.clone()].iter().enumerate() {
-                        if !node.bounds.contains_aabb(&reference.bounds) {
-                            return Err(RefOutsideLeaf { node: i, reference: range.start + r });
-                        }
-                    }
-                }
-            }
-        }
-        let nt = scene.triangle_count();
-        let mut tri_times = vec![0u32; nt];
-        // triangle ids are below `info.scene_triangles`, which equals `nt`
-        for (ri, r) in self.refs.iter().enumerate() {
-            if !scene.triangle_bounds(r.tri as usize).contains_aabb(&r.bounds) {
-                return Err(RefOutsideTriangle { reference: ri, tri: r.tri });
-            }
-            tri_times[r.tri as usize] += 1;
-        }
-        for (t, &times) in tri_times.iter().enumerate() {
-            if times == 0 {
-                return Err(TriangleMissing { tri: t });
-            }
-            if times > 1 && !self.info.splits_references {
-                return Err(TriangleDuplicated { tri: t, times });
-            }
-        }
         if n != 2 * leaves - 1 {
-            return Err(NodeCount { nodes: n, leaves });
+            return Err(ValidationError::NodeCount { nodes: n, leaves });
         }
         Ok(())
     }

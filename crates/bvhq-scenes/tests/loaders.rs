@@ -30,6 +30,26 @@ fn assert_error<T: std::fmt::Debug>(result: Result<T, InputError>, file: &str, p
     assert!(e.message.contains(words), "message should contain '{words}': {e}");
 }
 
+/// As [`assert_error`], except that a value beyond f32 (`1e39`) may instead be rejected by the
+/// JSON parser at its line and column: serde_json does that when its `float_roundtrip` feature is
+/// on, which the CLI enables, so the workspace's tests see that error and this crate's alone see
+/// ours. Either names the file and the place.
+fn assert_overflow_or_error<T: std::fmt::Debug>(
+    result: Result<T, InputError>,
+    json: &str,
+    file: &str,
+    place: &str,
+    words: &str,
+) {
+    match &result {
+        Err(e) if json.contains("1e39") && e.message.contains("number out of range") => {
+            assert_eq!(e.file, file, "{e}");
+            assert!(e.place.as_deref().is_some_and(|p| p.starts_with("line ")), "{e}");
+        }
+        _ => assert_error(result, file, place, words),
+    }
+}
+
 // ------------------------------------------------------------------------------------------
 // OBJ
 
@@ -647,7 +667,7 @@ fn gltf_errors_name_the_place() {
             assert!(e.place.is_some(), "{e}");
             continue;
         }
-        assert_error(result, &file, place, words);
+        assert_overflow_or_error(result, &json, &file, place, words);
     }
     // GLB container errors: byte offsets.
     let json = gltf_json(&format!(r#"{{"byteLength": {}}}"#, gltf_buffer().len()), 0);
@@ -1172,7 +1192,7 @@ fn views_are_validated() {
     for (i, (json, place, words)) in cases.into_iter().enumerate() {
         let file = format!("case{i}.views.json");
         let result = std::panic::catch_unwind(|| views::parse(json.as_bytes(), &file)).expect("no panic");
-        assert_error(result, &file, place, words);
+        assert_overflow_or_error(result, &json, &file, place, words);
     }
 }
 

@@ -171,62 +171,17 @@ pub fn measure_interleaved(
     kernel: Kernel,
     params: &TimingParams,
 ) -> Vec<Timing> {
-    let pinned = params.pin && kernel != Kernel::ScalarParallel && affinity::pin_current();
-    let n = rays.len().max(1) as f64;
-    let mut samples = vec![Vec::with_capacity(params.reps); layouts.len()];
-    let mut active: Vec<usize> = (0..layouts.len()).collect();
-    let cap = params.max_reps.max(params.reps);
-    let mut round = 0usize;
-    while !active.is_empty() {
-        for &i in &active {
-            let start = Instant::now();
-            let r = kernel.run(layouts[i], rays);
-            let ns = start.elapsed().as_nanos() as f64;
-            std::hint::black_box(&r);
-            if round >= params.warmup {
-                samples[i].push(ns / n);
-            }
-        }
-        round += 1;
-        if round >= params.warmup + params.reps {
-            active.retain(|&i| {
-                params.target_ci > 0.0 && samples[i].len() < cap && !converged(&samples[i], params.target_ci)
-            });
-        }
-    }
-    if pinned {
-        affinity::unpin();
-    }
-    layouts
-        .iter()
-        .zip(samples)
-        .map(|(layout, s)| {
-            let mut sorted = s.clone();
-            sorted.sort_by(|a, b| a.total_cmp(b));
-            let (ci_low_ns_per_ray, ci_high_ns_per_ray) = median_ci(&s);
-            Timing {
-                ci_low_ns_per_ray,
-                ci_high_ns_per_ray,
-                converged: params.target_ci <= 0.0 || converged(&s, params.target_ci),
-                builder: layout.builder.clone(),
-                kernel: kernel.name(),
-                rays: rays.len(),
-                median_ns_per_ray: quantile(&sorted, 0.5),
-                q1_ns_per_ray: quantile(&sorted, 0.25),
-                q3_ns_per_ray: quantile(&sorted, 0.75),
-                min_ns_per_ray: sorted.first().copied().unwrap_or(0.0),
-                max_ns_per_ray: sorted.last().copied().unwrap_or(0.0),
-                samples_ns_per_ray: s,
-                pinned,
-            }
-        })
-        .collect()
+    let pin = params.pin && kernel != Kernel::ScalarParallel;
+    let names: Vec<(&str, String)> = layouts.iter().map(|l| (l.builder.as_str(), kernel.name())).collect();
+    interleaved(&names, rays, pin, params, |i| {
+        std::hint::black_box(kernel.run(layouts[i], rays));
+    })
 }
 
 /// [`measure_interleaved`] for wide layouts: the wide kernel ([`crate::wide_kernel`], counters
 /// off) with instruction set `isa` (an unsupported one is replaced by [`Isa::best`]), every
 /// layout timed in interleaved rounds with the same warm-up, repetitions, adaptation and
-/// pinning. The kernel name is `wide{W}_{isa}`, W the layouts' width.
+/// pinning. The kernel name is `wide{W}_{isa}`, W the layout's width.
 pub fn measure_interleaved_wide(
     layouts: &[&crate::wide_layout::WideLayout],
     rays: &RaySet,
@@ -234,18 +189,33 @@ pub fn measure_interleaved_wide(
     params: &TimingParams,
 ) -> Vec<Timing> {
     let isa = if isa.supported() { isa } else { Isa::best() };
-    let pinned = params.pin && affinity::pin_current();
+    let names: Vec<(&str, String)> =
+        layouts.iter().map(|l| (l.builder.as_str(), format!("wide{}_{}", l.width, isa.name()))).collect();
+    interleaved(&names, rays, params.pin, params, |i| {
+        std::hint::black_box(crate::wide_kernel::trace_wide_with(layouts[i], &rays.rays, rays.query(), isa, false));
+    })
+}
+
+/// The interleaved timing loop of [`measure_interleaved`]: `run(i)` traces `rays` once through
+/// tree `i`, whose builder and kernel names are `names[i]`.
+fn interleaved(
+    names: &[(&str, String)],
+    rays: &RaySet,
+    pin: bool,
+    params: &TimingParams,
+    mut run: impl FnMut(usize),
+) -> Vec<Timing> {
+    let pinned = pin && affinity::pin_current();
     let n = rays.len().max(1) as f64;
-    let mut samples = vec![Vec::with_capacity(params.reps); layouts.len()];
-    let mut active: Vec<usize> = (0..layouts.len()).collect();
+    let mut samples = vec![Vec::with_capacity(params.reps); names.len()];
+    let mut active: Vec<usize> = (0..names.len()).collect();
     let cap = params.max_reps.max(params.reps);
     let mut round = 0usize;
     while !active.is_empty() {
         for &i in &active {
             let start = Instant::now();
-            let r = crate::wide_kernel::trace_wide_with(layouts[i], &rays.rays, rays.query(), isa, false);
+            run(i);
             let ns = start.elapsed().as_nanos() as f64;
-            std::hint::black_box(&r);
             if round >= params.warmup {
                 samples[i].push(ns / n);
             }
@@ -260,10 +230,10 @@ pub fn measure_interleaved_wide(
     if pinned {
         affinity::unpin();
     }
-    layouts
+    names
         .iter()
         .zip(samples)
-        .map(|(layout, s)| {
+        .map(|((builder, kernel), s)| {
             let mut sorted = s.clone();
             sorted.sort_by(|a, b| a.total_cmp(b));
             let (ci_low_ns_per_ray, ci_high_ns_per_ray) = median_ci(&s);
@@ -271,8 +241,8 @@ pub fn measure_interleaved_wide(
                 ci_low_ns_per_ray,
                 ci_high_ns_per_ray,
                 converged: params.target_ci <= 0.0 || converged(&s, params.target_ci),
-                builder: layout.builder.clone(),
-                kernel: format!("wide{}_{}", layout.width, isa.name()),
+                builder: builder.to_string(),
+                kernel: kernel.clone(),
                 rays: rays.len(),
                 median_ns_per_ray: quantile(&sorted, 0.5),
                 q1_ns_per_ray: quantile(&sorted, 0.25),

@@ -177,7 +177,7 @@ fn short(v: &Value) -> String {
 fn place_of(e: &ValidationError) -> String {
     use ValidationError::*;
     match e {
-        Empty | NodeCount { .. } => "nodes".into(),
+        Empty | NodeCount { .. } | BadWidth { .. } => "nodes".into(),
         SceneMismatch { .. } | SceneTriangles { .. } => "scene".into(),
         ChildOutOfRange { node, .. }
         | ReachedTwice { node }
@@ -187,7 +187,8 @@ fn place_of(e: &ValidationError) -> String {
         | LeafRangeOutOfBounds { node }
         | LeafTooLarge { node, .. }
         | RefOutsideLeaf { node, .. }
-        | NonFiniteBounds { node } => format!("nodes[{node}]"),
+        | NonFiniteBounds { node }
+        | FanOut { node, .. } => format!("nodes[{node}]"),
         RefCoverage { reference, .. }
         | BadTriangleId { reference, .. }
         | RefBoundsBad { reference }

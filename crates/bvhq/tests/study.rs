@@ -419,7 +419,8 @@ fn throughput_kernel_adaptive_timing_validation_and_compare() {
     assert!(md.contains("## Out of sample") && md.contains("## Time explained by work"));
     assert!(md.contains("| throughput | SAH+EPO | 1 |"), "{md}");
     let csv = std::fs::read_to_string(out.join("validation.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 1 + 2 * 3, "{csv}");
+    // 2 kernels × 6 models (SAH, SAH+EPO, SAH+EPO+LCV and their ray-weighted forms)
+    assert_eq!(csv.lines().count(), 1 + 2 * 6, "{csv}");
     assert!(
         csv.lines().any(|l| l.starts_with("\"scanned") && l.contains(",\"throughput\",\"SAH+EPO+LCV\",3,")),
         "{csv}"
@@ -428,7 +429,7 @@ fn throughput_kernel_adaptive_timing_validation_and_compare() {
     let cmp = run_ok(bvhq().args(["report", "--compare", &s, &s]));
     let text = String::from_utf8_lossy(&cmp.stdout);
     assert!(text.contains("largest |Δr| in-sample: 0.000"), "{text}");
-    assert_eq!(text.lines().filter(|l| l.starts_with("scanned") && l.contains(" throughput ")).count(), 3, "{text}");
+    assert_eq!(text.lines().filter(|l| l.starts_with("scanned") && l.contains(" throughput ")).count(), 6, "{text}");
     // bad timing options and a bad compare folder exit 2
     for bad in [
         vec!["--target-ci", "2"],
