@@ -650,6 +650,7 @@ fn study_config(
         "rotated": false, "rotated_kernels": [], "rotated_ray_stride": 1,
         "layout_test": false, "layout_seed": 1, "image_width": 0, "image_height": 0,
         "cost": CostModel::default(), "ray_builder": "binned_sah", "shard": null, "out": out,
+        "widths": [2], "wide_collapse": "dp",
     });
     let opts = options.as_object().ok_or_else(|| value_error("options: must be a dict"))?;
     let mut adapt = false;

@@ -517,6 +517,14 @@ def test_study_measures_python_trees_beside_builders(scene, tmp_path, monkeypatc
     again = bvhq.study(scene, builders="binned_sah", trees=[p], out=out, **STUDY)
     assert sorted(r["builder"] for r in again) == ["binned_sah", "file:median"]
     assert {r["ns_per_ray"] for r in again} == {r["ns_per_ray"] for r in rows}
+    # wide trees: the Python tree is collapsed and traced by the 4-wide kernel too
+    wide = bvhq.study(scene, builders="binned_sah", trees=[p], out=out, widths=[2, 4], **STUDY)
+    assert sorted((r["builder"], r["kernel"]) for r in wide) == [
+        ("binned_sah", "scalar"), ("binned_sah", "wide4"), ("file:median", "scalar"), ("file:median", "wide4")
+    ]
+    w = next(r for r in wide if r["builder"] == "file:median" and r["kernel"] == "wide4")
+    assert w["tree_width"] == 4 and w["sah"] == mine.metrics()["sah"] and w["wide_sah"] > 0
+    assert json.loads(w["wide_collapse"])["collapse"] == "dp"
     # with pandas (a stand-in module), a DataFrame of the same rows and columns
     made = {}
 
@@ -543,6 +551,10 @@ def test_study_refuses_bad_input(scene):
         bvhq.study(ZOO_SPEC, builders=["no_such_builder"], **STUDY)
     with pytest.raises(ValueError, match="unknown kernel 'gpu'"):
         bvhq.study(ZOO_SPEC, builders=["lbvh"], kernels="gpu", **STUDY)
+    with pytest.raises(ValueError, match=r"widths \[4, 8\]: each must be 2, 4 or 8, and 2 must be among them"):
+        bvhq.study(ZOO_SPEC, builders=["lbvh"], widths=[4, 8], **STUDY)
+    with pytest.raises(ValueError, match="wide_collapse"):
+        bvhq.study(ZOO_SPEC, builders=["lbvh"], wide_collapse="best", **STUDY)
     with pytest.raises(ValueError, match="trees: expected a bvhq.Tree or a path"):
         bvhq.study(ZOO_SPEC, builders=["lbvh"], trees=[42], **STUDY)
     with pytest.raises(ValueError, match="trees: name 'a/b'"):

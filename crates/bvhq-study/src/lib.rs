@@ -13,6 +13,8 @@
 //!   SAH's ray model measured,
 //! - [`work`]: time explained by counted work (per-operation costs, calibrated SAH, verdict),
 //! - [`validation`]: the fitting tools (NNLS, OLS, leave-one-out, MAPE, bootstrap intervals),
+//! - [`wide_trees`]: beyond the paper, the metrics against 4-/8-wide trees and the builders'
+//!   order by width,
 //! - [`report`]: report.md, report.html (self-contained), results.csv, results.json,
 //! - [`images`]: Figure 2 leaf-count images,
 //! - [`layout_test`]: the node-permutation test (§6).
@@ -31,4 +33,5 @@ pub mod runner;
 pub mod store;
 pub mod summary;
 pub mod validation;
+pub mod wide_trees;
 pub mod work;

@@ -117,8 +117,35 @@ pub struct ResultRow {
     /// SIMD: lockstep steps per packet (inner, leaf); empty for scalar.
     pub simd_inner_steps: Option<f64>,
     pub simd_leaf_steps: Option<f64>,
+    /// Children per inner node of the traced tree: 2 for the builder's binary tree, 4 or 8 for
+    /// its collapse (kernel `wide4`, `wide8`; `sah`, `epo` and the ray-distribution metrics
+    /// stay the binary tree's, `wide_sah` and `wide_epo` are the wide tree's, and the visit
+    /// counters count wide nodes).
+    #[serde(default = "two")]
+    pub tree_width: u32,
+    /// The collapse that made the wide tree, with every parameter (JSON text); empty for width 2.
+    #[serde(default)]
+    pub wide_collapse: Option<String>,
+    /// Seconds the collapse took (on top of `build_seconds`).
+    #[serde(default)]
+    pub collapse_seconds: Option<f64>,
+    /// SAH and EPO of the wide tree, one C_inn per wide-node visit (`bvhq_metrics::wide`).
+    #[serde(default)]
+    pub wide_sah: Option<f64>,
+    #[serde(default)]
+    pub wide_epo: Option<f64>,
+    /// Mean children per wide inner node.
+    #[serde(default)]
+    pub wide_mean_children: Option<f64>,
+    /// Wide kernel: child boxes tested per ray.
+    #[serde(default)]
+    pub mean_boxes_tested: Option<f64>,
     /// CPU model and features, threads, OS.
     pub machine: String,
+}
+
+fn two() -> u32 {
+    2
 }
 
 fn one() -> u32 {
@@ -235,6 +262,13 @@ impl ResultRow {
             simd_util_leaf: None,
             simd_inner_steps: None,
             simd_leaf_steps: None,
+            tree_width: 2,
+            wide_collapse: None,
+            collapse_seconds: None,
+            wide_sah: None,
+            wide_epo: None,
+            wide_mean_children: None,
+            mean_boxes_tested: None,
             machine: "test".into(),
         }
     }

@@ -156,6 +156,7 @@ pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str, notices: &[S
     out.push_str(&out_of_sample_markdown(s));
     out.push_str(&work_markdown(s));
     out.push_str(&ray_model_markdown(s));
+    out.push_str(&wide_markdown(s));
 
     let _ = writeln!(out, "## Table 1: per scene\n");
     let _ = writeln!(
@@ -421,6 +422,66 @@ pub fn ray_model_markdown(s: &Summary) -> String {
     out
 }
 
+/// The "Wide trees" section (empty without wide rows).
+pub fn wide_markdown(s: &Summary) -> String {
+    let mut out = String::new();
+    if s.wide.is_empty() {
+        return out;
+    }
+    let _ = writeln!(
+        out,
+        "## Wide trees (beyond the paper)\n\nEach builder's binary tree collapsed to W children per node and traced by the wide kernel \
+         (one ray at a time, all W child boxes tested at once). SAH+EPO is fitted (centred, non-negative) to the wide kernel's \
+         ns/ray with the metrics of the binary tree and with SAH_W / EPO_W of the wide tree (one C_inn per wide-node visit): \
+         in sample and leave one builder out (LOBO). *Fastest* names the builder whose tree traces fastest at W and, for \
+         comparison, with the binary scalar kernel; ρ is Spearman's rank correlation over builders of the two kernels' ns/ray \
+         (1: the same order); speed-up is the median over builders of scalar ÷ wide ns/ray; collapse is the median collapse \
+         time ÷ build time.\n"
+    );
+    let _ = writeln!(
+        out,
+        "| scene | W | n | binary r | binary LOBO r | binary LOBO MAPE | wide r | wide LOBO r | wide LOBO MAPE | fastest (W) | fastest (binary) | ρ | speed-up | collapse |"
+    );
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---:|---:|---:|");
+    for w in &s.wide {
+        let cells = md_row([
+            w.scene.clone(),
+            w.width.to_string(),
+            w.builders.to_string(),
+            f(w.binary_r, 3),
+            f(w.binary_loo_r, 3),
+            pct(w.binary_loo_mape),
+            f(w.wide_r, 3),
+            f(w.wide_loo_r, 3),
+            pct(w.wide_loo_mape),
+            w.fastest.clone(),
+            w.fastest_binary.clone(),
+            f(w.rank_r, 2),
+            w.median_speedup.map(|x| format!("{x:.2}×")).unwrap_or_else(|| "–".into()),
+            pct(w.collapse_share),
+        ]);
+        let _ = writeln!(out, "{cells}");
+    }
+    let mean = |v: Vec<Option<f64>>| crate::analysis::mean_of_present(v);
+    let mut widths: Vec<u32> = s.wide.iter().map(|w| w.width).collect();
+    widths.dedup();
+    let _ = writeln!(out);
+    for width in widths {
+        let ws: Vec<&crate::wide_trees::WideRow> = s.wide.iter().filter(|w| w.width == width).collect();
+        let _ = writeln!(
+            out,
+            "Means at W = {width} over {} scenes: LOBO r {} with the binary metrics, {} with the wide metrics; MAPE {} and {}; ρ {}.\n",
+            ws.len(),
+            f(mean(ws.iter().map(|w| w.binary_loo_r).collect()), 3),
+            f(mean(ws.iter().map(|w| w.wide_loo_r).collect()), 3),
+            pct(mean(ws.iter().map(|w| w.binary_loo_mape).collect())),
+            pct(mean(ws.iter().map(|w| w.wide_loo_mape).collect())),
+            f(mean(ws.iter().map(|w| w.rank_r).collect()), 2),
+        );
+    }
+    out
+}
+
 fn verdict(d: &str) -> &'static str {
     match d {
         "sah_wrong_about_work" => "SAH wrong about the work",
@@ -470,8 +531,8 @@ pub fn work_markdown(s: &Summary) -> String {
         "A metric is wrong about the work when it correlates with the counted work below {t}; time departs from the work when the metric follows the work (≥ {t}) but the work correlates with time below {t}.\n",
         t = crate::work::WORK_THRESHOLD
     );
-    let _ = writeln!(out, "| scene | kernel | ns per inner | ns per leaf | ns per triangle | in-sample r | in-sample MAPE | out-of-sample r | out-of-sample MAPE | r(work, time) | r(SAH, work) | r(EPO, work) | r(LCV, work) | r(SAH, time) | r(EPO, time) | r(LCV, time) | r(calibrated SAH, time) | verdict |");
-    let _ = writeln!(out, "|---|---|{}---|", "---:|".repeat(15));
+    let _ = writeln!(out, "| scene | kernel | ns per inner | ns per leaf | ns per triangle | in-sample r | in-sample MAPE | out-of-sample r | out-of-sample MAPE | r(work, time) | r(SAH, work) | r(EPO, work) | r(SAH+EPO, work) | r(LCV, work) | r(SAH, time) | r(EPO, time) | r(LCV, time) | r(calibrated SAH, time) | verdict |");
+    let _ = writeln!(out, "|---|---|{}---|", "---:|".repeat(WORK_STATISTICS));
     for w in s.work.iter().filter(|w| w.rotation_deg == 0.0) {
         let head = [w.scene.clone(), w.kernel.clone()];
         let cells = head.into_iter().chain(work_cells(&w.statistics())).chain([verdict(&w.diagnosis).to_string()]);

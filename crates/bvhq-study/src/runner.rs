@@ -29,11 +29,13 @@ use crate::layout_test::permuted_layout;
 use crate::ray_distribution::{ray_distribution_cell, RayDistributionCell};
 use crate::record::ResultRow;
 use crate::store::{key_of, Store};
+use bvhq_build::wide::{collapse, CollapseKind, CollapseParams};
 use bvhq_core::{treefile, Bvh, Scene};
+use bvhq_metrics::wide::{wide_tree_metrics, WideMetrics};
 use bvhq_metrics::{tree_metrics, CostModel, TreeMetrics};
 use bvhq_trace::{
-    measure_interleaved, trace_scalar, trace_simd, CounterSummary, Kernel, RayParams, RaySet, SimdVariant,
-    TimingParams, TraceLayout,
+    measure_interleaved, measure_interleaved_wide, trace_scalar, trace_simd, trace_wide_with, CounterSummary, Isa,
+    Kernel, RayParams, RaySet, SimdVariant, Timing, TimingParams, TraceLayout, WideLayout,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
@@ -88,7 +90,29 @@ pub struct StudyConfig {
     /// none was named).
     #[serde(default)]
     pub preset: String,
+    /// Tree widths: 2 (the builders' binary trees, always measured) and any of 4 and 8, each
+    /// builder's tree collapsed by [`StudyConfig::wide_collapse`] and traced by the wide kernel
+    /// (rows of kernel `wide4`, `wide8`; unrotated scenes, depth-first layout).
+    #[serde(default = "binary_only")]
+    pub widths: Vec<u32>,
+    /// The collapse of the wide trees, with its default parameters
+    /// ([`CollapseParams::new`]).
+    #[serde(default = "default_collapse")]
+    pub wide_collapse: CollapseKind,
     pub out: PathBuf,
+}
+
+fn binary_only() -> Vec<u32> {
+    vec![2]
+}
+
+fn default_collapse() -> CollapseKind {
+    CollapseKind::Dp
+}
+
+/// The kernel name of the rows of a wide tree of width `w`.
+pub fn wide_kernel_name(w: u32) -> String {
+    format!("wide{w}")
 }
 
 fn one() -> u32 {
@@ -246,6 +270,12 @@ pub fn check_study(cfg: &StudyConfig) -> Result<(), String> {
     }
     if !bvhq_trace::simd::WIDTHS.contains(&cfg.simd_width) {
         return Err(format!("SIMD width {}: must be one of {:?}", cfg.simd_width, bvhq_trace::simd::WIDTHS));
+    }
+    if !cfg.widths.contains(&2) || cfg.widths.iter().any(|w| !bvhq_core::wide::WIDTHS.contains(w)) {
+        return Err(format!(
+            "widths {:?}: each must be 2, 4 or 8, and 2 must be among them (the binary trees are measured too)",
+            cfg.widths
+        ));
     }
     cfg.rays.check()?;
     if cfg.metric_ray_divisor == 0 || cfg.metric_ray_divisor > 64 {
@@ -510,7 +540,6 @@ fn user_tree_cell(cfg: &StudyConfig, store: &Store, scene: &Scene, u: &UserTree)
 }
 
 struct Job {
-    builder: String,
     kernel: String,
     layout: String,
     key: String,
@@ -590,16 +619,7 @@ fn run_scene(
                     }
                 };
                 if stored.is_none() {
-                    jobs.push((
-                        li,
-                        Job {
-                            builder: cell.builder.clone(),
-                            kernel: kernel.clone(),
-                            layout: lname.clone(),
-                            key,
-                            tree: ti,
-                        },
-                    ));
+                    jobs.push((li, Job { kernel: kernel.clone(), layout: lname.clone(), key, tree: ti }));
                 }
             }
         }
@@ -608,7 +628,6 @@ fn run_scene(
     // Counters (deterministic) per tree, from the scalar kernel: mean visits and LCV.
     let mut counters: Vec<Option<CounterSummary>> = vec![None; trees.len()];
     // Ray-distribution metrics per tree, from the separate metric sample (made when needed).
-    let metric_params = cfg.metric_rays();
     let mut metric_sample: Option<RaySet> = None;
     let mut distribution: Vec<Option<RayDistributionCell>> = vec![None; trees.len()];
     let mut lcvs = vec![0.0; trees.len()];
@@ -638,86 +657,260 @@ fn run_scene(
                 counters[j.tree] = Some(CounterSummary::of(c));
             }
             let c = counters[j.tree].as_ref().unwrap();
-            if distribution[j.tree].is_none() {
-                if metric_sample.is_none() {
-                    metric_sample = Some(scene_rays_of(cfg, &metric_params, store, scene)?);
-                }
-                let sample = metric_sample.as_ref().expect("made above");
-                distribution[j.tree] = Some(ray_distribution_cell(&trees[j.tree].0, scene, layout, sample, cfg.cost)?);
-            }
+            ensure_distribution(cfg, store, scene, &trees, j.tree, &mut metric_sample, &mut distribution)?;
             let dist = distribution[j.tree].as_ref().expect("computed above");
-            let simd = if kernel != "simd" {
-                None
-            } else {
+            let mut row = result_row(
+                &Cell { cfg, spec, scene, rot, machine, rays: &rays, ray_stride, tree: cell, dist },
+                &j.layout,
+                &kernel,
+                &t,
+                c,
+                lcvs[j.tree],
+            );
+            if kernel == "simd" {
                 let (_, stats) = trace_simd(&layouts[li].1[j.tree], &rays, cfg.simd_width, SimdVariant::WhileWhile);
-                Some(stats)
-            };
-            let row = ResultRow {
-                program_version: env!("CARGO_PKG_VERSION").into(),
-                build_id: crate::identity::current().id.clone(),
-                scene: scene_label(scene, rot),
-                scene_source: spec.to_string(),
-                scene_hash: scene.hash().to_string(),
-                triangles: scene.triangle_count() as u64,
-                rotation_deg: rot,
-                builder: j.builder.clone(),
-                builder_params: cell.params.to_string(),
-                build_seconds: cell.build_seconds,
-                kept_start_tree: cell.kept_start_tree,
-                sah: cell.metrics.sah,
-                sah_inner: Some(cell.metrics.sah_inner),
-                sah_leaf: Some(cell.metrics.sah_leaf),
-                epo: cell.epo,
-                epo_inner: cell.epo_inner,
-                epo_leaf: cell.epo_leaf,
-                eq2: cell.eq2,
-                rsah: Some(dist.metrics.rsah),
-                rsah_open: Some(dist.metrics.rsah_open),
-                repo: Some(dist.metrics.repo),
-                metric_ray_params: Some(serde_json::to_string(&metric_params).unwrap_or_default()),
-                metric_rays: Some(dist.metrics.rays),
-                sah_ratio_r: Some(dist.sah_ratio_r).filter(|r| r.is_finite()),
-                metric_root_miss: Some(dist.metrics.root_miss_fraction),
-                metric_no_leaf: Some(dist.metrics.no_leaf_fraction),
-                nodes: cell.metrics.stats.nodes as u64,
-                leaves: cell.metrics.stats.leaves as u64,
-                references: cell.metrics.stats.references as u64,
-                duplicate_fraction: cell.metrics.stats.duplicate_fraction,
-                layout: j.layout.clone(),
-                kernel: kernel.clone(),
-                simd_width: if kernel == "simd" { cfg.simd_width as u32 } else { 1 },
-                rays_in_flight: rays_in_flight(&kernel),
-                ray_kind: format!("{:?}", cfg.rays.kind).to_lowercase(),
-                ray_params: serde_json::to_string(&cfg.rays).unwrap_or_default(),
-                ray_stride,
-                rays: rays.len() as u64,
-                ns_per_ray: t.median_ns_per_ray,
-                ns_per_ray_q1: t.q1_ns_per_ray,
-                ns_per_ray_q3: t.q3_ns_per_ray,
-                repetitions: t.samples_ns_per_ray.len() as u32,
-                ci_low_ns_per_ray: Some(t.ci_low_ns_per_ray),
-                ci_high_ns_per_ray: Some(t.ci_high_ns_per_ray),
-                timing_converged: t.converged,
-                mean_inner_visited: c.inner.mean,
-                mean_leaves_visited: c.leaves.mean,
-                mean_triangles_tested: c.tris.mean,
-                lcv: lcvs[j.tree],
-                simd_util_inner: simd.as_ref().map(|s| s.inner_utilisation()),
-                simd_util_leaf: simd.as_ref().map(|s| s.leaf_utilisation()),
-                simd_inner_steps: simd.as_ref().map(|s| s.inner_steps as f64 / s.packets.max(1) as f64),
-                simd_leaf_steps: simd.as_ref().map(|s| s.leaf_steps as f64 / s.packets.max(1) as f64),
-                machine: machine.to_string(),
-            };
+                row.simd_width = cfg.simd_width as u32;
+                row.simd_util_inner = Some(stats.inner_utilisation());
+                row.simd_util_leaf = Some(stats.leaf_utilisation());
+                row.simd_inner_steps = Some(stats.inner_steps as f64 / stats.packets.max(1) as f64);
+                row.simd_leaf_steps = Some(stats.leaf_steps as f64 / stats.packets.max(1) as f64);
+            }
             store.put("row", &j.key, &row).map_err(|e| e.to_string())?;
             abort_hook();
             pb.inc(1);
         }
         pb.finish_and_clear();
     }
+    let mut measured = measured;
+    if rot == 0.0 {
+        for &w in cfg.widths.iter().filter(|&&w| w > 2) {
+            let ctx = WideScene { cfg, store, spec, scene, machine, rays: &rays };
+            measured += wide_cells(&ctx, w, &trees, &mut metric_sample, &mut distribution)?;
+        }
+    }
     if rot == 0.0 && cfg.image_width > 0 {
         crate::images::leaf_images(cfg, store, scene, &trees.iter().map(|t| (&t.1.builder, &t.2)).collect::<Vec<_>>())?;
     }
     Ok(measured)
+}
+
+/// A built tree of a scene: the binary tree, its stored cell and its trace layout.
+type Tree = (Bvh, TreeCell, TraceLayout);
+
+/// Computes the ray-distribution metrics of tree `ti` unless known (the metric ray sample is
+/// made or loaded when first needed).
+fn ensure_distribution(
+    cfg: &StudyConfig,
+    store: &Store,
+    scene: &Scene,
+    trees: &[Tree],
+    ti: usize,
+    sample: &mut Option<RaySet>,
+    cells: &mut [Option<RayDistributionCell>],
+) -> Result<(), String> {
+    if cells[ti].is_some() {
+        return Ok(());
+    }
+    if sample.is_none() {
+        *sample = Some(scene_rays_of(cfg, &cfg.metric_rays(), store, scene)?);
+    }
+    let (bvh, _, layout) = &trees[ti];
+    cells[ti] = Some(ray_distribution_cell(bvh, scene, layout, sample.as_ref().expect("made above"), cfg.cost)?);
+    Ok(())
+}
+
+/// What every row of one scene and tree shares.
+struct Cell<'a> {
+    cfg: &'a StudyConfig,
+    spec: &'a str,
+    scene: &'a Scene,
+    rot: f64,
+    machine: &'a str,
+    rays: &'a RaySet,
+    ray_stride: u32,
+    tree: &'a TreeCell,
+    dist: &'a RayDistributionCell,
+}
+
+/// The result row of one timed cell: the tree's record, the timing and the counters (SIMD and
+/// wide fields empty, width 2; the caller fills them in for those kernels).
+fn result_row(x: &Cell, layout: &str, kernel: &str, t: &Timing, c: &CounterSummary, lcv: f64) -> ResultRow {
+    let (cfg, cell, dist) = (x.cfg, x.tree, x.dist);
+    ResultRow {
+        program_version: env!("CARGO_PKG_VERSION").into(),
+        build_id: crate::identity::current().id.clone(),
+        scene: scene_label(x.scene, x.rot),
+        scene_source: x.spec.to_string(),
+        scene_hash: x.scene.hash().to_string(),
+        triangles: x.scene.triangle_count() as u64,
+        rotation_deg: x.rot,
+        builder: cell.builder.clone(),
+        builder_params: cell.params.to_string(),
+        build_seconds: cell.build_seconds,
+        kept_start_tree: cell.kept_start_tree,
+        sah: cell.metrics.sah,
+        sah_inner: Some(cell.metrics.sah_inner),
+        sah_leaf: Some(cell.metrics.sah_leaf),
+        epo: cell.epo,
+        epo_inner: cell.epo_inner,
+        epo_leaf: cell.epo_leaf,
+        eq2: cell.eq2,
+        rsah: Some(dist.metrics.rsah),
+        rsah_open: Some(dist.metrics.rsah_open),
+        repo: Some(dist.metrics.repo),
+        metric_ray_params: Some(serde_json::to_string(&cfg.metric_rays()).unwrap_or_default()),
+        metric_rays: Some(dist.metrics.rays),
+        sah_ratio_r: Some(dist.sah_ratio_r).filter(|r| r.is_finite()),
+        metric_root_miss: Some(dist.metrics.root_miss_fraction),
+        metric_no_leaf: Some(dist.metrics.no_leaf_fraction),
+        nodes: cell.metrics.stats.nodes as u64,
+        leaves: cell.metrics.stats.leaves as u64,
+        references: cell.metrics.stats.references as u64,
+        duplicate_fraction: cell.metrics.stats.duplicate_fraction,
+        layout: layout.to_string(),
+        kernel: kernel.to_string(),
+        simd_width: 1,
+        rays_in_flight: rays_in_flight(kernel),
+        ray_kind: format!("{:?}", cfg.rays.kind).to_lowercase(),
+        ray_params: serde_json::to_string(&cfg.rays).unwrap_or_default(),
+        ray_stride: x.ray_stride,
+        rays: x.rays.len() as u64,
+        ns_per_ray: t.median_ns_per_ray,
+        ns_per_ray_q1: t.q1_ns_per_ray,
+        ns_per_ray_q3: t.q3_ns_per_ray,
+        repetitions: t.samples_ns_per_ray.len() as u32,
+        ci_low_ns_per_ray: Some(t.ci_low_ns_per_ray),
+        ci_high_ns_per_ray: Some(t.ci_high_ns_per_ray),
+        timing_converged: t.converged,
+        mean_inner_visited: c.inner.mean,
+        mean_leaves_visited: c.leaves.mean,
+        mean_triangles_tested: c.tris.mean,
+        lcv,
+        simd_util_inner: None,
+        simd_util_leaf: None,
+        simd_inner_steps: None,
+        simd_leaf_steps: None,
+        tree_width: 2,
+        wide_collapse: None,
+        collapse_seconds: None,
+        wide_sah: None,
+        wide_epo: None,
+        wide_mean_children: None,
+        mean_boxes_tested: None,
+        machine: x.machine.to_string(),
+    }
+}
+
+/// The stored record of one wide tree: the collapse and the wide metrics (the wide EPO is
+/// the costly part; the collapse itself is redone when the tree is traced).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct WideCell {
+    collapse_seconds: f64,
+    metrics: WideMetrics,
+}
+
+/// What the wide cells of one scene share.
+struct WideScene<'a> {
+    cfg: &'a StudyConfig,
+    store: &'a Store,
+    spec: &'a str,
+    scene: &'a Scene,
+    machine: &'a str,
+    rays: &'a RaySet,
+}
+
+/// Measures every unfinished wide cell of width `w` on one unrotated scene: each tree
+/// collapsed ([`StudyConfig::wide_collapse`]), its wide metrics computed (or loaded), every
+/// wide layout timed interleaved with the wide kernel, counters from one counting run.
+/// Returns the cells measured.
+fn wide_cells(
+    x: &WideScene,
+    w: u32,
+    trees: &[Tree],
+    sample: &mut Option<RaySet>,
+    distribution: &mut [Option<RayDistributionCell>],
+) -> Result<usize, String> {
+    let (cfg, store, scene) = (x.cfg, x.store, x.scene);
+    let id = &crate::identity::current().id;
+    let params = CollapseParams::new(cfg.wide_collapse, w);
+    let kernel = wide_kernel_name(w);
+    let mut todo = Vec::new();
+    for (ti, (_, cell, _)) in trees.iter().enumerate() {
+        let key = key_of(&(
+            scene.hash(),
+            &cell.builder,
+            &cell.params,
+            &cfg.rays,
+            x.rays.len(),
+            &kernel,
+            &params,
+            "depth_first",
+            &cfg.timing,
+            id,
+        ));
+        if store.check::<ResultRow>("row", &key).ok().flatten().is_none() {
+            todo.push((ti, key));
+        }
+    }
+    if todo.is_empty() {
+        return Ok(0);
+    }
+    let pb = bar(todo.len() as u64, format!("{} collapse {kernel}", scene.name));
+    let mut wide = Vec::new();
+    for (ti, _) in &todo {
+        let (bvh, cell, _) = &trees[*ti];
+        let t0 = Instant::now();
+        let wbvh = collapse(bvh, &params).map_err(|e| format!("{} on {}: {e}", cell.builder, scene.name))?;
+        let collapse_seconds = t0.elapsed().as_secs_f64();
+        wbvh.validate(scene).map_err(|e| format!("{kernel} collapse of {} on {}: {e}", cell.builder, scene.name))?;
+        let key = key_of(&(scene.hash(), &cell.builder, &cell.params, &params, id, &cfg.cost));
+        let wc = match store.get::<WideCell>("wide", &key) {
+            Some(c) => c,
+            None => {
+                let c = WideCell { collapse_seconds, metrics: wide_tree_metrics(&wbvh, scene, cfg.cost, None) };
+                store.put("wide", &key, &c).map_err(|e| e.to_string())?;
+                c
+            }
+        };
+        let layout = WideLayout::from_wide(&wbvh, scene).map_err(|e| e.to_string())?;
+        wide.push((layout, wc));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let lays: Vec<&WideLayout> = wide.iter().map(|(l, _)| l).collect();
+    let timings = measure_interleaved_wide(&lays, x.rays, Isa::best(), &cfg.timing);
+    for (((ti, key), (layout, wc)), t) in todo.iter().zip(&wide).zip(timings) {
+        let cell = &trees[*ti].1;
+        ensure_distribution(cfg, store, scene, trees, *ti, sample, distribution)?;
+        let res = trace_wide_with(layout, &x.rays.rays, x.rays.query(), Isa::best(), true);
+        let wc_rays = res.counters.as_ref().expect("counters requested");
+        let c = CounterSummary::of(&wc_rays.iter().map(|c| c.ray_counters()).collect::<Vec<_>>());
+        let leaves: Vec<_> = wc_rays.iter().map(|c| c.ray_counters().leaves).collect();
+        let lcv = bvhq_metrics::lcv::leaf_count_variability(&leaves);
+        let dist = distribution[*ti].as_ref().expect("computed above");
+        let at = Cell {
+            cfg,
+            spec: x.spec,
+            scene,
+            rot: 0.0,
+            machine: x.machine,
+            rays: x.rays,
+            ray_stride: 1,
+            tree: cell,
+            dist,
+        };
+        let mut row = result_row(&at, "depth_first", &kernel, &t, &c, lcv);
+        row.tree_width = w;
+        row.wide_collapse = Some(wc.metrics.collapse.to_string());
+        row.collapse_seconds = Some(wc.collapse_seconds);
+        row.wide_sah = Some(wc.metrics.sah);
+        row.wide_epo = Some(wc.metrics.epo);
+        row.wide_mean_children = Some(wc.metrics.stats.mean_children);
+        row.mean_boxes_tested = Some(wc_rays.iter().map(|c| c.boxes as f64).sum::<f64>() / wc_rays.len().max(1) as f64);
+        store.put("row", key, &row).map_err(|e| e.to_string())?;
+        abort_hook();
+    }
+    Ok(todo.len())
 }
 
 /// Test hook: with `BVHQ_STUDY_ABORT_AFTER_CELLS=N` the process aborts (no clean-up, as if
@@ -770,6 +963,8 @@ mod tests {
             metric_ray_seed_offset: METRIC_RAY_SEED_OFFSET,
             metric_ray_divisor: METRIC_RAY_DIVISOR,
             preset: String::new(),
+            widths: vec![2],
+            wide_collapse: CollapseKind::Dp,
         }
     }
 

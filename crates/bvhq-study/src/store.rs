@@ -192,11 +192,12 @@ mod tests {
                       ns_per_ray,ns_per_ray_q1,ns_per_ray_q3,repetitions,ci_low_ns_per_ray,ci_high_ns_per_ray,\
                       timing_converged,mean_inner_visited,\
                       mean_leaves_visited,mean_triangles_tested,lcv,simd_util_inner,simd_util_leaf,\
-                      simd_inner_steps,simd_leaf_steps,machine";
+                      simd_inner_steps,simd_leaf_steps,tree_width,wide_collapse,collapse_seconds,wide_sah,wide_epo,\
+                      wide_mean_children,mean_boxes_tested,machine";
         assert_eq!(ResultRow::csv_header(), header);
         let line = format!(
             "\"{}\",\"git:0 exe:0 isa:portable\",\"s\",\"zoo:s\",\"0\",1,0.0,\"b\",\"{{}}\",0.0,false,1.0,0.5,0.5,1.0,0.5,0.5,1.0,,,,,,,,,1,1,1,\
-             0.0,\"depth_first\",\"scalar\",1,1,\"diffuse\",\"{{}}\",1,1,1.0,1.0,1.0,1,1.0,1.0,true,1.0,1.0,1.0,0.0,,,,,\"test\"",
+             0.0,\"depth_first\",\"scalar\",1,1,\"diffuse\",\"{{}}\",1,1,1.0,1.0,1.0,1,1.0,1.0,true,1.0,1.0,1.0,0.0,,,,,2,,,,,,,\"test\"",
             env!("CARGO_PKG_VERSION")
         );
         assert_eq!(ResultRow::example().csv_line(), line);

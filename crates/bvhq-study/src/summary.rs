@@ -145,6 +145,9 @@ pub struct Summary {
     /// Beyond the paper: the SAH's ray model measured per unrotated scene.
     #[serde(default)]
     pub ray_model: Vec<crate::ray_distribution::RayModelRow>,
+    /// Beyond the paper: the wide trees per unrotated scene and width.
+    #[serde(default)]
+    pub wide: Vec<crate::wide_trees::WideRow>,
 }
 
 fn min(v: &[f64]) -> Option<f64> {
@@ -389,6 +392,7 @@ pub fn summarise(rows: &[ResultRow]) -> Summary {
         work,
         work_global,
         ray_model: crate::ray_distribution::ray_model_rows(rows),
+        wide: crate::wide_trees::wide_rows(rows),
         fits,
     }
 }

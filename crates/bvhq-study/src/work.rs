@@ -42,6 +42,10 @@ pub struct WorkFit {
     /// Each metric's correlation with the counted work, and with time.
     pub sah_work_r: Option<f64>,
     pub epo_work_r: Option<f64>,
+    /// The paper's SAH+EPO blend fitted to the counted work (best non-negative blend with a
+    /// free intercept, in-sample: the weights are fitted on the builders they are scored on).
+    #[serde(default)]
+    pub sah_epo_work_r: Option<f64>,
     pub lcv_work_r: Option<f64>,
     pub sah_time_r: Option<f64>,
     pub epo_time_r: Option<f64>,
@@ -65,7 +69,7 @@ pub struct WorkFit {
 }
 
 /// How many statistics [`WorkFit::statistics`] lists.
-pub const WORK_STATISTICS: usize = 15;
+pub const WORK_STATISTICS: usize = 16;
 
 impl WorkFit {
     /// The per-operation costs (inner, leaf, triangle), fit scores and correlations, in the
@@ -83,6 +87,7 @@ impl WorkFit {
             self.work_time_r,
             self.sah_work_r,
             self.epo_work_r,
+            self.sah_epo_work_r,
             self.lcv_work_r,
             self.sah_time_r,
             self.epo_time_r,
@@ -237,6 +242,7 @@ pub fn work_fits(fits: &[SceneFit], kernels: &[String]) -> (Vec<WorkFit>, Vec<Gl
                 work_time_r,
                 sah_work_r,
                 epo_work_r: pearson(&f.epo, &work),
+                sah_epo_work_r: crate::analysis::best_blend(&work, &[&f.sah, &f.epo]).map(|b| b.correlation),
                 lcv_work_r: pearson(&f.lcv, &work),
                 sah_time_r: pearson(&f.sah, y),
                 epo_time_r: pearson(&f.epo, y),
@@ -318,6 +324,22 @@ mod tests {
         assert!((d("ccc").sah_work_r.unwrap() - 1.0).abs() < 1e-12);
         // rows without the ray-distribution metrics: no correlations for them
         assert_eq!((d("a").rsah_work_r, d("a").repo_work_r), (None, None));
+    }
+
+    /// The SAH+EPO blend against the work: exact when the work is 2·SAH + 0.5·EPO (neither
+    /// alone is), and never below SAH alone (nested in-sample fits).
+    #[test]
+    fn sah_epo_blend_against_the_work() {
+        let work = |r: &ResultRow| bvhq_core::C_INN * r.mean_inner_visited + bvhq_core::C_TRI * r.mean_triangles_tested;
+        let mut rows = scene_rows("a", "scalar", 8, work);
+        for (i, r) in rows.iter_mut().enumerate() {
+            r.epo = [3.0, 9.0, 1.0, 7.0, 2.0, 8.0, 5.0, 4.0][i];
+            r.sah = (work(r) - 0.5 * r.epo) / 2.0;
+        }
+        let s = summarise(&rows);
+        let w = &s.work[0];
+        assert!((w.sah_epo_work_r.unwrap() - 1.0).abs() < 1e-9, "{w:?}");
+        assert!(w.sah_work_r.unwrap() < 0.999 && w.epo_work_r.unwrap() < 0.999, "{w:?}");
     }
 
     /// RSAH that is the counted work correlates 1 with it; REPO against it −1.

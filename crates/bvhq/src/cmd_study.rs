@@ -77,6 +77,15 @@ pub struct StudyArgs {
     /// (unrotated scenes only).
     #[arg(long, value_name = "DIR")]
     pub trees: Option<PathBuf>,
+    /// Comma-separated tree widths: 2 (the builders' binary trees) and any of 4 and 8, each
+    /// builder's tree collapsed and traced by the wide kernel (rows `wide4`, `wide8`; unrotated
+    /// scenes only). The report's "Wide trees" section compares them.
+    #[arg(long, default_value = "2")]
+    pub widths: String,
+    /// The collapse of the wide trees: `dp` (SAH-optimal, Ylitie, Karras & Laine 2017) or
+    /// `greedy` (Embree's).
+    #[arg(long = "wide-collapse", default_value = "dp")]
+    pub wide_collapse: String,
     /// Output folder (re-running with the same folder skips finished cells).
     #[arg(long, default_value = "bvhq-study-out")]
     pub out: PathBuf,
@@ -235,6 +244,16 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
     if ![8, 16, 32].contains(&a.simd_width) {
         return Err(CliError::usage(format!("--simd-width {}: must be 8, 16 or 32", a.simd_width)));
     }
+    let widths = list(&a.widths)
+        .iter()
+        .map(|w| w.parse::<u32>().ok().filter(|w| [2, 4, 8].contains(w)))
+        .collect::<Option<Vec<u32>>>()
+        .filter(|w| w.contains(&2))
+        .ok_or_else(|| CliError::usage(format!("--widths {}: give 2 and any of 4 and 8 (e.g. 2,4,8)", a.widths)))?;
+    let wide_collapse: bvhq_build::wide::CollapseKind = a
+        .wide_collapse
+        .parse()
+        .map_err(|e: bvhq_build::BuildError| CliError::usage(format!("--wide-collapse {}: {e}", a.wide_collapse)))?;
     let shard = match &a.shard {
         None => None,
         Some(s) => {
@@ -337,6 +356,8 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
         metric_ray_seed_offset: bvhq_study::runner::METRIC_RAY_SEED_OFFSET,
         metric_ray_divisor: bvhq_study::runner::METRIC_RAY_DIVISOR,
         preset,
+        widths,
+        wide_collapse,
     };
     let tree_files = match &a.trees {
         Some(dir) => crate::cmd_import::tree_files(dir)?,

@@ -445,3 +445,67 @@ fn throughput_kernel_adaptive_timing_validation_and_compare() {
     assert_eq!(st.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&st.stderr).contains("/no/such/dir"));
 }
+
+/// `--widths 2,4,8`: every builder's tree is also collapsed to 4 and 8 children and traced by
+/// the wide kernel; its rows carry the collapse and the wide metrics, the report compares the
+/// widths, a re-run reuses every cell, and bad widths are exit 2.
+#[test]
+fn wide_trees_in_the_study() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("w");
+    let mut args = small_args(&out);
+    let b = args.iter().position(|a| a == "--builders").unwrap();
+    args[b + 1] = "lbvh,binned_sah,sweep_sah".into();
+    args.extend(["--widths", "2,4,8"].map(String::from));
+    run_ok(bvhq().args(&args));
+    let cfg: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("config.json")).unwrap()).unwrap();
+    assert_eq!(cfg["widths"], serde_json::json!([2, 4, 8]));
+    assert_eq!(cfg["wide_collapse"], "dp");
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 9, "3 builders × (scalar, wide4, wide8)");
+    for r in rows {
+        let w = r["tree_width"].as_u64().unwrap();
+        if r["kernel"] == "scalar" {
+            assert_eq!(w, 2);
+            assert!(r["wide_sah"].is_null() && r["wide_collapse"].is_null(), "{r}");
+            continue;
+        }
+        assert_eq!(r["kernel"], format!("wide{w}"), "{r}");
+        let collapse: serde_json::Value = serde_json::from_str(r["wide_collapse"].as_str().unwrap()).unwrap();
+        assert_eq!((collapse["collapse"].as_str(), collapse["width"].as_u64()), (Some("dp"), Some(w)), "{collapse}");
+        let children = r["wide_mean_children"].as_f64().unwrap();
+        assert!((2.0..=w as f64).contains(&children), "{r}");
+        // every visited wide node tests between 2 and W child boxes
+        let (nodes, boxes) = (r["mean_inner_visited"].as_f64().unwrap(), r["mean_boxes_tested"].as_f64().unwrap());
+        assert!(nodes > 0.0 && 2.0 * nodes <= boxes + 1e-9 && boxes <= w as f64 * nodes + 1e-9, "{r}");
+        assert!(r["wide_sah"].as_f64().unwrap() > 0.0 && r["wide_epo"].as_f64().unwrap() >= 0.0, "{r}");
+        assert!(r["collapse_seconds"].as_f64().unwrap() >= 0.0);
+        // the binary tree's metrics travel with the wide rows
+        let scalar = rows.iter().find(|s| s["kernel"] == "scalar" && s["builder"] == r["builder"]).unwrap();
+        assert_eq!((&r["sah"], &r["epo"], &r["rsah"]), (&scalar["sah"], &scalar["epo"], &scalar["rsah"]));
+    }
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("## Wide trees (beyond the paper)"), "{md}");
+    for w in [4, 8] {
+        assert!(md.contains(&format!("| scanned-1000-s2 | {w} | 3 |")), "{md}");
+        assert!(md.contains(&format!("Means at W = {w} over 1 scenes")), "{md}");
+    }
+    // the wide kernels enter the out-of-sample tables as kernels of their own
+    assert!(md.contains("| wide4 | SAH+EPO |") && md.contains("| wide8 | SAH+EPO |"), "{md}");
+    // a re-run finds every cell
+    let again = run_ok(bvhq().args(&args));
+    assert!(
+        String::from_utf8_lossy(&again.stderr).contains("rot 0: 0 cells measured"),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    for bad in [["--widths", "4,8"], ["--widths", "2,3"], ["--widths", ""], ["--wide-collapse", "best"]] {
+        let mut a = small_args(&dir.path().join("bad"));
+        a.extend(bad.map(String::from));
+        let st = bvhq().args(&a).output().unwrap();
+        assert_eq!(st.status.code(), Some(2), "{bad:?}: {}", String::from_utf8_lossy(&st.stderr));
+        assert!(String::from_utf8_lossy(&st.stderr).contains(bad[0]), "{bad:?}");
+        assert!(!dir.path().join("bad").exists(), "{bad:?}");
+    }
+}

@@ -869,7 +869,9 @@ def study(
       (False: the §6 node-layout test), ``layout_seed``, ``image_width`` / ``image_height``
       (0: no Figure 2 images), ``viewpoints``, ``simd_width`` (32), ``ray_builder``,
       ``shard`` (``(K, N)``), ``warmup`` (1), ``pin``, ``target_ci``, ``max_reps``, ``c_inn``,
-      ``c_tri``, ``ray_kind``, ``light``, ``ao_fraction``. An unknown option raises
+      ``c_tri``, ``ray_kind``, ``light``, ``ao_fraction``, ``widths`` (e.g. ``[2, 4, 8]``: each
+      builder's tree also collapsed to 4 and 8 children and traced by the wide kernel, rows
+      of kernel ``wide4`` / ``wide8``), ``wide_collapse`` (``"dp"`` or ``"greedy"``). An unknown option raises
       ``ValueError`` listing them.
 
     Returns a pandas ``DataFrame`` (one row per scene x builder x rotation x layout x kernel,
