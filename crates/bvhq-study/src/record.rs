@@ -117,6 +117,18 @@ pub struct ResultRow {
     /// SIMD: lockstep steps per packet (inner, leaf); empty for scalar.
     pub simd_inner_steps: Option<f64>,
     pub simd_leaf_steps: Option<f64>,
+    /// The wide tree's record (width 2 and nothing else for the binary kernels' rows).
+    #[serde(flatten)]
+    pub wide: WideRecord,
+    /// CPU model and features, threads, OS.
+    pub machine: String,
+}
+
+/// What a row of a wide tree adds: its width and collapse, the wide tree's metrics and the
+/// wide kernel's box tests (columns of their own in the CSV, between the SIMD columns and
+/// `machine`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WideRecord {
     /// Children per inner node of the traced tree: 2 for the builder's binary tree, 4 or 8 for
     /// its collapse (kernel `wide4`, `wide8`; `sah`, `epo` and the ray-distribution metrics
     /// stay the binary tree's, `wide_sah` and `wide_epo` are the wide tree's, and the visit
@@ -140,8 +152,21 @@ pub struct ResultRow {
     /// Wide kernel: child boxes tested per ray.
     #[serde(default)]
     pub mean_boxes_tested: Option<f64>,
-    /// CPU model and features, threads, OS.
-    pub machine: String,
+}
+
+impl Default for WideRecord {
+    /// A binary tree's: width 2, no collapse.
+    fn default() -> WideRecord {
+        WideRecord {
+            tree_width: 2,
+            wide_collapse: None,
+            collapse_seconds: None,
+            wide_sah: None,
+            wide_epo: None,
+            wide_mean_children: None,
+            mean_boxes_tested: None,
+        }
+    }
 }
 
 fn two() -> u32 {
@@ -262,13 +287,7 @@ impl ResultRow {
             simd_util_leaf: None,
             simd_inner_steps: None,
             simd_leaf_steps: None,
-            tree_width: 2,
-            wide_collapse: None,
-            collapse_seconds: None,
-            wide_sah: None,
-            wide_epo: None,
-            wide_mean_children: None,
-            mean_boxes_tested: None,
+            wide: WideRecord::default(),
             machine: "test".into(),
         }
     }
@@ -312,7 +331,8 @@ mod tests {
             )),
             "{line}"
         );
-        assert!(line.ends_with(",0.5,,,,\"test\""), "{line}");
+        // the SIMD columns, then the wide record of a binary row: width 2, the rest empty
+        assert!(line.ends_with(",0.5,,,,2,,,,,,,\"test\""), "{line}");
     }
 
     /// Rows written before the SAH parts, rays in flight and the timing interval were recorded

@@ -27,7 +27,7 @@
 
 use crate::layout_test::permuted_layout;
 use crate::ray_distribution::{ray_distribution_cell, RayDistributionCell};
-use crate::record::ResultRow;
+use crate::record::{ResultRow, WideRecord};
 use crate::store::{key_of, Store};
 use bvhq_build::wide::{collapse, CollapseKind, CollapseParams};
 use bvhq_core::{treefile, Bvh, Scene};
@@ -597,20 +597,8 @@ fn run_scene(
     for (li, (lname, _)) in layouts.iter().enumerate() {
         for &kernel in &kernels {
             for (ti, (_, cell, _)) in trees.iter().enumerate() {
-                let key = key_of(&(
-                    scene.hash(),
-                    &cell.builder,
-                    &cell.params,
-                    &cfg.rays,
-                    rays.len(),
-                    kernel,
-                    cfg.simd_width,
-                    rays_in_flight(kernel),
-                    lname,
-                    cfg.layout_seed,
-                    &cfg.timing,
-                    &crate::identity::current().id,
-                ));
+                let variant = (cfg.simd_width, rays_in_flight(kernel), cfg.layout_seed);
+                let key = row_key(cfg, scene, cell, rays.len(), kernel, lname, &variant);
                 let stored = match store.check::<ResultRow>("row", &key) {
                     Ok(r) => r,
                     Err(e) => {
@@ -692,6 +680,21 @@ fn run_scene(
         crate::images::leaf_images(cfg, store, scene, &trees.iter().map(|t| (&t.1.builder, &t.2)).collect::<Vec<_>>())?;
     }
     Ok(measured)
+}
+
+/// The store key of a result row: everything that determines it (scene, tree, rays, kernel
+/// and its `variant` parameters, layout, timing, build identity).
+fn row_key(
+    cfg: &StudyConfig,
+    scene: &Scene,
+    cell: &TreeCell,
+    rays: usize,
+    kernel: &str,
+    layout: &str,
+    variant: &impl Serialize,
+) -> String {
+    let id = &crate::identity::current().id;
+    key_of(&(scene.hash(), &cell.builder, &cell.params, &cfg.rays, rays, kernel, variant, layout, &cfg.timing, id))
 }
 
 /// A built tree of a scene: the binary tree, its stored cell and its trace layout.
@@ -790,13 +793,7 @@ fn result_row(x: &Cell, layout: &str, kernel: &str, t: &Timing, c: &CounterSumma
         simd_util_leaf: None,
         simd_inner_steps: None,
         simd_leaf_steps: None,
-        tree_width: 2,
-        wide_collapse: None,
-        collapse_seconds: None,
-        wide_sah: None,
-        wide_epo: None,
-        wide_mean_children: None,
-        mean_boxes_tested: None,
+        wide: WideRecord::default(),
         machine: x.machine.to_string(),
     }
 }
@@ -836,18 +833,7 @@ fn wide_cells(
     let kernel = wide_kernel_name(w);
     let mut todo = Vec::new();
     for (ti, (_, cell, _)) in trees.iter().enumerate() {
-        let key = key_of(&(
-            scene.hash(),
-            &cell.builder,
-            &cell.params,
-            &cfg.rays,
-            x.rays.len(),
-            &kernel,
-            &params,
-            "depth_first",
-            &cfg.timing,
-            id,
-        ));
+        let key = row_key(cfg, scene, cell, x.rays.len(), &kernel, "depth_first", &params);
         if store.check::<ResultRow>("row", &key).ok().flatten().is_none() {
             todo.push((ti, key));
         }
@@ -900,13 +886,15 @@ fn wide_cells(
             dist,
         };
         let mut row = result_row(&at, "depth_first", &kernel, &t, &c, lcv);
-        row.tree_width = w;
-        row.wide_collapse = Some(wc.metrics.collapse.to_string());
-        row.collapse_seconds = Some(wc.collapse_seconds);
-        row.wide_sah = Some(wc.metrics.sah);
-        row.wide_epo = Some(wc.metrics.epo);
-        row.wide_mean_children = Some(wc.metrics.stats.mean_children);
-        row.mean_boxes_tested = Some(wc_rays.iter().map(|c| c.boxes as f64).sum::<f64>() / wc_rays.len().max(1) as f64);
+        row.wide = WideRecord {
+            tree_width: w,
+            wide_collapse: Some(wc.metrics.collapse.to_string()),
+            collapse_seconds: Some(wc.collapse_seconds),
+            wide_sah: Some(wc.metrics.sah),
+            wide_epo: Some(wc.metrics.epo),
+            wide_mean_children: Some(wc.metrics.stats.mean_children),
+            mean_boxes_tested: Some(wc_rays.iter().map(|c| c.boxes as f64).sum::<f64>() / wc_rays.len().max(1) as f64),
+        };
         store.put("row", key, &row).map_err(|e| e.to_string())?;
         abort_hook();
     }

@@ -100,23 +100,23 @@ fn fastest<'a>(rows: impl Iterator<Item = &'a ResultRow>) -> String {
 pub fn wide_rows(rows: &[ResultRow]) -> Vec<WideRow> {
     let main = || rows.iter().filter(|r| r.layout == "depth_first" && r.rotation_deg == 0.0);
     let mut groups: BTreeMap<(String, u32), Vec<&ResultRow>> = BTreeMap::new();
-    for r in main().filter(|r| r.tree_width > 2) {
-        groups.entry((r.scene.clone(), r.tree_width)).or_default().push(r);
+    for r in main().filter(|r| r.wide.tree_width > 2) {
+        groups.entry((r.scene.clone(), r.wide.tree_width)).or_default().push(r);
     }
     let mut out = Vec::new();
     for ((scene, width), rs) in groups {
         let scalar: BTreeMap<&str, &ResultRow> = main()
-            .filter(|r| r.scene == scene && r.kernel == "scalar" && r.tree_width == 2)
+            .filter(|r| r.scene == scene && r.kernel == "scalar" && r.wide.tree_width == 2)
             .map(|r| (r.builder.as_str(), r))
             .collect();
         let ns: Vec<f64> = rs.iter().map(|r| r.ns_per_ray).collect();
         let sah: Vec<f64> = rs.iter().map(|r| r.sah).collect();
         let epo: Vec<f64> = rs.iter().map(|r| r.epo).collect();
         let (binary_r, binary_loo_r, binary_loo_mape) = scores(&ns, &sah, &epo);
-        let wide_present = rs.iter().all(|r| r.wide_sah.is_some() && r.wide_epo.is_some());
+        let wide_present = rs.iter().all(|r| r.wide.wide_sah.is_some() && r.wide.wide_epo.is_some());
         let (wide_r, wide_loo_r, wide_loo_mape) = if wide_present {
-            let wsah: Vec<f64> = rs.iter().map(|r| r.wide_sah.unwrap_or(f64::NAN)).collect();
-            let wepo: Vec<f64> = rs.iter().map(|r| r.wide_epo.unwrap_or(f64::NAN)).collect();
+            let wsah: Vec<f64> = rs.iter().map(|r| r.wide.wide_sah.unwrap_or(f64::NAN)).collect();
+            let wepo: Vec<f64> = rs.iter().map(|r| r.wide.wide_epo.unwrap_or(f64::NAN)).collect();
             scores(&ns, &wsah, &wepo)
         } else {
             (None, None, None)
@@ -142,7 +142,7 @@ pub fn wide_rows(rows: &[ResultRow]) -> Vec<WideRow> {
             collapse_share: median(
                 rs.iter()
                     .filter(|r| r.build_seconds > 0.0)
-                    .filter_map(|r| r.collapse_seconds.map(|c| c / r.build_seconds))
+                    .filter_map(|r| r.wide.collapse_seconds.map(|c| c / r.build_seconds))
                     .collect(),
             ),
         });
@@ -181,15 +181,15 @@ mod tests {
             scalar.epo = 10.0 + (f * 1.7).sin();
             scalar.ns_per_ray = 300.0 - 10.0 * f;
             scalar.build_seconds = 2.0;
-            let mut wide = scalar.clone();
-            wide.kernel = "wide4".into();
-            wide.tree_width = 4;
-            wide.wide_sah = Some(40.0 + 3.0 * f);
-            wide.wide_epo = Some(5.0 + (f * 2.3).cos());
-            wide.ns_per_ray = 2.0 * wide.wide_sah.unwrap() + 5.0 * wide.wide_epo.unwrap() + 1.0;
-            wide.collapse_seconds = Some(0.1 * (f + 1.0));
+            let mut w4 = scalar.clone();
+            w4.kernel = "wide4".into();
+            w4.wide.tree_width = 4;
+            w4.wide.wide_sah = Some(40.0 + 3.0 * f);
+            w4.wide.wide_epo = Some(5.0 + (f * 2.3).cos());
+            w4.ns_per_ray = 2.0 * w4.wide.wide_sah.unwrap() + 5.0 * w4.wide.wide_epo.unwrap() + 1.0;
+            w4.wide.collapse_seconds = Some(0.1 * (f + 1.0));
             rows.push(scalar);
-            rows.push(wide);
+            rows.push(w4);
         }
         rows
     }
@@ -205,9 +205,11 @@ mod tests {
         assert!((w.wide_r.unwrap() - 1.0).abs() < 1e-9, "{w:?}");
         assert!((w.wide_loo_r.unwrap() - 1.0).abs() < 1e-9 && w.wide_loo_mape.unwrap() < 1e-9, "{w:?}");
         assert!(w.binary_loo_mape.unwrap() > 1e-3, "{w:?}");
-        // scalar: b5 fastest; wide: time grows with i, b0 fastest, order reversed
-        assert_eq!((w.fastest.as_str(), w.fastest_binary.as_str()), ("b0", "b5"));
-        assert!(w.rank_r.unwrap() < -0.9, "{w:?}");
+        // scalar: time falls with i, b5 fastest. Wide times 111.0, 108.7, 117.4, 128.1, 125.1,
+        // 138.6: b1 fastest, ranks 2 1 3 5 4 6 against the scalar ranks 6 5 4 3 2 1, so
+        // Σd² = 66 and ρ = 1 − 6·66 / (6·35) = −0.8857.
+        assert_eq!((w.fastest.as_str(), w.fastest_binary.as_str()), ("b1", "b5"));
+        assert!((w.rank_r.unwrap() - (1.0 - 6.0 * 66.0 / 210.0)).abs() < 1e-12, "{w:?}");
         // speed-up per builder (300 − 10i)/(2(40 + 3i) + 5 EPO_W + 1); median of six
         let mut s: Vec<f64> = (0..6)
             .map(|i| {
@@ -223,10 +225,10 @@ mod tests {
 
     #[test]
     fn no_wide_rows_no_table_and_missing_wide_metrics_are_empty() {
-        let rows: Vec<ResultRow> = planted().into_iter().filter(|r| r.tree_width == 2).collect();
+        let rows: Vec<ResultRow> = planted().into_iter().filter(|r| r.wide.tree_width == 2).collect();
         assert!(wide_rows(&rows).is_empty());
         let mut rows = planted();
-        rows[1].wide_epo = None;
+        rows[1].wide.wide_epo = None;
         let w = &wide_rows(&rows)[0];
         assert_eq!((w.wide_r, w.wide_loo_r), (None, None));
         assert!(w.binary_r.is_some());
