@@ -464,6 +464,7 @@ pub fn wide_markdown(s: &Summary) -> String {
     }
     let mean = |v: Vec<Option<f64>>| crate::analysis::mean_of_present(v);
     let mut widths: Vec<u32> = s.wide.iter().map(|w| w.width).collect();
+    widths.sort_unstable();
     widths.dedup();
     let _ = writeln!(out);
     for width in widths {
@@ -1072,5 +1073,29 @@ mod tests {
         let documented: Vec<&str> =
             section.lines().filter_map(|l| l.strip_prefix("| `")).map(|l| l.split('`').next().unwrap()).collect();
         assert_eq!(ValidationRow::CSV_HEADER.split(',').collect::<Vec<_>>(), documented);
+    }
+
+    /// The wide-trees section: one row per scene and width, one line of means per width.
+    #[test]
+    fn wide_section_has_one_mean_line_per_width() {
+        let mut rows = crate::wide_trees::tests::planted();
+        let mut other = rows.clone();
+        for r in &mut other {
+            r.scene = "t".into();
+        }
+        rows.extend(other.iter().cloned());
+        for r in &mut other {
+            r.scene = "u".into();
+            r.kernel = r.kernel.replace("wide4", "wide8");
+            r.wide.tree_width = if r.wide.tree_width == 4 { 8 } else { 2 };
+        }
+        rows.extend(other);
+        let md = wide_markdown(&summarise(&rows));
+        assert_eq!(md.matches("| s | 4 | 6 |").count() + md.matches("| t | 4 | 6 |").count(), 2, "{md}");
+        assert_eq!(md.matches("| u | 8 | 6 |").count(), 1, "{md}");
+        assert_eq!(md.matches("Means at W = 4 over 2 scenes").count(), 1, "{md}");
+        assert_eq!(md.matches("Means at W = 8 over 1 scenes").count(), 1, "{md}");
+        assert!(md.find("Means at W = 4").unwrap() < md.find("Means at W = 8").unwrap());
+        assert!(wide_markdown(&summarise(&rows[..0])).is_empty());
     }
 }

@@ -151,7 +151,7 @@ pub fn wide_rows(rows: &[ResultRow]) -> Vec<WideRow> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     #[test]
@@ -171,7 +171,7 @@ mod tests {
 
     /// Rows of one scene: binary scalar rows, and wide rows whose time is planted as
     /// 2·SAH_W + 5·EPO_W + 1 while the binary SAH runs against it.
-    fn planted() -> Vec<ResultRow> {
+    pub(crate) fn planted() -> Vec<ResultRow> {
         let mut rows = Vec::new();
         for i in 0..6 {
             let f = i as f64;
