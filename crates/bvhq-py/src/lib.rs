@@ -655,6 +655,12 @@ fn study_config(
     let opts = options.as_object().ok_or_else(|| value_error("options: must be a dict"))?;
     let mut adapt = false;
     for (k, v) in opts {
+        if k == "wide_collapse" {
+            // named in the error (serde's own message would not say which option it was)
+            let name = v.as_str().unwrap_or("");
+            name.parse::<bvhq_build::wide::CollapseKind>()
+                .map_err(|_| value_error(format!("wide_collapse {v}: must be \"dp\" or \"greedy\"")))?;
+        }
         if TIMING_OPTIONS.contains(&k.as_str()) {
             adapt |= k == "target_ci" && v.as_f64().is_some_and(|x| x > 0.0);
             cfg["timing"][k] = v.clone();
