@@ -61,7 +61,7 @@ impl SimdVariant {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Isa {
-    /// Plain Rust, whatever the target's baseline gives.
+    /// Plain Rust, whatever instructions the compiler's baseline for this CPU family gives.
     Portable,
     /// AVX2 with FMA ([`AVX2_FEATURES`]).
     Avx2,
