@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 /// What one ray's traversal did, counted as the paper's cost model counts.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[repr(C)]
 pub struct RayCounters {
     /// Inner nodes visited (both child boxes tested).
     pub inner: u32,

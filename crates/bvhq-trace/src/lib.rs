@@ -15,6 +15,8 @@
 //! - [`wide_layout`], [`wide_kernel`]: wide trees (4 or 8 children per node, as Embree's
 //!   BVH4/BVH8) with all child boxes of a node tested at once (AVX2, AVX-512, portable),
 //!   closest and any hit,
+//! - [`gpu`]: the CUDA kernels of Aila & Laine (2009), loaded at run time from an optional
+//!   shared library (or its host build, for tests without a GPU),
 //! - [`brute`]: the all-triangles reference used by the tests.
 //!
 //! Typical use: rays generated once per scene, a tree converted to the trace layout, traced
@@ -52,6 +54,7 @@
 
 pub mod brute;
 pub mod counters;
+pub mod gpu;
 pub mod hitfile;
 pub mod layout;
 pub mod rays;
@@ -64,6 +67,7 @@ pub mod wide_kernel;
 pub mod wide_layout;
 
 pub use counters::{CounterSummary, RayCounters};
+pub use gpu::{GpuDevice, GpuError, GpuLibrary, GpuMode, GpuParams, GpuRun, GpuStats, GpuVariant};
 pub use layout::TraceLayout;
 pub use rays::{OriginOffset, Query, Ray, RayKind, RayParams, RaySet};
 pub use scalar::{trace_scalar, trace_scalar_parallel, Hit, TraceResult};

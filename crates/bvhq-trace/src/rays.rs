@@ -42,6 +42,7 @@ pub const RAY_BYTES: usize = 32;
 /// One ray. Directions are unit length when generated, but any finite non-zero direction
 /// is traced correctly.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C)]
 pub struct Ray {
     /// Origin, in scene units.
     pub org: [f32; 3],

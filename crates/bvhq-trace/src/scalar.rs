@@ -34,6 +34,7 @@ use rayon::prelude::*;
 /// The result for one ray: `tri == Hit::NONE` for a miss (then `t` is the ray's t_max).
 /// For any-hit rays, `tri` is the first occluder found (not unique) and `t` its distance.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C)]
 pub struct Hit {
     /// Distance of the hit along the ray (the ray's t_max for a miss).
     pub t: f32,
