@@ -651,6 +651,7 @@ fn study_config(
         "layout_test": false, "layout_seed": 1, "image_width": 0, "image_height": 0,
         "cost": CostModel::default(), "ray_builder": "binned_sah", "shard": null, "out": out,
         "widths": [2], "wide_collapse": "dp",
+        "gpu_variant": "speculative", "gpu_resolution": [1024, 768], "gpu_block_size": 0, "gpu_library": null,
     });
     let opts = options.as_object().ok_or_else(|| value_error("options: must be a dict"))?;
     let mut adapt = false;

@@ -2,6 +2,7 @@
 //! report.
 //!
 //! - [`runner`]: scenes × builders × kernels, crash-safe and resumable,
+//! - [`gpu_cells`]: the same cells on a GPU (CUDA kernels of Aila & Laine), when one is present,
 //! - [`analysis`]: Pearson correlation, exact α/β blends, fixed weights across scenes,
 //! - [`record`]: one result row per (scene, builder, rotation, layout, kernel),
 //! - [`store`]: the result store keyed by everything that determines a cell,
@@ -22,6 +23,7 @@
 #![forbid(unsafe_code)]
 
 pub mod analysis;
+pub mod gpu_cells;
 pub mod identity;
 pub mod images;
 pub mod layout_test;

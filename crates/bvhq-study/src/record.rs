@@ -120,8 +120,56 @@ pub struct ResultRow {
     /// The wide tree's record (width 2 and nothing else for the binary kernels' rows).
     #[serde(flatten)]
     pub wide: WideRecord,
+    /// The GPU's record (empty for the CPU kernels' rows).
+    #[serde(flatten)]
+    pub gpu: GpuRecord,
     /// CPU model and features, threads, OS.
     pub machine: String,
+}
+
+/// What a row of a GPU kernel (`gpu_scalar`, `gpu_simd`) adds: the device and its clocks, the
+/// GPU library, the traversal variant and launch shape, the warps' lane use, and how many hits
+/// differ from the CPU scalar kernel's (columns of their own in the CSV, after the wide record).
+/// Every field is empty in CPU rows.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GpuRecord {
+    /// The device's name (`host emulation (no GPU)` for the host build of the kernels).
+    #[serde(default)]
+    pub gpu_name: Option<String>,
+    /// True when the rows came from the host build (correctness only: its times are a CPU's).
+    #[serde(default)]
+    pub gpu_emulation: Option<bool>,
+    /// Compute capability (`9.0`), SM clock and memory clock in MHz, driver and runtime
+    /// versions (as CUDA reports them, e.g. 13000).
+    #[serde(default)]
+    pub gpu_compute_capability: Option<String>,
+    #[serde(default)]
+    pub gpu_clock_mhz: Option<f64>,
+    #[serde(default)]
+    pub gpu_memory_clock_mhz: Option<f64>,
+    #[serde(default)]
+    pub gpu_driver: Option<i32>,
+    #[serde(default)]
+    pub gpu_runtime: Option<i32>,
+    /// blake3 of the GPU library file (32 hex digits): the exact build of the kernels.
+    #[serde(default)]
+    pub gpu_library_hash: Option<String>,
+    /// `while_while` or `speculative` (Aila & Laine 2009).
+    #[serde(default)]
+    pub gpu_variant: Option<String>,
+    /// Threads per block and persistent blocks launched.
+    #[serde(default)]
+    pub gpu_block_size: Option<u32>,
+    #[serde(default)]
+    pub gpu_grid_size: Option<u32>,
+    /// Mean share of a warp's 32 lanes doing work per traversal step (the paper's SIMD
+    /// efficiency; 1/32 at most for `gpu_scalar`).
+    #[serde(default)]
+    pub gpu_active_lanes: Option<f64>,
+    /// Rays whose GPU hit differs from the CPU scalar kernel's (closest hit: triangle or
+    /// distance; any hit: occlusion). 0 is expected.
+    #[serde(default)]
+    pub gpu_hit_differences: Option<u64>,
 }
 
 /// What a row of a wide tree adds: its width and collapse, the wide tree's metrics and the
@@ -288,6 +336,7 @@ impl ResultRow {
             simd_inner_steps: None,
             simd_leaf_steps: None,
             wide: WideRecord::default(),
+            gpu: GpuRecord::default(),
             machine: "test".into(),
         }
     }
@@ -331,8 +380,9 @@ mod tests {
             )),
             "{line}"
         );
-        // the SIMD columns, then the wide record of a binary row: width 2, the rest empty
-        assert!(line.ends_with(",0.5,,,,2,,,,,,,\"test\""), "{line}");
+        // the SIMD columns, then the wide record of a binary row: width 2, the rest empty; then
+        // the GPU record of a CPU row: all 13 columns empty
+        assert!(line.ends_with(&format!(",0.5,,,,2,,,,,,{}\"test\"", ",".repeat(14))), "{line}");
     }
 
     /// Rows written before the SAH parts, rays in flight and the timing interval were recorded

@@ -72,6 +72,15 @@ pub fn mixture_warnings(rows: &[ResultRow]) -> Vec<String> {
             listed(&cpus)
         ));
     }
+    let gpus = count(&|r| r.gpu.gpu_name.clone().unwrap_or_default());
+    let gpus: Vec<&String> = gpus.keys().filter(|g| !g.is_empty()).collect();
+    if gpus.len() > 1 {
+        out.push(format!(
+            "The GPU rows were measured on {} different GPUs: {}. ns/ray of different GPUs do not compare.",
+            gpus.len(),
+            gpus.iter().map(|g| g.as_str()).collect::<Vec<_>>().join(", ")
+        ));
+    }
     let cells = count(&|r| format!("{} rot {} {} {} {}", r.scene, r.rotation_deg, r.builder, r.layout, r.kernel));
     let dups: Vec<String> = cells.iter().filter(|(_, n)| **n > 1).map(|(c, n)| format!("{c} ×{n}")).collect();
     if !dups.is_empty() {
@@ -83,6 +92,43 @@ pub fn mixture_warnings(rows: &[ResultRow]) -> Vec<String> {
         ));
     }
     out
+}
+
+/// What the report says of the GPU rows (kernels `gpu_scalar`, `gpu_simd`): the devices, and
+/// how many GPU hits differ from the CPU scalar kernel's; `None` without GPU rows.
+pub fn gpu_note(rows: &[ResultRow]) -> Option<String> {
+    let gpu: Vec<&ResultRow> = rows.iter().filter(|r| r.gpu.gpu_name.is_some()).collect();
+    if gpu.is_empty() {
+        return None;
+    }
+    let mut devices: Vec<String> = gpu
+        .iter()
+        .map(|r| {
+            let g = &r.gpu;
+            format!(
+                "{} (compute {}, {:.0} MHz, memory {:.0} MHz, driver {}, runtime {})",
+                g.gpu_name.as_deref().unwrap_or("?"),
+                g.gpu_compute_capability.as_deref().unwrap_or("?"),
+                g.gpu_clock_mhz.unwrap_or(0.0),
+                g.gpu_memory_clock_mhz.unwrap_or(0.0),
+                g.gpu_driver.unwrap_or(0),
+                g.gpu_runtime.unwrap_or(0)
+            )
+        })
+        .collect();
+    devices.sort();
+    devices.dedup();
+    let rays: u64 = gpu.iter().map(|r| r.rays).sum();
+    let differing: u64 = gpu.iter().map(|r| r.gpu.gpu_hit_differences.unwrap_or(0)).sum();
+    let mut note = format!(
+        "GPU kernels (`gpu_simd`: persistent warps of 32 lanes; `gpu_scalar`: the same kernel with 31 of 32 lanes exited at launch, as in the paper) measured on {}. GPU hits that differ from the CPU scalar kernel's: {differing} of {rays} rays over {} rows.",
+        devices.join("; "),
+        gpu.len()
+    );
+    if gpu.iter().any(|r| r.gpu.gpu_emulation == Some(true)) {
+        note.push_str(" **Some GPU rows come from the host emulation of the GPU kernels: their times are a CPU's and say nothing about a GPU.**");
+    }
+    Some(note)
 }
 
 /// Markdown tables of the whole summary. `notices` (and the [`mixture_warnings`] of the
@@ -128,6 +174,9 @@ pub fn markdown(rows: &[ResultRow], s: &Summary, extra_notes: &str, notices: &[S
     }
     let _ = writeln!(out, "\nThe three fits are nested least-squares fits on the same samples (in-sample): SAH ≤ SAH+EPO ≤ SAH+EPO+LCV holds by construction in every scene, so the ordering of the columns is no evidence that EPO or LCV add predictive power. The test is out of sample: see *Out of sample* below, where each builder is predicted by a fit that did not see it and each scene by fixed weights fitted on the other scenes.\n");
     let _ = writeln!(out, "Paper (22 GPU scenes): scalar average 0.915 / 0.994 / 0.996, minimum 0.652 / 0.988 / 0.988; SIMD average 0.933 / 0.979 / 0.993, minimum 0.660 / 0.907 / 0.988.\n");
+    if let Some(note) = gpu_note(rows) {
+        let _ = writeln!(out, "{note}\n");
+    }
     let _ = writeln!(out, "### Fixed weights shared by all scenes (§4.3)\n");
     let _ = writeln!(out, "| kernel | best fixed weights | mean correlation | with the paper's weights |");
     let _ = writeln!(out, "|---|---|---:|---:|");

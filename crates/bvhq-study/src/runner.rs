@@ -25,14 +25,16 @@
 //! measured again. They cannot be rebuilt for the rotated scenes (§4.4), so they enter the
 //! unrotated study only.
 
+use crate::gpu_cells::{gpu_cells, is_gpu_kernel, open_gpu, GpuScene, StudyGpu, GPU_KERNELS};
 use crate::layout_test::permuted_layout;
 use crate::ray_distribution::{ray_distribution_cell, RayDistributionCell};
-use crate::record::{ResultRow, WideRecord};
+use crate::record::{GpuRecord, ResultRow, WideRecord};
 use crate::store::{key_of, Store};
 use bvhq_build::wide::{collapse, CollapseKind, CollapseParams};
 use bvhq_core::{treefile, Bvh, Scene};
 use bvhq_metrics::wide::{wide_tree_metrics, WideMetrics};
 use bvhq_metrics::{tree_metrics, CostModel, TreeMetrics};
+use bvhq_trace::gpu::GpuVariant;
 use bvhq_trace::{
     measure_interleaved, measure_interleaved_wide, trace_scalar, trace_simd, trace_wide_with, CounterSummary, Isa,
     Kernel, RayParams, RaySet, SimdVariant, Timing, TimingParams, TraceLayout, WideLayout,
@@ -99,7 +101,29 @@ pub struct StudyConfig {
     /// ([`CollapseParams::new`]).
     #[serde(default = "default_collapse")]
     pub wide_collapse: CollapseKind,
+    /// The traversal variant of the GPU kernels (`gpu_scalar`, `gpu_simd`): speculative
+    /// while-while by default, the better of Aila & Laine's on their GPUs.
+    #[serde(default)]
+    pub gpu_variant: GpuVariant,
+    /// Width and height per viewpoint of the GPU cells' ray set (the study's ray parameters
+    /// otherwise): 1024×768 by default, the paper's, so that a launch fills the GPU.
+    #[serde(default = "gpu_resolution")]
+    pub gpu_resolution: [u32; 2],
+    /// Threads per block of the GPU kernels (0: the library's default).
+    #[serde(default)]
+    pub gpu_block_size: u32,
+    /// The GPU library (default: `$BVHQ_GPU_LIB`, else `libbvhq_gpu.so` beside the program).
+    /// Not part of any key: its content hash is.
+    #[serde(default)]
+    pub gpu_library: Option<PathBuf>,
     pub out: PathBuf,
+}
+
+/// The paper's resolution per viewpoint, the default of [`StudyConfig::gpu_resolution`].
+pub const GPU_RESOLUTION: [u32; 2] = [1024, 768];
+
+fn gpu_resolution() -> [u32; 2] {
+    GPU_RESOLUTION
 }
 
 fn binary_only() -> Vec<u32> {
@@ -137,13 +161,24 @@ impl StudyConfig {
     pub fn metric_rays(&self) -> RayParams {
         crate::ray_distribution::metric_ray_params(&self.rays, self.metric_ray_seed_offset, self.metric_ray_divisor)
     }
+
+    /// The generation parameters of the GPU cells' rays: the study's at
+    /// [`StudyConfig::gpu_resolution`].
+    pub fn gpu_rays(&self) -> RayParams {
+        RayParams { width: self.gpu_resolution[0], height: self.gpu_resolution[1], ..self.rays.clone() }
+    }
 }
 
 /// The kernels a study can measure: `scalar` (one ray at a time), `simd` (lockstep packets of
 /// `simd_width` rays) and `throughput` (one thread tracing [`THROUGHPUT_RAYS_IN_FLIGHT`] rays
 /// interleaved, hiding memory latency; it equals the scalar kernel ray by ray, so its counters
-/// are the scalar kernel's).
+/// are the scalar kernel's). The GPU kernels are [`GPU_KERNELS`].
 pub const KERNELS: [&str; 3] = ["scalar", "simd", "throughput"];
+
+/// True for the kernels whose models take LCV (the paper's SIMD kernels: `simd`, `gpu_simd`).
+pub fn is_simd_kernel(kernel: &str) -> bool {
+    kernel == "simd" || kernel == "gpu_simd"
+}
 
 /// Rays in flight of the study's throughput kernel.
 pub const THROUGHPUT_RAYS_IN_FLIGHT: usize = 4;
@@ -181,7 +216,7 @@ pub fn shard_scenes(cfg: &StudyConfig) -> Vec<String> {
     }
 }
 
-fn bar(len: u64, msg: String) -> ProgressBar {
+pub(crate) fn bar(len: u64, msg: String) -> ProgressBar {
     let pb = ProgressBar::new(len);
     pb.set_style(
         ProgressStyle::with_template("{msg:32} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta}")
@@ -250,13 +285,24 @@ pub fn check_study(cfg: &StudyConfig) -> Result<(), String> {
     for b in cfg.builders.iter().chain([&cfg.ray_builder]) {
         bvhq_build::make_builder(b, &[]).map_err(|e| e.to_string())?;
     }
+    let known = || KERNELS.iter().chain(&GPU_KERNELS).copied().collect::<Vec<_>>().join(", ");
     if cfg.kernels.is_empty() {
-        return Err(format!("no kernel given ({})", KERNELS.join(", ")));
+        return Err(format!("no kernel given ({})", known()));
     }
     for k in cfg.kernels.iter().chain(&cfg.rotated_kernels) {
-        if !KERNELS.contains(&k.as_str()) {
-            return Err(format!("unknown kernel '{k}' ({})", KERNELS.join(", ")));
+        if !KERNELS.contains(&k.as_str()) && !is_gpu_kernel(k) {
+            return Err(format!("unknown kernel '{k}' ({})", known()));
         }
+    }
+    let [gw, gh] = cfg.gpu_resolution;
+    if !(1..=8192).contains(&gw) || !(1..=8192).contains(&gh) {
+        return Err(format!("GPU resolution {gw}x{gh}: width and height must be 1 to 8192"));
+    }
+    if !cfg.gpu_block_size.is_multiple_of(32) || cfg.gpu_block_size > 1024 {
+        return Err(format!(
+            "GPU block size {}: must be 0 (the default) or a multiple of 32 up to 1024",
+            cfg.gpu_block_size
+        ));
     }
     let t = &cfg.timing;
     if !(t.target_ci.is_finite() && (0.0..1.0).contains(&t.target_ci)) {
@@ -282,6 +328,7 @@ pub fn check_study(cfg: &StudyConfig) -> Result<(), String> {
         return Err(format!("metric ray divisor {}: must be 1 to 64", cfg.metric_ray_divisor));
     }
     cfg.metric_rays().check()?;
+    cfg.gpu_rays().check()?;
     for spec in &scenes {
         let scene = bvhq_scenes::open_scene(spec).map_err(|e| e.to_string())?;
         let scene = select_viewpoints(scene, &cfg.viewpoints).map_err(|e| format!("{spec}: {e}"))?;
@@ -315,6 +362,17 @@ pub fn run_study_with_trees(cfg: &StudyConfig, tree_files: &[PathBuf]) -> Result
     bvhq_core::output::write_file(&cfg.out.join("config.json"), &cfg_bytes)
         .map_err(|e| StudyError::Input(e.to_string()))?;
     let machine = machine();
+    let gpu = match open_gpu(cfg) {
+        Some(Ok(g)) => {
+            eprintln!("bvhq study: GPU kernels on {} ({})", g.device.name, g.library_hash);
+            Some(g)
+        }
+        Some(Err(why)) => {
+            eprintln!("bvhq study: no GPU rows: {why}");
+            None
+        }
+        None => None,
+    };
     for spec in shard_scenes(cfg) {
         let t0 = Instant::now();
         let base = bvhq_scenes::open_scene(&spec).map_err(|e| run(e.to_string()))?;
@@ -325,7 +383,7 @@ pub fn run_study_with_trees(cfg: &StudyConfig, tree_files: &[PathBuf]) -> Result
         }
         let mut line = String::new();
         for (rot, scene) in &variants {
-            let n = run_scene(cfg, &store, &spec, scene, *rot, &machine, &user).map_err(run)?;
+            let n = run_scene(cfg, &store, &spec, scene, *rot, &machine, &user, gpu.as_ref()).map_err(run)?;
             line.push_str(&format!("{} rot {rot}: {n} cells measured; ", scene.name));
         }
         eprintln!("{spec}: {line}{:.1} s", t0.elapsed().as_secs_f64());
@@ -357,7 +415,12 @@ fn scene_rays(cfg: &StudyConfig, store: &Store, scene: &Scene) -> Result<RaySet,
 }
 
 /// Rays of `params` for a scene: loaded from the store or generated and stored.
-fn scene_rays_of(cfg: &StudyConfig, params: &RayParams, store: &Store, scene: &Scene) -> Result<RaySet, String> {
+pub(crate) fn scene_rays_of(
+    cfg: &StudyConfig,
+    params: &RayParams,
+    store: &Store,
+    scene: &Scene,
+) -> Result<RaySet, String> {
     let key = key_of(&(
         scene.hash(),
         params,
@@ -546,6 +609,7 @@ struct Job {
     tree: usize,
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run_scene(
     cfg: &StudyConfig,
     store: &Store,
@@ -554,6 +618,7 @@ fn run_scene(
     rot: f64,
     machine: &str,
     user: &[UserTree],
+    gpu: Option<&StudyGpu>,
 ) -> Result<usize, String> {
     let mut rays = scene_rays(cfg, store, scene)?;
     let ray_stride = if rot != 0.0 { cfg.rotated_ray_stride.max(1) } else { 1 };
@@ -594,6 +659,7 @@ fn run_scene(
     } else {
         cfg.kernels.iter().collect()
     };
+    let (gpu_kernels, kernels): (Vec<&String>, Vec<&String>) = kernels.into_iter().partition(|k| is_gpu_kernel(k));
     for (li, (lname, _)) in layouts.iter().enumerate() {
         for &kernel in &kernels {
             for (ti, (_, cell, _)) in trees.iter().enumerate() {
@@ -670,6 +736,11 @@ fn run_scene(
         pb.finish_and_clear();
     }
     let mut measured = measured;
+    if let (Some(gpu), false) = (gpu, gpu_kernels.is_empty()) {
+        let ctx = GpuScene { cfg, store, spec, scene, rot, machine, ray_stride, gpu };
+        let names: Vec<&str> = gpu_kernels.iter().map(|k| k.as_str()).collect();
+        measured += gpu_cells(&ctx, &names, &trees, &mut metric_sample, &mut distribution)?;
+    }
     if rot == 0.0 {
         for &w in cfg.widths.iter().filter(|&&w| w > 2) {
             let ctx = WideScene { cfg, store, spec, scene, machine, rays: &rays };
@@ -684,7 +755,7 @@ fn run_scene(
 
 /// The store key of a result row: everything that determines it (scene, tree, rays, kernel
 /// and its `variant` parameters, layout, timing, build identity).
-fn row_key(
+pub(crate) fn row_key(
     cfg: &StudyConfig,
     scene: &Scene,
     cell: &TreeCell,
@@ -698,11 +769,11 @@ fn row_key(
 }
 
 /// A built tree of a scene: the binary tree, its stored cell and its trace layout.
-type Tree = (Bvh, TreeCell, TraceLayout);
+pub(crate) type Tree = (Bvh, TreeCell, TraceLayout);
 
 /// Computes the ray-distribution metrics of tree `ti` unless known (the metric ray sample is
 /// made or loaded when first needed).
-fn ensure_distribution(
+pub(crate) fn ensure_distribution(
     cfg: &StudyConfig,
     store: &Store,
     scene: &Scene,
@@ -723,21 +794,21 @@ fn ensure_distribution(
 }
 
 /// What every row of one scene and tree shares.
-struct Cell<'a> {
-    cfg: &'a StudyConfig,
-    spec: &'a str,
-    scene: &'a Scene,
-    rot: f64,
-    machine: &'a str,
-    rays: &'a RaySet,
-    ray_stride: u32,
-    tree: &'a TreeCell,
-    dist: &'a RayDistributionCell,
+pub(crate) struct Cell<'a> {
+    pub cfg: &'a StudyConfig,
+    pub spec: &'a str,
+    pub scene: &'a Scene,
+    pub rot: f64,
+    pub machine: &'a str,
+    pub rays: &'a RaySet,
+    pub ray_stride: u32,
+    pub tree: &'a TreeCell,
+    pub dist: &'a RayDistributionCell,
 }
 
 /// The result row of one timed cell: the tree's record, the timing and the counters (SIMD and
 /// wide fields empty, width 2; the caller fills them in for those kernels).
-fn result_row(x: &Cell, layout: &str, kernel: &str, t: &Timing, c: &CounterSummary, lcv: f64) -> ResultRow {
+pub(crate) fn result_row(x: &Cell, layout: &str, kernel: &str, t: &Timing, c: &CounterSummary, lcv: f64) -> ResultRow {
     let (cfg, cell, dist) = (x.cfg, x.tree, x.dist);
     ResultRow {
         program_version: env!("CARGO_PKG_VERSION").into(),
@@ -794,6 +865,7 @@ fn result_row(x: &Cell, layout: &str, kernel: &str, t: &Timing, c: &CounterSumma
         simd_inner_steps: None,
         simd_leaf_steps: None,
         wide: WideRecord::default(),
+        gpu: GpuRecord::default(),
         machine: x.machine.to_string(),
     }
 }
@@ -904,7 +976,7 @@ fn wide_cells(
 /// Test hook: with `BVHQ_STUDY_ABORT_AFTER_CELLS=N` the process aborts (no clean-up, as if
 /// killed) right after writing its N-th result cell, so tests can check that an interrupted
 /// study resumes without losing or redoing finished cells.
-fn abort_hook() {
+pub(crate) fn abort_hook() {
     use std::sync::atomic::{AtomicUsize, Ordering};
     static WRITTEN: AtomicUsize = AtomicUsize::new(0);
     if let Some(n) = std::env::var("BVHQ_STUDY_ABORT_AFTER_CELLS").ok().and_then(|v| v.parse::<usize>().ok()) {

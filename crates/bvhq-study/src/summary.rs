@@ -211,9 +211,10 @@ fn aggregate(fits: &[SceneFit], kernel: &str) -> Aggregate {
     let c_se: Vec<f64> = f.iter().filter_map(|f| f.sah_epo.as_ref().map(|b| b.correlation)).collect();
     let c_sel: Vec<f64> = f.iter().filter_map(|f| f.sah_epo_lcv.as_ref().map(|b| b.correlation)).collect();
     let alphas: Vec<f64> = f.iter().filter_map(|f| f.sah_epo.as_ref().map(|b| b.weights[1])).collect();
-    // The paper fixes α for its scalar kernel and α, β for SIMD; the throughput kernel is a
-    // scalar kernel (one thread, rays interleaved) and is treated as one.
-    let simd = kernel == "simd";
+    // The paper fixes α for its scalar kernel and α, β for SIMD (the CPU's lockstep packets and
+    // the GPU's warps); the throughput kernel is a scalar kernel (one thread, rays interleaved)
+    // and is treated as one.
+    let simd = crate::runner::is_simd_kernel(kernel);
     let samples: Vec<SceneSamples> = f
         .iter()
         .map(|f| SceneSamples {

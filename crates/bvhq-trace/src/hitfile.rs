@@ -4,7 +4,7 @@
 //! The reader checks the header (format, a ray count that matches the file length, checked
 //! before anything is allocated), the checksum, and every distance (not NaN, not negative).
 
-use crate::rays::RaySet;
+use crate::rays::{Query, RaySet};
 use crate::scalar::Hit;
 use bvhq_core::InputError;
 use std::path::Path;
@@ -95,4 +95,34 @@ pub fn from_bytes(bytes: &[u8], file: &str) -> Result<(serde_json::Value, Vec<Hi
         hits.push(h);
     }
     Ok((header, hits))
+}
+
+/// How many rays' hits differ between two kernels' results for the same rays: closest hits by
+/// triangle or distance (bits), any hits by occlusion (which occluder is found depends on the
+/// tree and the kernel); a ray present in one list only counts too.
+pub fn hit_differences(query: Query, a: &[Hit], b: &[Hit]) -> u64 {
+    let differ = |(x, y): (&Hit, &Hit)| match query {
+        Query::Closest => x.tri != y.tri || x.t.to_bits() != y.t.to_bits(),
+        Query::Any => x.is_hit() != y.is_hit(),
+    };
+    a.iter().zip(b).filter(|&p| differ(p)).count() as u64 + a.len().abs_diff(b.len()) as u64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hit_differences_count_what_each_query_promises() {
+        let h = |t: f32, tri: u32| Hit { t, tri };
+        let a = [h(1.0, 3), h(2.0, Hit::NONE), h(0.5, 7), h(4.0, 1)];
+        // closest: another triangle and another distance (one ulp) both count
+        let b = [h(1.0, 3), h(2.0, Hit::NONE), h(0.5, 8), h(f32::from_bits(4.0f32.to_bits() + 1), 1)];
+        assert_eq!(hit_differences(Query::Closest, &a, &b), 2);
+        // any hit: only occlusion counts (another occluder at another distance is the same answer)
+        let c = [h(3.0, 9), h(2.0, Hit::NONE), h(0.1, 2), h(2.0, Hit::NONE)];
+        assert_eq!(hit_differences(Query::Any, &a, &c), 1);
+        // a missing entry is a difference
+        assert_eq!(hit_differences(Query::Any, &a, &c[..3]), 1);
+    }
 }

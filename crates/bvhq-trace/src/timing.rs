@@ -230,30 +230,48 @@ fn interleaved(
     if pinned {
         affinity::unpin();
     }
+    let converged_all = |s: &[f64]| params.target_ci <= 0.0 || converged(s, params.target_ci);
     names
         .iter()
         .zip(samples)
         .map(|((builder, kernel), s)| {
-            let mut sorted = s.clone();
-            sorted.sort_by(|a, b| a.total_cmp(b));
-            let (ci_low_ns_per_ray, ci_high_ns_per_ray) = median_ci(&s);
-            Timing {
-                ci_low_ns_per_ray,
-                ci_high_ns_per_ray,
-                converged: params.target_ci <= 0.0 || converged(&s, params.target_ci),
-                builder: builder.to_string(),
-                kernel: kernel.clone(),
-                rays: rays.len(),
-                median_ns_per_ray: quantile(&sorted, 0.5),
-                q1_ns_per_ray: quantile(&sorted, 0.25),
-                q3_ns_per_ray: quantile(&sorted, 0.75),
-                min_ns_per_ray: sorted.first().copied().unwrap_or(0.0),
-                max_ns_per_ray: sorted.last().copied().unwrap_or(0.0),
-                samples_ns_per_ray: s,
-                pinned,
-            }
+            let ok = converged_all(&s);
+            Timing::from_samples(builder, kernel, rays.len(), s, ok, pinned)
         })
         .collect()
+}
+
+impl Timing {
+    /// The summary of measured runs `samples` (ns per ray, in the order measured) of `kernel`
+    /// on the tree of `builder`: median, quartiles, extremes and the median's bootstrap
+    /// interval.
+    pub fn from_samples(
+        builder: &str,
+        kernel: &str,
+        rays: usize,
+        samples: Vec<f64>,
+        converged: bool,
+        pinned: bool,
+    ) -> Timing {
+        let mut sorted = samples.clone();
+        sorted.sort_by(|a, b| a.total_cmp(b));
+        let (ci_low_ns_per_ray, ci_high_ns_per_ray) = median_ci(&samples);
+        Timing {
+            ci_low_ns_per_ray,
+            ci_high_ns_per_ray,
+            converged,
+            builder: builder.to_string(),
+            kernel: kernel.to_string(),
+            rays,
+            median_ns_per_ray: quantile(&sorted, 0.5),
+            q1_ns_per_ray: quantile(&sorted, 0.25),
+            q3_ns_per_ray: quantile(&sorted, 0.75),
+            min_ns_per_ray: sorted.first().copied().unwrap_or(0.0),
+            max_ns_per_ray: sorted.last().copied().unwrap_or(0.0),
+            samples_ns_per_ray: samples,
+            pinned,
+        }
+    }
 }
 
 /// The machine a measurement ran on.

@@ -27,9 +27,24 @@ pub struct StudyArgs {
     /// Comma-separated builders (default: all registered).
     #[arg(long)]
     pub builders: Option<String>,
-    /// Comma-separated kernels: scalar, simd, throughput (one thread, 4 rays in flight).
+    /// Comma-separated kernels: scalar, simd, throughput (one thread, 4 rays in flight), and
+    /// the GPU kernels gpu_scalar, gpu_simd (CUDA, when a GPU and the GPU library are present;
+    /// otherwise a message and no GPU rows).
     #[arg(long, default_value = "scalar,simd")]
     pub kernels: String,
+    /// The GPU kernels' traversal: `speculative` (default) or `while_while` (Aila & Laine 2009).
+    #[arg(long, default_value = "speculative")]
+    pub gpu_variant: String,
+    /// Resolution WxH per viewpoint of the GPU kernels' rays (default the paper's 1024x768, so
+    /// that a launch fills the GPU; the other ray parameters are the study's).
+    #[arg(long, default_value = "1024x768")]
+    pub gpu_res: String,
+    /// Threads per block of the GPU kernels (a multiple of 32; 0: the library's default).
+    #[arg(long, default_value_t = 0)]
+    pub gpu_block_size: u32,
+    /// The GPU library (default: $BVHQ_GPU_LIB, else libbvhq_gpu.so beside this program).
+    #[arg(long, value_name = "FILE")]
+    pub gpu_lib: Option<PathBuf>,
     /// Comma-separated viewpoint names (default: all of each scene).
     #[arg(long)]
     pub viewpoints: Option<String>,
@@ -218,7 +233,8 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
     }
     let builders = crate::cmd_build::builder_names(&a.builders)?;
     let kernels = list(&a.kernels);
-    let known = bvhq_study::runner::KERNELS;
+    let known: Vec<&str> =
+        bvhq_study::runner::KERNELS.iter().chain(&bvhq_study::gpu_cells::GPU_KERNELS).copied().collect();
     for k in &kernels {
         if !known.contains(&k.as_str()) {
             return Err(CliError::usage(format!("--kernels: unknown kernel '{k}' ({})", known.join(", "))));
@@ -358,6 +374,16 @@ pub fn study(a: StudyArgs) -> Result<(), CliError> {
         preset,
         widths,
         wide_collapse,
+        gpu_variant: serde_json::from_value(serde_json::json!(a.gpu_variant)).map_err(|_| {
+            CliError::usage(format!("--gpu-variant {}: expected speculative or while_while", a.gpu_variant))
+        })?,
+        gpu_resolution: {
+            let (w, h) = parse_res(&a.gpu_res)
+                .map_err(|_| CliError::usage(format!("--gpu-res {}: expected WxH, e.g. 1024x768", a.gpu_res)))?;
+            [w, h]
+        },
+        gpu_block_size: a.gpu_block_size,
+        gpu_library: a.gpu_lib.clone(),
     };
     let tree_files = match &a.trees {
         Some(dir) => crate::cmd_import::tree_files(dir)?,

@@ -251,7 +251,7 @@ fn kernels(kernel: &str, simd: &SimdArgs) -> Result<Vec<Kernel>, CliError> {
     }
 }
 
-fn load_rays(path: &Path, scene: &bvhq_core::Scene) -> Result<RaySet, CliError> {
+pub(crate) fn load_rays(path: &Path, scene: &bvhq_core::Scene) -> Result<RaySet, CliError> {
     let rays = RaySet::read(path)?;
     rays.check_scene(scene, &path.display().to_string())?;
     if rays.is_empty() {

@@ -6,6 +6,7 @@
 #![forbid(unsafe_code)]
 
 mod cmd_build;
+mod cmd_gpu;
 mod cmd_import;
 mod cmd_scenes;
 mod cmd_study;
@@ -57,6 +58,9 @@ enum Command {
     Study(cmd_study::StudyArgs),
     /// Re-render the report from stored study results (merging several folders).
     Report(cmd_study::ReportArgs),
+    /// The GPU kernels (CUDA; when a GPU and the GPU library are present).
+    #[command(subcommand)]
+    Gpu(cmd_gpu::GpuCommand),
 }
 
 fn run(cli: Cli) -> Result<(), CliError> {
@@ -81,6 +85,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::BenchTrace(a) => cmd_trace::bench_trace(a),
         Command::Study(a) => cmd_study::study(a),
         Command::Report(a) => cmd_study::report(a),
+        Command::Gpu(c) => cmd_gpu::run(c),
     }
 }
 
