@@ -3,7 +3,8 @@
 #
 #   scripts/gpu_build.sh host OUTDIR          OUTDIR/libbvhq_gpu_host.so: the kernels' traversal
 #                                             code on the CPU (one-lane warp), with c++; no GPU
-#                                             or CUDA needed
+#                                             or CUDA needed; and libbvhq_gpu_host_warp32.so,
+#                                             32-lane warps emulated in lockstep (for tests)
 #   scripts/gpu_build.sh cuda OUTDIR [ARCHS]  OUTDIR/libbvhq_gpu.so with nvcc; ARCHS is a
 #                                             comma-separated list of SM versions
 #                                             (default 90,80: H100/H200 and A100)
@@ -21,7 +22,7 @@ die() {
 }
 
 usage() {
-    sed -n '2,9p' "$0" | sed 's/^# \{0,1\}//' >&2
+    sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//' >&2
     exit 2
 }
 
@@ -40,11 +41,15 @@ host)
     [ $# -eq 2 ] || usage
     cxx="${CXX:-c++}"
     command -v "$cxx" >/dev/null 2>&1 || die "no C++ compiler: '$cxx' is not on PATH (set CXX)"
-    "$cxx" -std=c++17 -O2 -fPIC -shared -ffp-contract=off -fno-fast-math \
-        -Wall -Wextra -Werror \
-        -I"$inc" -o "$out/libbvhq_gpu_host.so" "$src/host.cpp" ||
-        die "the host build failed (compiler: $cxx)"
-    echo "$out/libbvhq_gpu_host.so"
+    for lanes in 1 32; do
+        lib="$out/libbvhq_gpu_host.so"
+        [ "$lanes" = 1 ] || lib="$out/libbvhq_gpu_host_warp$lanes.so"
+        "$cxx" -std=c++17 -O2 -fPIC -shared -ffp-contract=off -fno-fast-math \
+            -Wall -Wextra -Werror -DBVHQ_GPU_HOST_WARP="$lanes" \
+            -I"$inc" -o "$lib" "$src/host.cpp" ||
+            die "the host build failed (compiler: $cxx, BVHQ_GPU_HOST_WARP=$lanes)"
+        echo "$lib"
+    done
     ;;
 cuda)
     [ $# -le 3 ] || usage
