@@ -61,7 +61,8 @@ cuda)
     if [ -z "$nvcc" ]; then
         venv="${CUDA_VENV:-$root/target/cuda-venv}"
         find_venv_nvcc() {
-            find "$venv" -path '*/site-packages/nvidia/*/bin/nvcc' -type f 2>/dev/null | sort | tail -n 1
+            [ -d "$venv" ] || return 0
+            { find "$venv" -path '*/site-packages/nvidia/*/bin/nvcc' -type f 2>/dev/null || true; } | sort | tail -n 1
         }
         nvcc="$(find_venv_nvcc)"
         if [ -z "$nvcc" ]; then

@@ -417,7 +417,7 @@ impl GpuLibrary {
         if params.repetitions < 1 {
             return Err(GpuError::Trace("repetitions must be at least 1".into()));
         }
-        if params.block_size % 32 != 0 || params.block_size > 1024 {
+        if !params.block_size.is_multiple_of(32) || params.block_size > 1024 {
             return Err(GpuError::Trace(format!(
                 "block size {} is not a multiple of 32 up to 1024 (0 = the default)",
                 params.block_size
@@ -472,7 +472,16 @@ impl GpuLibrary {
         // and stats when counting, NULL otherwise; the structs have the C layouts (checked at
         // compile time above). The library reads the inputs and writes only the outputs.
         let rc = unsafe {
-            (self.trace)(&tree, rays.as_ptr(), n as u64, &c_params, hits.as_mut_ptr(), times.as_mut_ptr(), counters_ptr, stats_ptr)
+            (self.trace)(
+                &tree,
+                rays.as_ptr(),
+                n as u64,
+                &c_params,
+                hits.as_mut_ptr(),
+                times.as_mut_ptr(),
+                counters_ptr,
+                stats_ptr,
+            )
         };
         if rc != 0 {
             return Err(GpuError::Trace(self.error_message()));

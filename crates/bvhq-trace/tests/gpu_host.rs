@@ -59,7 +59,7 @@ fn device_info_says_emulation() {
         let d = lib.device().unwrap();
         assert!(d.is_emulation, "{d:?}");
         assert!(d.name.contains("host emulation"), "{d:?}");
-        assert_eq!(lib.path().file_name().unwrap().to_str().unwrap().starts_with("libbvhq_gpu_host"), true);
+        assert!(lib.path().file_name().unwrap().to_str().unwrap().starts_with("libbvhq_gpu_host"));
     }
 }
 
@@ -156,6 +156,21 @@ fn rays_for(scene: &Scene, seed: u64) -> Vec<Ray> {
     let mut rng = bvhq_core::rng::Rng::new(seed ^ 0x5a);
     let n = scene.triangle_count() as u64;
     let dir = |rng: &mut bvhq_core::rng::Rng| Vec3::new(rng.f32() - 0.5, rng.f32() - 0.5, rng.f32() - 0.5);
+    // In a face plane of a triangle's box (a leaf box of the one-triangle trees) on each
+    // axis: the direction's component on that axis is +0 or −0, so the slab distances on it
+    // are NaN (0·∞) and must lose every max / min.
+    for i in 0..60 {
+        let b = scene.triangle_bounds(rng.below(n) as usize);
+        let axis = i % 3;
+        let mut org = b.center();
+        org[axis] = if i % 2 == 0 { b.min[axis] } else { b.max[axis] };
+        let mut d = dir(&mut rng);
+        d[axis] = if (i / 3) % 2 == 0 { 0.0 } else { -0.0 };
+        org -= d * (2.0 * b.extent().length());
+        if d.length_squared() > 0.0 {
+            rays.push(Ray::new(org, d, 0.0, f32::INFINITY));
+        }
+    }
     for i in 0..60 {
         let [a, b, c] = scene.triangle(rng.below(n) as usize);
         let d = dir(&mut rng);
@@ -295,7 +310,8 @@ fn hits_equal_the_scalar_kernel(lib: &GpuLibrary, lanes: u32) {
                             spec_differ += d;
                         }
                         // Uncounted: the same hits.
-                        let plain = GpuParams { counters: false, repetitions: 2, warmup: 1, ..params(mode, variant, query) };
+                        let plain =
+                            GpuParams { counters: false, repetitions: 2, warmup: 1, ..params(mode, variant, query) };
                         let run2 = lib.trace(&layout, &rays, &plain).unwrap();
                         assert_eq!(run2.times_ms.len(), 2);
                         assert!(run2.counters.is_none() && run2.stats.is_none());
