@@ -309,9 +309,17 @@ impl GpuLibrary {
             return Err(GpuError::NotFound(format!("no file {}", path.display())));
         }
         // SAFETY: opening a library runs its initialisers; the GPU library's are the CUDA
-        // runtime's (or none, for the host build), which have no preconditions.
-        let lib = unsafe { libloading::Library::new(path) }
-            .map_err(|e| GpuError::Load(format!("{}: {e}", path.display())))?;
+        // runtime's (or none, for the host build), which have no preconditions. On Linux the
+        // library stays mapped after it is closed (RTLD_NODELETE): the statically linked CUDA
+        // runtime registers exit handlers that must still find their code at process exit.
+        #[cfg(target_os = "linux")]
+        let lib = unsafe {
+            libloading::os::unix::Library::open(Some(path), libc::RTLD_NOW | libc::RTLD_LOCAL | libc::RTLD_NODELETE)
+        }
+        .map(libloading::Library::from);
+        #[cfg(not(target_os = "linux"))]
+        let lib = unsafe { libloading::Library::new(path) };
+        let lib = lib.map_err(|e| GpuError::Load(format!("{}: {e}", path.display())))?;
         let missing = |name: &str, e: libloading::Error| {
             GpuError::Load(format!("{}: no function {name} ({e}); is it bvhq's GPU library?", path.display()))
         };
