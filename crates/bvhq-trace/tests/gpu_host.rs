@@ -403,7 +403,17 @@ fn errors_name_their_cause() {
         Err(GpuError::Trace(m)) => assert!(m.contains("stack"), "{m}"),
         other => panic!("expected a stack overflow error, got {other:?}"),
     }
-    // find(): with the variable naming a missing file, the error lists it.
-    // (Only checked through load here: setting the variable would race with other tests.)
     assert!(GpuError::NotFound("x".into()).to_string().contains("not found"));
+    // find() without $BVHQ_GPU_LIB (not set here; setting it would race with other tests)
+    // and without a library beside the test executable lists both places.
+    let exe_dir = std::env::current_exe().unwrap().parent().unwrap().to_path_buf();
+    if std::env::var_os("BVHQ_GPU_LIB").is_none() && !exe_dir.join("libbvhq_gpu.so").exists() {
+        match GpuLibrary::find() {
+            Err(GpuError::NotFound(m)) => {
+                assert!(m.contains("BVHQ_GPU_LIB") && m.contains(&exe_dir.display().to_string()), "{m}")
+            }
+            other => panic!("expected NotFound, got {other:?}"),
+        }
+    }
+    assert_eq!(bvhq_trace::GpuStats::default().active_lane_fraction(), 0.0);
 }
