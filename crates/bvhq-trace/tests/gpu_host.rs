@@ -125,21 +125,6 @@ fn scenes() -> Vec<Scene> {
     ]
 }
 
-/// Triangles with an edge in the plane x = k, so that single-triangle leaves have a box face
-/// there (see `face_plane_rays`).
-fn edges_in_planes() -> Scene {
-    let mut p = Vec::new();
-    let mut idx = Vec::new();
-    for k in 0..8u32 {
-        let x = k as f32;
-        let side = if k % 2 == 0 { -0.5 } else { 0.5 };
-        let base = p.len() as u32;
-        p.extend([Vec3::new(x + side, 0.0, 0.0), Vec3::new(x, 0.0, 1.0), Vec3::new(x, 1.0, 1.0)]);
-        idx.push([base, base + 1, base + 2]);
-    }
-    tri_scene(p, idx, "edges-in-planes")
-}
-
 /// Rays with a zero direction component lying exactly in box face planes (x = k, +0 and −0),
 /// rays from points on triangles (they may hit their own triangle at t = 0), rays grazing
 /// triangle corners, and the common random rays (duplicates and coincident triangles of the

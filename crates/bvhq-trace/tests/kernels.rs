@@ -273,16 +273,7 @@ fn rays_through_shared_edges_and_vertices_of_a_grid_never_leak() {
 /// (x-direction +0 and −0) falling onto the edge. Every kernel must find the brute-force hit.
 #[test]
 fn rays_lying_in_box_face_planes_find_their_hits() {
-    let mut p = Vec::new();
-    let mut idx = Vec::new();
-    for k in 0..8u32 {
-        let x = k as f32;
-        let side = if k % 2 == 0 { -0.5 } else { 0.5 };
-        let base = p.len() as u32;
-        p.extend([Vec3::new(x + side, 0.0, 0.0), Vec3::new(x, 0.0, 1.0), Vec3::new(x, 1.0, 1.0)]);
-        idx.push([base, base + 1, base + 2]);
-    }
-    let scene = Scene::new("edges-in-planes", "<test>", p, idx).unwrap();
+    let scene = edges_in_planes();
     let mut rays = Vec::new();
     for k in 0..8 {
         for zero in [0.0f32, -0.0] {

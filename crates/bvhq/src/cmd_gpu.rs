@@ -5,8 +5,8 @@
 //! The GPU library is optional: without it (or without a device) both commands say why and
 //! exit with code 1.
 
-use crate::cmd_build::{load_tree, refuse_overwrite, write_output};
-use crate::cmd_trace::load_rays;
+use crate::cmd_build::write_output;
+use crate::cmd_trace::{TraceInputs, Traced};
 use crate::error::CliError;
 use bvhq_trace::gpu::{GpuDevice, GpuLibrary, GpuMode, GpuParams, GpuVariant};
 use bvhq_trace::hitfile::hit_differences;
@@ -31,12 +31,8 @@ pub struct GpuLibArgs {
 
 #[derive(Args)]
 pub struct GpuTraceArgs {
-    pub tree: PathBuf,
-    #[arg(long)]
-    pub rays: PathBuf,
-    /// The scene (default: the source recorded in the tree file).
-    #[arg(long)]
-    pub scene: Option<String>,
+    #[command(flatten)]
+    pub input: TraceInputs,
     /// simd (every lane of a warp traces), scalar (31 of 32 lanes exit at launch, as in the
     /// paper) or both.
     #[arg(long, default_value = "both")]
@@ -125,15 +121,8 @@ fn trace(a: GpuTraceArgs) -> Result<(), CliError> {
             a.block_size
         )));
     }
-    let loaded = load_tree(&a.tree, &a.scene, true)?;
-    let mut inputs = loaded.input_files(&a.tree);
-    inputs.push(a.rays.clone());
-    inputs.extend(a.check_hits.iter().cloned());
-    for o in [&a.hits, &a.json].into_iter().flatten() {
-        refuse_overwrite(o, &inputs)?;
-    }
-    let (bvh, scene) = (loaded.bvh, loaded.scene);
-    let rays = load_rays(&a.rays, &scene)?;
+    let check: Vec<PathBuf> = a.check_hits.iter().cloned().collect();
+    let Traced { bvh, scene, rays } = a.input.load(&[&a.hits, &a.json], &check)?;
     // The reference hits, read and checked before the GPU is touched.
     let reference = match &a.check_hits {
         None => None,
@@ -146,7 +135,7 @@ fn trace(a: GpuTraceArgs) -> Result<(), CliError> {
                     "{file}: hits of {} rays of scene {}, but {} holds {} rays of scene {}",
                     hits.len(),
                     header["scene_hash"],
-                    a.rays.display(),
+                    a.input.rays.display(),
                     rays.len(),
                     rays.header.scene_hash
                 )));
@@ -159,10 +148,10 @@ fn trace(a: GpuTraceArgs) -> Result<(), CliError> {
     println!("gpu    {}", describe(&lib, &device));
     println!(
         "tree   {} ({}, {} nodes), rays {} ({} {} rays)",
-        a.tree.display(),
+        a.input.tree.display(),
         bvh.info.builder,
         bvh.nodes.len(),
-        a.rays.display(),
+        a.input.rays.display(),
         rays.len(),
         rays.header.kind.name()
     );
@@ -222,13 +211,13 @@ fn trace(a: GpuTraceArgs) -> Result<(), CliError> {
         first_hits.get_or_insert(run.hits);
     }
     if let Some(h) = &a.hits {
-        let extra = serde_json::json!({"rays_file": a.rays.display().to_string(), "tree": a.tree.display().to_string(),
+        let extra = serde_json::json!({"rays_file": a.input.rays.display().to_string(), "tree": a.input.tree.display().to_string(),
             "kernel": runs[0]["kernel"], "gpu": device.name});
         write_output(h, &bvhq_trace::hitfile::to_bytes(&rays, first_hits.as_deref().unwrap_or(&[]), extra))?;
     }
     if let Some(j) = &a.json {
-        let report = serde_json::json!({"tree": a.tree.display().to_string(), "builder": bvh.info.builder,
-            "rays_file": a.rays.display().to_string(), "rays": rays.len(), "ray_kind": rays.header.kind,
+        let report = serde_json::json!({"tree": a.input.tree.display().to_string(), "builder": bvh.info.builder,
+            "rays_file": a.input.rays.display().to_string(), "rays": rays.len(), "ray_kind": rays.header.kind,
             "variant": variant, "gpu": device, "library": lib.path(), "runs": runs});
         write_output(j, serde_json::to_string_pretty(&report).unwrap().as_bytes())?;
     }

@@ -50,14 +50,43 @@ pub struct RaysArgs {
     pub out: PathBuf,
 }
 
+/// The inputs of a command that traces one tree: the tree file, a ray file for its scene, and
+/// the scene.
 #[derive(Args)]
-pub struct TraceArgs {
+pub struct TraceInputs {
     pub tree: PathBuf,
     #[arg(long)]
     pub rays: PathBuf,
     /// The scene (default: the source recorded in the tree file).
     #[arg(long)]
     pub scene: Option<String>,
+}
+
+/// A tree checked against its scene, and its rays.
+pub struct Traced {
+    pub bvh: bvhq_core::Bvh,
+    pub scene: bvhq_core::Scene,
+    pub rays: RaySet,
+}
+
+impl TraceInputs {
+    /// Loads the tree (checked in full against its scene) and the rays, after checking that no
+    /// output is one of the inputs (`others`: further input files of the command).
+    pub fn load(&self, outputs: &[&Option<PathBuf>], others: &[PathBuf]) -> Result<Traced, CliError> {
+        let loaded = load_tree(&self.tree, &self.scene, true)?;
+        let mut inputs = loaded.input_files(&self.tree);
+        inputs.push(self.rays.clone());
+        inputs.extend(others.iter().cloned());
+        check_outputs(outputs, &inputs)?;
+        let rays = load_rays(&self.rays, &loaded.scene)?;
+        Ok(Traced { bvh: loaded.bvh, scene: loaded.scene, rays })
+    }
+}
+
+#[derive(Args)]
+pub struct TraceArgs {
+    #[command(flatten)]
+    pub input: TraceInputs,
     /// scalar, simd or both.
     #[arg(long, default_value = "both")]
     pub kernel: String,
@@ -251,7 +280,7 @@ fn kernels(kernel: &str, simd: &SimdArgs) -> Result<Vec<Kernel>, CliError> {
     }
 }
 
-pub(crate) fn load_rays(path: &Path, scene: &bvhq_core::Scene) -> Result<RaySet, CliError> {
+fn load_rays(path: &Path, scene: &bvhq_core::Scene) -> Result<RaySet, CliError> {
     let rays = RaySet::read(path)?;
     rays.check_scene(scene, &path.display().to_string())?;
     if rays.is_empty() {
@@ -284,26 +313,21 @@ pub fn trace(a: TraceArgs) -> Result<(), CliError> {
     let ks = kernels(&a.kernel, &a.simd)?;
     let tp = a.timing.params()?;
     let wide = crate::cmd_build::WideArgs { width: a.tree_width, wide_collapse: a.wide_collapse.clone() }.params()?;
-    let loaded = load_tree(&a.tree, &a.scene, true)?;
-    let mut inputs = loaded.input_files(&a.tree);
-    inputs.push(a.rays.clone());
-    check_outputs(&[&a.hits, &a.json], &inputs)?;
-    let (bvh, scene) = (loaded.bvh, loaded.scene);
-    let rays = load_rays(&a.rays, &scene)?;
+    let Traced { bvh, scene, rays } = a.input.load(&[&a.hits, &a.json], &[])?;
     let layout = TraceLayout::from_bvh(&bvh, &scene)?;
     let machine = machine_info();
     println!(
         "tree   {} ({}, {} nodes, {} refs), rays {} ({} {} rays)",
-        a.tree.display(),
+        a.input.tree.display(),
         bvh.info.builder,
         bvh.nodes.len(),
         bvh.refs.len(),
-        a.rays.display(),
+        a.input.rays.display(),
         rays.len(),
         rays.header.kind.name()
     );
     let mut report = serde_json::json!({
-        "tree": a.tree.display().to_string(), "builder": bvh.info.builder, "rays_file": a.rays.display().to_string(),
+        "tree": a.input.tree.display().to_string(), "builder": bvh.info.builder, "rays_file": a.input.rays.display().to_string(),
         "rays": rays.len(), "ray_kind": rays.header.kind, "machine": machine, "timing_params": tp,
     });
     // Counters (from the counting instantiation; not timed).
@@ -389,8 +413,7 @@ pub fn trace(a: TraceArgs) -> Result<(), CliError> {
     report["timings"] = serde_json::json!(timings);
     report["simd"] = serde_json::json!(simd_stats);
     if let Some(h) = &a.hits {
-        let extra =
-            serde_json::json!({"rays_file": a.rays.display().to_string(), "tree": a.tree.display().to_string()});
+        let extra = serde_json::json!({"rays_file": a.input.rays.display().to_string(), "tree": a.input.tree.display().to_string()});
         write_output(h, &bvhq_trace::hitfile::to_bytes(&rays, &counted.hits, extra))?;
     }
     if let Some(j) = &a.json {

@@ -147,3 +147,19 @@ pub fn random_rays(scene: &Scene, n: usize, seed: u64) -> Vec<Ray> {
     }
     rays
 }
+
+/// Triangles with an edge in the plane x = k (k = 0..8; left of it for even k, right of it for
+/// odd k), so that single-triangle leaves have a box face on x = k: the scene of the tests of
+/// rays lying in box face planes.
+pub fn edges_in_planes() -> Scene {
+    let mut p = Vec::new();
+    let mut idx = Vec::new();
+    for k in 0..8u32 {
+        let x = k as f32;
+        let side = if k % 2 == 0 { -0.5 } else { 0.5 };
+        let base = p.len() as u32;
+        p.extend([Vec3::new(x + side, 0.0, 0.0), Vec3::new(x, 0.0, 1.0), Vec3::new(x, 1.0, 1.0)]);
+        idx.push([base, base + 1, base + 2]);
+    }
+    Scene::new("edges-in-planes", "<test>", p, idx).unwrap()
+}
