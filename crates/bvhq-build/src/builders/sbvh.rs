@@ -39,9 +39,10 @@
 use crate::builders::sweep_sah::{check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
 use crate::params::{invalid, BuildError, Params};
-use crate::split::clip::{chop_into_slabs, split_fragment, Polygon, WideAabb};
+use crate::split::clip::{chop_into_slab_arrays, split_fragment, Polygon, SlabPlanes, WideAabb};
 use crate::{BuilderParams, ParamBuilder};
-use bvhq_core::{Aabb, Bvh, Node, Reference, Scene};
+use bvhq_core::{Aabb, Bvh, Node, Reference, Scene, Vec3};
+use glam::DVec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -321,6 +322,8 @@ fn union_of(refs: &[Reference], order: &[u32]) -> Aabb {
 struct AxisPlanes {
     /// `spatial_bins + 1` planes, the first and last the box's faces.
     planes: Vec<f32>,
+    /// The same planes in f64 (exactly), for the chopping.
+    planes64: Vec<f64>,
     lo: f32,
     /// Bins per unit length (f64), for the first guess of a coordinate's bin.
     scale: f64,
@@ -333,14 +336,15 @@ impl AxisPlanes {
         if hi <= lo {
             return None;
         }
-        let planes = (0..=k_bins)
+        let planes: Vec<f32> = (0..=k_bins)
             .map(|j| match j {
                 0 => lo,
                 j if j == k_bins => hi,
                 j => (lo as f64 + (hi as f64 - lo as f64) * j as f64 / k_bins as f64) as f32,
             })
             .collect();
-        Some(AxisPlanes { planes, lo, scale: k_bins as f64 / (hi as f64 - lo as f64) })
+        let planes64 = planes.iter().map(|&q| q as f64).collect();
+        Some(AxisPlanes { planes, planes64, lo, scale: k_bins as f64 / (hi as f64 - lo as f64) })
     }
 
     /// First and last bin of an interval [min, max] over half-open bins [plane_j, plane_j+1):
@@ -350,7 +354,8 @@ impl AxisPlanes {
     fn bin_range(&self, min: f32, max: f32) -> (usize, usize) {
         let planes = &self.planes;
         let k_bins = planes.len() - 1;
-        let guess = |x: f32| (((x as f64 - self.lo as f64) * self.scale).floor().max(0.0) as usize).min(k_bins - 1);
+        // truncation of a value ≥ 0 is its floor (and needs no call into libm)
+        let guess = |x: f32| (((x as f64 - self.lo as f64) * self.scale).max(0.0) as usize).min(k_bins - 1);
         let mut first = guess(min);
         while first + 1 < k_bins && planes[first + 1] <= min {
             first += 1;
@@ -371,28 +376,37 @@ impl AxisPlanes {
 
 /// Chopped bins of the three axes: per axis and bin, the box of the reference pieces in the
 /// bin (in f64, rounded outward when read) and the counts of references entering (first bin)
-/// and leaving (last bin) there.
+/// and leaving (last bin) there. The boxes are arrays per axis and coordinate
+/// ([`chop_into_slab_arrays`]'s layout, one block of `6 · K` per axis).
 struct SpatialBins {
     k_bins: usize,
-    boxes: Vec<WideAabb>,
+    boxes: Vec<f64>,
     entries: Vec<u32>,
     exits: Vec<u32>,
 }
 
 impl SpatialBins {
     fn new(k_bins: usize) -> SpatialBins {
-        SpatialBins {
-            k_bins,
-            boxes: vec![WideAabb::EMPTY; 3 * k_bins],
-            entries: vec![0; 3 * k_bins],
-            exits: vec![0; 3 * k_bins],
+        let mut boxes = vec![f64::INFINITY; 18 * k_bins];
+        for a in 0..3 {
+            boxes[(6 * a + 3) * k_bins..(6 * a + 6) * k_bins].fill(f64::NEG_INFINITY);
         }
+        SpatialBins { k_bins, boxes, entries: vec![0; 3 * k_bins], exits: vec![0; 3 * k_bins] }
     }
 
     /// Adds the other bins (box unions and integer counts: exact, in any order).
     fn merge(mut self, other: SpatialBins) -> SpatialBins {
-        for (a, b) in self.boxes.iter_mut().zip(&other.boxes) {
-            a.grow(b);
+        let k = self.k_bins;
+        for a in 0..3 {
+            let block = 6 * a * k;
+            for (x, y) in self.boxes[block..block + 3 * k].iter_mut().zip(&other.boxes[block..block + 3 * k]) {
+                *x = x.min(*y);
+            }
+            for (x, y) in
+                self.boxes[block + 3 * k..block + 6 * k].iter_mut().zip(&other.boxes[block + 3 * k..block + 6 * k])
+            {
+                *x = x.max(*y);
+            }
         }
         for (a, b) in self.entries.iter_mut().zip(&other.entries) {
             *a += b;
@@ -401,6 +415,31 @@ impl SpatialBins {
             *a += b;
         }
         self
+    }
+
+    /// Grows bin `j` of `axis` by the f32 box `b`.
+    #[inline]
+    fn grow_bin(&mut self, axis: usize, j: usize, b: &Aabb) {
+        let k = self.k_bins;
+        let block = &mut self.boxes[6 * axis * k..6 * (axis + 1) * k];
+        for c in 0..3 {
+            let (l, h) = (&mut block[c * k + j], b.min[c] as f64);
+            *l = l.min(h);
+            let (u, h) = (&mut block[(c + 3) * k + j], b.max[c] as f64);
+            *u = u.max(h);
+        }
+    }
+
+    /// The f32 box of bin `j` of `axis` (rounded outward; `Aabb::EMPTY` when empty).
+    #[cfg(test)]
+    fn bin_box(&self, axis: usize, j: usize) -> Aabb {
+        let k = self.k_bins;
+        let block = &self.boxes[6 * axis * k..6 * (axis + 1) * k];
+        crate::split::clip::WideAabb {
+            min: glam::DVec3::new(block[j], block[k + j], block[2 * k + j]),
+            max: glam::DVec3::new(block[3 * k + j], block[4 * k + j], block[5 * k + j]),
+        }
+        .to_aabb()
     }
 
     /// Bins `refs` on every axis with planes. A reference inside one bin grows it by its box;
@@ -417,7 +456,7 @@ impl SpatialBins {
                 self.entries[a * k + first] += 1;
                 self.exits[a * k + last] += 1;
                 if first == last {
-                    self.boxes[a * k + first].grow_aabb(&r.bounds);
+                    self.grow_bin(a, first, &r.bounds);
                 } else {
                     crosses = true;
                 }
@@ -434,16 +473,19 @@ impl SpatialBins {
                 if first == last {
                     continue;
                 }
-                let bins = &mut self.boxes[a * k..(a + 1) * k];
                 match &poly {
-                    Some(poly) => chop_into_slabs(poly, a, &planes.planes, (first, last), &r.bounds, bins),
+                    Some(poly) => {
+                        let bins = &mut self.boxes[6 * a * k..6 * (a + 1) * k];
+                        let slabs = SlabPlanes { planes: &planes.planes64, lo: planes.lo as f64, scale: planes.scale };
+                        chop_into_slab_arrays(poly, a, &slabs, (first, last), &r.bounds, bins)
+                    }
                     None => {
                         // polygon capacity overflow (not expected): box-only bounds, still conservative
-                        for (j, bin) in bins.iter_mut().enumerate().take(last + 1).skip(first) {
+                        for j in first..=last {
                             let mut s = r.bounds;
                             s.min[a] = s.min[a].max(planes.planes[j]);
                             s.max[a] = s.max[a].min(planes.planes[j + 1]);
-                            bin.grow_aabb(&s);
+                            self.grow_bin(a, j, &s);
                         }
                     }
                 }
@@ -455,7 +497,23 @@ impl SpatialBins {
     /// the lowest plane winning ties; `None` when every plane leaves a side empty.
     fn best_plane(&self, axis: usize, planes: &AxisPlanes) -> Option<(f32, f32)> {
         let k = self.k_bins;
-        let bins: Vec<Aabb> = self.boxes[axis * k..][..k].iter().map(WideAabb::to_aabb).collect();
+        // every bin rounded outward to f32 (as `WideAabb::to_aabb`; an empty bin's ±∞ give
+        // `Aabb::EMPTY` exactly, every grown bin has all six coordinates finite)
+        let block = &self.boxes[6 * axis * k..6 * (axis + 1) * k];
+        let mut rounded = vec![0.0f32; 6 * k];
+        for (c, (out, row)) in rounded.chunks_exact_mut(k).zip(block.chunks_exact(k)).enumerate() {
+            if c < 3 {
+                out.iter_mut().zip(row).for_each(|(o, &x)| *o = round_down_fast(x));
+            } else {
+                out.iter_mut().zip(row).for_each(|(o, &x)| *o = -round_down_fast(-x));
+            }
+        }
+        let bins: Vec<Aabb> = (0..k)
+            .map(|j| {
+                let r = |c: usize| rounded[c * k + j];
+                Aabb { min: Vec3::new(r(0), r(1), r(2)), max: Vec3::new(r(3), r(4), r(5)) }
+            })
+            .collect();
         let (entries, exits) = (&self.entries[axis * k..][..k], &self.exits[axis * k..][..k]);
         let mut suffix = vec![(0.0f32, 0u32); k];
         let (mut b, mut count) = (Aabb::EMPTY, 0u32);
@@ -480,6 +538,20 @@ impl SpatialBins {
         }
         best
     }
+}
+
+/// `crate::split::clip::round_down` (the largest f32 at or below `x`) without branches, so
+/// that rounding a node's bins costs no mispredictions and vectorises.
+#[inline(always)]
+fn round_down_fast(x: f64) -> f32 {
+    let f = x as f32;
+    let bits = f.to_bits();
+    // the next f32 toward −∞: bits − 1 above zero, bits + 1 below, −tiny for ±0
+    let toward = bits.wrapping_add((bits >> 31 << 1).wrapping_sub(1));
+    let zero = ((bits & 0x7fff_ffff == 0) as u32).wrapping_neg();
+    let stepped = (toward & !zero) | (0x8000_0001 & zero);
+    let up = ((f as f64 > x) as u32).wrapping_neg();
+    f32::from_bits((bits & !up) | (stepped & up))
 }
 
 /// The cheapest spatial split of each axis: (Σ A·N in f32 half areas, plane position).
@@ -765,7 +837,7 @@ pub fn sbvh_from_refs(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::split::clip::clip_triangle_to_box;
+    use crate::split::clip::{chop_into_slabs, clip_triangle_to_box, WideAabb};
     use bvhq_core::rng::Rng;
     use bvhq_core::Vec3;
 
@@ -833,6 +905,20 @@ mod tests {
     }
 
     #[test]
+    fn fast_rounding_equals_the_clipper_rounding() {
+        use crate::split::clip::round_down;
+        let mut r = Rng::new(11);
+        let mut xs = vec![0.0, -0.0, 1e-50, -1e-50, f64::INFINITY, f64::NEG_INFINITY, 1e39, -1e39, f32::MAX as f64];
+        for _ in 0..20000 {
+            let m = (r.f32() as f64 - 0.5) * 10f64.powi((r.f32() * 40.0) as i32 - 20);
+            xs.extend([m, m as f32 as f64, -(m as f32 as f64)]);
+        }
+        for x in xs {
+            assert_eq!(round_down_fast(x).to_bits(), round_down(x).to_bits(), "{x:e}");
+        }
+    }
+
+    #[test]
     fn chunked_binning_equals_one_pass() {
         let scene = slivers(3000, 5);
         let refs = triangle_references(&scene);
@@ -850,6 +936,28 @@ mod tests {
             .reduce(SpatialBins::merge)
             .unwrap();
         assert_eq!(one.boxes, chunked.boxes);
+        // and the box arrays hold what the reference chopping into boxes gives
+        let mut wide = vec![WideAabb::EMPTY; 3 * 32];
+        for r in &refs {
+            let poly = Polygon::triangle(&scene.triangle(r.tri as usize)).try_clip_to_box(&r.bounds).unwrap();
+            for (a, planes) in axes.iter().enumerate() {
+                let planes = planes.as_ref().unwrap();
+                let (first, last) = planes.bin_range(r.bounds.min[a], r.bounds.max[a]);
+                if first == last {
+                    wide[a * 32 + first].grow_aabb(&r.bounds);
+                } else {
+                    chop_into_slabs(&poly, a, &planes.planes, (first, last), &r.bounds, &mut wide[a * 32..][..32]);
+                }
+            }
+        }
+        for a in 0..3 {
+            for j in 0..32 {
+                let w = wide[a * 32 + j];
+                let block = &one.boxes[6 * a * 32..][..6 * 32];
+                let got = [0, 1, 2, 3, 4, 5].map(|c| block[c * 32 + j]);
+                assert_eq!(got, [w.min.x, w.min.y, w.min.z, w.max.x, w.max.y, w.max.z], "axis {a} bin {j}");
+            }
+        }
         assert_eq!(one.entries, chunked.entries);
         assert_eq!(one.exits, chunked.exits);
         assert_eq!(one.entries.iter().sum::<u32>(), 3 * refs.len() as u32);
@@ -893,7 +1001,7 @@ mod tests {
             assert_eq!(&bins.entries[a * k..][..k], &entries[..]);
             assert_eq!(&bins.exits[a * k..][..k], &exits[..]);
             for (j, &want) in expected.iter().enumerate() {
-                let got = bins.boxes[a * k + j].to_aabb();
+                let got = bins.bin_box(a, j);
                 if want.is_empty() {
                     assert!(got.is_empty(), "axis {a} bin {j}: {got:?}");
                     continue;

@@ -126,6 +126,167 @@ pub fn chop_into_slabs(
     }
 }
 
+/// Slab planes `planes[0..=K]` in f64 (exact images of f32 planes, non-decreasing) at
+/// roughly even spacing from `lo`, `scale` slabs per unit length, so that the planes below a
+/// coordinate are counted from a first guess instead of a binary search.
+pub struct SlabPlanes<'a> {
+    /// The K + 1 planes.
+    pub planes: &'a [f64],
+    /// The first plane.
+    pub lo: f64,
+    /// Slabs per unit length.
+    pub scale: f64,
+}
+
+impl SlabPlanes<'_> {
+    /// The number of inner planes (`planes[1..K]`) at or below `x` (`strict`: below).
+    #[inline]
+    pub fn count_inner(&self, x: f64, strict: bool) -> usize {
+        let planes = self.planes;
+        let k = planes.len() - 1;
+        let below = |q: f64| if strict { q < x } else { q <= x };
+        // the last plane of 0..K below x (0 when none is): the planes before it are below x
+        // too (they are sorted), so it is the count of inner ones
+        let mut g = (((x - self.lo) * self.scale).max(0.0) as usize).min(k - 1);
+        while g + 1 < k && below(planes[g + 1]) {
+            g += 1;
+        }
+        while g > 0 && !below(planes[g]) {
+            g -= 1;
+        }
+        g
+    }
+}
+
+/// [`chop_into_slabs`] into bins kept as arrays, for the SBVH's inner loop: `bins` holds
+/// `6 · K` f64 (K = `planes.len() − 1`), the lower corners' x, y, z of the K bins, then the
+/// upper corners', each coordinate's K values in a row; `slabs` are the slab planes. Every
+/// bin receives the same points as [`chop_into_slabs`] gives it (the same f64 operations on
+/// each), so the bins are the same (up to the sign of a zero, which does not change a box's
+/// area); per edge each bin takes its two crossings at once, the previous one kept in
+/// registers, so a bin is read and written once per edge, and the planes below a vertex are
+/// counted from a guess, not searched.
+#[allow(clippy::too_many_arguments)]
+pub fn chop_into_slab_arrays(
+    poly: &Polygon,
+    axis: usize,
+    slabs: &SlabPlanes,
+    (first, last): (usize, usize),
+    within: &Aabb,
+    bins: &mut [f64],
+) {
+    let planes = slabs.planes;
+    let k = planes.len() - 1;
+    // the number of planes of `inner` at or below x (strictly below: `strict`), in O(1)
+    let inner_count = |x: f64, strict: bool| slabs.count_inner(x, strict).clamp(first, last) - first;
+    let (lo, hi) = (within.min.as_dvec3(), within.max.as_dvec3());
+    let inner = &planes[first + 1..=last];
+    let (bin_lo, bin_hi) = bins.split_at_mut(3 * k);
+    let (lx, rest) = bin_lo.split_at_mut(k);
+    let (ly, lz) = rest.split_at_mut(k);
+    let (hx, rest) = bin_hi.split_at_mut(k);
+    let (hy, hz) = rest.split_at_mut(k);
+    // the slabs first..=last, indexed from 0
+    let mut bin_lo = [&mut lx[first..=last], &mut ly[first..=last], &mut lz[first..=last]];
+    let mut bin_hi = [&mut hx[first..=last], &mut hy[first..=last], &mut hz[first..=last]];
+    let pts = poly.vertices();
+    for &v in pts {
+        let s = inner_count(v[axis], false);
+        let c = [0, 1, 2].map(|i| fmin(fmax(v[i], lo[i]), hi[i]));
+        for i in 0..3 {
+            bin_lo[i][s] = fmin(bin_lo[i][s], c[i]);
+            bin_hi[i][s] = fmax(bin_hi[i][s], c[i]);
+        }
+        if s > 0 && v[axis] == inner[s - 1] {
+            // on the plane: in both slabs
+            for i in 0..3 {
+                bin_lo[i][s - 1] = fmin(bin_lo[i][s - 1], c[i]);
+                bin_hi[i][s - 1] = fmax(bin_hi[i][s - 1], c[i]);
+            }
+        }
+    }
+    let (u, w) = ((axis + 1) % 3, (axis + 2) % 3);
+    for i in 0..pts.len() {
+        let (mut a, mut b) = (pts[i], pts[(i + 1) % pts.len()]);
+        if a[axis] > b[axis] {
+            std::mem::swap(&mut a, &mut b);
+        }
+        if a[axis] == b[axis] {
+            continue;
+        }
+        // the planes strictly between the edge's ends: inner[j0..j1]
+        let j0 = inner_count(a[axis], false);
+        let j1 = inner_count(b[axis], true);
+        if j0 == j1 {
+            continue;
+        }
+        let d = b - a;
+        let (a_axis, d_axis) = (a[axis], d[axis]);
+        let (au, du, aw, dw) = (a[u], d[u], a[w], d[w]);
+        // the crossing with plane q, as `a + d·t` with t = (q − a)/d on the axis, clamped
+        let crossing = |q: f64| {
+            let t = (q - a_axis) / d_axis;
+            (
+                fmin(fmax(q, lo[axis]), hi[axis]),
+                fmin(fmax(au + du * t, lo[u]), hi[u]),
+                fmin(fmax(aw + dw * t, lo[w]), hi[w]),
+            )
+        };
+        // slab j0 takes the first crossing, slab j1 the last, each slab between the two
+        // crossings on its planes (kept in registers from one plane to the next)
+        let mut p = crossing(inner[j0]);
+        grow_slab(&mut bin_lo, &mut bin_hi, j0, [axis, u, w], p, p);
+        for (s, &q) in inner.iter().enumerate().take(j1).skip(j0 + 1) {
+            let c = crossing(q);
+            let (min, max) =
+                ((fmin(p.0, c.0), fmin(p.1, c.1), fmin(p.2, c.2)), (fmax(p.0, c.0), fmax(p.1, c.1), fmax(p.2, c.2)));
+            grow_slab(&mut bin_lo, &mut bin_hi, s, [axis, u, w], min, max);
+            p = c;
+        }
+        grow_slab(&mut bin_lo, &mut bin_hi, j1, [axis, u, w], p, p);
+    }
+}
+
+/// Grows slab `s` by the box `min..max`, whose coordinates are given in the order `coords`.
+#[inline(always)]
+fn grow_slab(
+    bin_lo: &mut [&mut [f64]; 3],
+    bin_hi: &mut [&mut [f64]; 3],
+    s: usize,
+    coords: [usize; 3],
+    min: (f64, f64, f64),
+    max: (f64, f64, f64),
+) {
+    let [x, y, z] = coords;
+    bin_lo[x][s] = fmin(bin_lo[x][s], min.0);
+    bin_hi[x][s] = fmax(bin_hi[x][s], max.0);
+    bin_lo[y][s] = fmin(bin_lo[y][s], min.1);
+    bin_hi[y][s] = fmax(bin_hi[y][s], max.1);
+    bin_lo[z][s] = fmin(bin_lo[z][s], min.2);
+    bin_hi[z][s] = fmax(bin_hi[z][s], max.2);
+}
+
+/// The smaller of two numbers that are not NaN (one instruction; `f64::min` also handles
+/// NaN). Which zero comes out of (−0, +0) does not matter to the bins' users.
+#[inline(always)]
+fn fmin(a: f64, b: f64) -> f64 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+
+/// The larger of two numbers that are not NaN (see [`fmin`]).
+#[inline(always)]
+fn fmax(a: f64, b: f64) -> f64 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
 /// The tight (conservative) box of `tri ∩ b`, or `Aabb::EMPTY` when they do not meet.
 pub fn clip_triangle_to_box(tri: &[Vec3; 3], b: &Aabb) -> Aabb {
     match Polygon::triangle(tri).try_clip_to_box(b) {
@@ -255,6 +416,21 @@ mod tests {
             let d =
                 (bins[j].min - clipped.min).abs().max_element().max((bins[j].max - clipped.max).abs().max_element());
             assert!(d <= 1e-6, "slab {j}: {:?} vs {clipped:?}", bins[j]);
+        }
+    }
+
+    #[test]
+    fn plane_counts_equal_binary_search() {
+        // uneven planes with repeats, and a guess scale that is off
+        let planes = [0.0, 0.5, 0.5, 0.5, 1.0, 2.5, 2.5, 3.0, 4.0];
+        for scale in [2.0, 0.3, 9.0] {
+            let slabs = SlabPlanes { planes: &planes, lo: 0.0, scale };
+            for i in -4..=36 {
+                let x = i as f64 * 0.125;
+                let inner = &planes[1..8];
+                assert_eq!(slabs.count_inner(x, false), inner.partition_point(|&q| q <= x), "{x} {scale}");
+                assert_eq!(slabs.count_inner(x, true), inner.partition_point(|&q| q < x), "{x} {scale}");
+            }
         }
     }
 
