@@ -39,10 +39,9 @@
 use crate::builders::sweep_sah::{check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
 use crate::params::{invalid, BuildError, Params};
-use crate::split::clip::{chop_into_slab_arrays, split_fragment, Polygon, SlabPlanes, WideAabb};
+use crate::split::clip::{chop_into_slab_arrays, split_fragment, Polygon, SlabPlanes};
 use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, Bvh, Node, Reference, Scene, Vec3};
-use glam::DVec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
