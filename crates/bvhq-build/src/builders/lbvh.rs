@@ -18,8 +18,10 @@
 //! 30-bit codes are sorted as (index, code) pairs by a stable 4-pass radix sort
 //! ([`radix_sort_pairs`]: ties stay in index order, the same order as sorting the unique
 //! `code << 32 | index` keys in 8 passes). Boxes need no parent array or arrival counters:
-//! one post-order walk. On one thread the same radix tree comes from one monotonic-stack pass
-//! ([`radix_tree_children_sequential`]) instead of two binary searches per node.
+//! on several threads, one post-order walk after the per-node children; on one thread, the
+//! same radix tree and its boxes come from one monotonic-stack pass
+//! ([`radix_tree_children_sequential`]; it finishes each node after its children) instead of
+//! two binary searches per node and a separate walk.
 //!
 //! Node layout: inner nodes 0..n−1 (root 0, Karras's numbering), then leaves n−1..2n−1 in
 //! Morton order; leaf k holds reference k of the sorted reference array.
@@ -265,10 +267,18 @@ pub fn radix_tree_children(codes: &[u64], i: usize) -> [RadixChild; 2] {
 /// and about one unpredictable branch, against two binary searches per node (the per-node
 /// form is the one that runs in parallel).
 pub fn radix_tree_children_sequential(codes: &[u64], encode: impl Fn(RadixChild) -> u32) -> Vec<[u32; 2]> {
+    let mut children = vec![[0u32; 2]; codes.len().saturating_sub(1)];
+    radix_tree_splits(codes, |number, left, right| children[number] = [encode(left), encode(right)]);
+    children
+}
+
+/// The pass of [`radix_tree_children_sequential`]: `emit(number, left, right)` for every inner
+/// node, in post-order (a split leaves the stack after both its children have), so a caller
+/// can compute each node's box from its children's as it goes.
+fn radix_tree_splits(codes: &[u64], mut emit: impl FnMut(usize, RadixChild, RadixChild)) {
     let n = codes.len();
     assert!(n >= 2, "a radix tree needs two keys");
     let m = n - 1;
-    let mut children = vec![[0u32; 2]; m];
     // Splits whose right neighbour with a smaller δ is not known yet, with their δ; δ is
     // increasing from bottom to top, so the entry below a split is its previous smaller one.
     let mut stack: Vec<(usize, i32)> = Vec::with_capacity(128);
@@ -298,13 +308,12 @@ pub fn radix_tree_children_sequential(codes: &[u64], encode: impl Fn(RadixChild)
             };
             let left = if a == s { RadixChild::Leaf(s as u32) } else { RadixChild::Inner(s as u32) };
             let right = if s + 1 == b { RadixChild::Leaf(s as u32 + 1) } else { RadixChild::Inner(s as u32 + 1) };
-            children[number] = [encode(left), encode(right)];
+            emit(number, left, right);
         }
         if i < m {
             stack.push((i, di));
         }
     }
-    children
 }
 
 /// A box written by one task of the bottom-up walk and read after it: six f32 stored as bits
@@ -329,7 +338,7 @@ impl SharedBox {
     }
 }
 
-/// The bottom-up box pass forks at inner nodes above this depth (with several threads).
+/// The bottom-up box walk forks at inner nodes above this depth.
 const PARALLEL_WALK_DEPTH: u32 = 10;
 
 /// The post-order box walk over the radix tree (nodes numbered as in [`lbvh_from_refs`]).
@@ -338,7 +347,6 @@ struct BoxWalk<'a> {
     boxes: &'a [SharedBox],
     /// The sorted references, one per leaf.
     leaves: &'a [Reference],
-    fork_depth: u32,
 }
 
 impl BoxWalk<'_> {
@@ -349,7 +357,7 @@ impl BoxWalk<'_> {
             return self.leaves[node as usize - inner_count].bounds;
         }
         let [l, r] = self.children[node as usize];
-        let (lb, rb) = if depth < self.fork_depth {
+        let (lb, rb) = if depth < PARALLEL_WALK_DEPTH {
             rayon::join(|| self.subtree_box(l, depth + 1), || self.subtree_box(r, depth + 1))
         } else {
             (self.subtree_box(l, depth + 1), self.subtree_box(r, depth + 1))
@@ -387,21 +395,28 @@ pub fn lbvh_from_refs(
         RadixChild::Inner(i) => i,
         RadixChild::Leaf(k) => (inner_count + k as usize) as u32,
     };
-    let children: Vec<[u32; 2]> = if rayon::current_num_threads() > 1 {
-        (0..inner_count).into_par_iter().map(|i| radix_tree_children(&codes, i).map(node_index)).collect()
-    } else {
-        radix_tree_children_sequential(&codes, node_index)
-    };
+    if rayon::current_num_threads() == 1 {
+        // One pass makes every inner node with its box, in post-order (children first).
+        let mut nodes: Vec<Node> = Vec::with_capacity(2 * n - 1);
+        nodes.resize(inner_count, Node::inner(Aabb::EMPTY, 0, 0));
+        radix_tree_splits(&codes, |number, left, right| {
+            let child_box = |c: RadixChild, nodes: &[Node]| match c {
+                RadixChild::Inner(i) => nodes[i as usize].bounds,
+                RadixChild::Leaf(k) => sorted_refs[k as usize].bounds,
+            };
+            let b = child_box(left, &nodes).union(&child_box(right, &nodes));
+            nodes[number] = Node::inner(b, node_index(left), node_index(right));
+        });
+        nodes.extend(sorted_refs.iter().enumerate().map(|(k, r)| Node::leaf(r.bounds, k as u32, 1)));
+        return Bvh { nodes, refs: sorted_refs, info };
+    }
+    let children: Vec<[u32; 2]> =
+        (0..inner_count).into_par_iter().map(|i| radix_tree_children(&codes, i).map(node_index)).collect();
 
     // Boxes bottom-up: a post-order walk from the root (each box the exact union of its
     // children's, so forking the walk near the root does not change the result).
     let boxes: Vec<SharedBox> = (0..inner_count).into_par_iter().map(|_| SharedBox::new()).collect();
-    let walk = BoxWalk {
-        children: &children,
-        boxes: &boxes,
-        leaves: &sorted_refs,
-        fork_depth: if rayon::current_num_threads() > 1 { PARALLEL_WALK_DEPTH } else { 0 },
-    };
+    let walk = BoxWalk { children: &children, boxes: &boxes, leaves: &sorted_refs };
     walk.subtree_box(0, 0);
 
     let mut nodes: Vec<Node> = Vec::with_capacity(2 * n - 1);
