@@ -177,8 +177,8 @@ pub fn chop_into_slab_arrays(
 ) {
     let planes = slabs.planes;
     let k = planes.len() - 1;
-    // the number of planes of `inner` at or below x (strictly below: `strict`), in O(1)
-    let inner_count = |x: f64, strict: bool| slabs.count_inner(x, strict).clamp(first, last) - first;
+    // the number of planes of `inner` at or below x, in O(1)
+    let inner_count = |x: f64| slabs.count_inner(x, false).clamp(first, last) - first;
     let (lo, hi) = (within.min.as_dvec3(), within.max.as_dvec3());
     let inner = &planes[first + 1..=last];
     let (bin_lo, bin_hi) = bins.split_at_mut(3 * k);
@@ -190,8 +190,16 @@ pub fn chop_into_slab_arrays(
     let mut bin_lo = [&mut lx[first..=last], &mut ly[first..=last], &mut lz[first..=last]];
     let mut bin_hi = [&mut hx[first..=last], &mut hy[first..=last], &mut hz[first..=last]];
     let pts = poly.vertices();
-    for &v in pts {
-        let s = inner_count(v[axis], false);
+    // per vertex: the inner planes at or below it (its slab) and strictly below it, which
+    // are also the ends of the plane ranges its edges cross
+    let (mut at_or_below, mut below) = ([0usize; MAX_POLYGON], [0usize; MAX_POLYGON]);
+    for (i, &v) in pts.iter().enumerate() {
+        let s = inner_count(v[axis]);
+        let mut strictly = s;
+        while strictly > 0 && inner[strictly - 1] == v[axis] {
+            strictly -= 1;
+        }
+        (at_or_below[i], below[i]) = (s, strictly);
         let c = [0, 1, 2].map(|i| fmin(fmax(v[i], lo[i]), hi[i]));
         for i in 0..3 {
             bin_lo[i][s] = fmin(bin_lo[i][s], c[i]);
@@ -207,16 +215,16 @@ pub fn chop_into_slab_arrays(
     }
     let (u, w) = ((axis + 1) % 3, (axis + 2) % 3);
     for i in 0..pts.len() {
-        let (mut a, mut b) = (pts[i], pts[(i + 1) % pts.len()]);
-        if a[axis] > b[axis] {
-            std::mem::swap(&mut a, &mut b);
+        let (mut ia, mut ib) = (i, (i + 1) % pts.len());
+        if pts[ia][axis] > pts[ib][axis] {
+            std::mem::swap(&mut ia, &mut ib);
         }
+        let (a, b) = (pts[ia], pts[ib]);
         if a[axis] == b[axis] {
             continue;
         }
         // the planes strictly between the edge's ends: inner[j0..j1]
-        let j0 = inner_count(a[axis], false);
-        let j1 = inner_count(b[axis], true);
+        let (j0, j1) = (at_or_below[ia], below[ib]);
         if j0 == j1 {
             continue;
         }
