@@ -38,7 +38,7 @@ mod common;
 
 /// A hand-written binding of the Embree 3 builder calls used here, following
 /// /usr/include/embree3 (3.13): rtcore_device.h, rtcore_builder.h, rtcore_common.h.
-#[allow(non_camel_case_types, non_snake_case, dead_code)]
+#[allow(non_camel_case_types, non_snake_case, dead_code, clippy::upper_case_acronyms)]
 mod ffi {
     use std::ffi::{c_char, c_uint, c_void};
 
