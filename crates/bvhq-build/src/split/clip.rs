@@ -166,15 +166,33 @@ impl SlabPlanes<'_> {
 /// area); per edge each bin takes its two crossings at once, the previous one kept in
 /// registers, so a bin is read and written once per edge, and the planes below a vertex are
 /// counted from a guess, not searched.
-#[allow(clippy::too_many_arguments)]
 pub fn chop_into_slab_arrays(
     poly: &Polygon,
     axis: usize,
+    slabs: &SlabPlanes,
+    range: (usize, usize),
+    within: &Aabb,
+    bins: &mut [f64],
+) {
+    // one compilation per axis: every coordinate index below is then a constant (indexing a
+    // vector by a variable is a branch per access)
+    match axis {
+        0 => chop_axis::<0>(poly, slabs, range, within, bins),
+        1 => chop_axis::<1>(poly, slabs, range, within, bins),
+        _ => chop_axis::<2>(poly, slabs, range, within, bins),
+    }
+}
+
+/// [`chop_into_slab_arrays`] on the axis `AXIS`.
+#[inline(never)]
+fn chop_axis<const AXIS: usize>(
+    poly: &Polygon,
     slabs: &SlabPlanes,
     (first, last): (usize, usize),
     within: &Aabb,
     bins: &mut [f64],
 ) {
+    let axis = AXIS;
     let planes = slabs.planes;
     let k = planes.len() - 1;
     // the number of planes of `inner` at or below x, in O(1)
@@ -213,7 +231,7 @@ pub fn chop_into_slab_arrays(
             }
         }
     }
-    let (u, w) = ((axis + 1) % 3, (axis + 2) % 3);
+    let (u, w) = ((AXIS + 1) % 3, (AXIS + 2) % 3);
     for i in 0..pts.len() {
         let (mut ia, mut ib) = (i, (i + 1) % pts.len());
         if pts[ia][axis] > pts[ib][axis] {
