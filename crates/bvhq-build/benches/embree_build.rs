@@ -20,7 +20,7 @@
 //! consumes it) but not the reading of the scene; bvhq's includes computing its references.
 //!
 //! Scenes: the Stanford dragon from ../shared/scenes (or $BVHQ_SHARED/scenes) and the zoo's
-//! city at 1M triangles; `BVHQ_BUILD_SCENES=a,b` picks others (a file name in the shared
+//! conference at 1M triangles (about 10 minutes in all on 2 cores, most of it sbvh); `BVHQ_BUILD_SCENES=a,b` picks others (a file name in the shared
 //! folder, a path, or a `zoo:KIND:BUDGET:SEED` spec of `bvhq_scenes::open_scene`).
 //! `BVHQ_BUILD_PAIRS=sbvh,lbvh` restricts the pairs (named by the bvhq builder),
 //! `BVHQ_BUILD_THREADS=1,2` the thread counts.
@@ -412,7 +412,7 @@ const PAIRS: [(&str, u32, &str); 3] = [
 ];
 
 fn main() {
-    let scenes = list("BVHQ_BUILD_SCENES", &["stanford-dragon.ply", "zoo:city:1000000:1"]);
+    let scenes = list("BVHQ_BUILD_SCENES", &["stanford-dragon.ply", "zoo:conference:1000000:1"]);
     let wanted = list("BVHQ_BUILD_PAIRS", &["lbvh", "binned_sah", "sbvh"]);
     let threads: Vec<usize> = list("BVHQ_BUILD_THREADS", &["1", "2"]).iter().filter_map(|s| s.parse().ok()).collect();
     let rounds: usize = std::env::var("BVHQ_BUILD_ROUNDS").ok().and_then(|s| s.parse().ok()).unwrap_or(3).max(1);
