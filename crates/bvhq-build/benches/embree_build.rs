@@ -20,10 +20,11 @@
 //! consumes it) but not the reading of the scene; bvhq's includes computing its references.
 //!
 //! Scenes: the Stanford dragon from ../shared/scenes (or $BVHQ_SHARED/scenes) and the zoo's
-//! conference at 1M triangles (about 10 minutes in all on 2 cores, most of it sbvh); `BVHQ_BUILD_SCENES=a,b` picks others (a file name in the shared
-//! folder, a path, or a `zoo:KIND:BUDGET:SEED` spec of `bvhq_scenes::open_scene`).
-//! `BVHQ_BUILD_PAIRS=sbvh,lbvh` restricts the pairs (named by the bvhq builder),
-//! `BVHQ_BUILD_THREADS=1,2` the thread counts.
+//! conference at 1M triangles (about 10 minutes in all on 2 cores, most of it sbvh);
+//! `BVHQ_BUILD_SCENES=a,b` picks others (a file name in the shared folder, a path, or a
+//! `zoo:KIND:BUDGET:SEED` spec of `bvhq_scenes::open_scene`), `BVHQ_BUILD_PAIRS=sbvh,lbvh`
+//! restricts the pairs (named by the bvhq builder), `BVHQ_BUILD_THREADS=1,2` the thread
+//! counts.
 //!
 //! Run: `cargo bench -p bvhq-build --features embree --bench embree_build` (needs the
 //! system's libembree3; Debian: libembree-dev).
