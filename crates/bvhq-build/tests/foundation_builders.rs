@@ -487,6 +487,7 @@ fn builds_are_deterministic_across_runs_and_thread_counts() {
         };
         let one = bytes(1);
         assert!(one == bytes(1), "{}: two runs differ", b.name());
+        assert!(one == bytes(2), "{}: 1 and 2 threads differ", b.name());
         assert!(one == bytes(4), "{}: 1 and 4 threads differ", b.name());
     }
     let small = testing::awkward_soup(500, 8);

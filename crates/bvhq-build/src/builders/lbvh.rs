@@ -338,6 +338,11 @@ impl SharedBox {
     }
 }
 
+/// Up to this many threads the radix tree and its boxes come from the sequential pass
+/// ([`radix_tree_splits`]); with more, from the per-node searches and a parallel walk, whose
+/// twice larger work then pays (on 2 threads the sequential pass measured faster).
+const FUSED_MAX_THREADS: usize = 2;
+
 /// The bottom-up box walk forks at inner nodes above this depth.
 const PARALLEL_WALK_DEPTH: u32 = 10;
 
@@ -395,19 +400,28 @@ pub fn lbvh_from_refs(
         RadixChild::Inner(i) => i,
         RadixChild::Leaf(k) => (inner_count + k as usize) as u32,
     };
-    if rayon::current_num_threads() == 1 {
-        // One pass makes every inner node with its box, in post-order (children first).
-        let mut nodes: Vec<Node> = Vec::with_capacity(2 * n - 1);
-        nodes.resize(inner_count, Node::inner(Aabb::EMPTY, 0, 0));
-        radix_tree_splits(&codes, |number, left, right| {
-            let child_box = |c: RadixChild, nodes: &[Node]| match c {
-                RadixChild::Inner(i) => nodes[i as usize].bounds,
-                RadixChild::Leaf(k) => sorted_refs[k as usize].bounds,
-            };
-            let b = child_box(left, &nodes).union(&child_box(right, &nodes));
-            nodes[number] = Node::inner(b, node_index(left), node_index(right));
-        });
-        nodes.extend(sorted_refs.iter().enumerate().map(|(k, r)| Node::leaf(r.bounds, k as u32, 1)));
+    if rayon::current_num_threads() <= FUSED_MAX_THREADS {
+        // One pass makes every inner node with its box, in post-order (children first), while
+        // another thread (when there is one) writes the leaves.
+        let mut nodes = vec![Node::inner(Aabb::EMPTY, 0, 0); 2 * n - 1];
+        let (inner, leaves) = nodes.split_at_mut(inner_count);
+        rayon::join(
+            || {
+                radix_tree_splits(&codes, |number, left, right| {
+                    let child_box = |c: RadixChild, inner: &[Node]| match c {
+                        RadixChild::Inner(i) => inner[i as usize].bounds,
+                        RadixChild::Leaf(k) => sorted_refs[k as usize].bounds,
+                    };
+                    let b = child_box(left, inner).union(&child_box(right, inner));
+                    inner[number] = Node::inner(b, node_index(left), node_index(right));
+                })
+            },
+            || {
+                leaves.par_iter_mut().zip(&sorted_refs).enumerate().for_each(|(k, (leaf, r))| {
+                    *leaf = Node::leaf(r.bounds, k as u32, 1);
+                })
+            },
+        );
         return Bvh { nodes, refs: sorted_refs, info };
     }
     let children: Vec<[u32; 2]> =
