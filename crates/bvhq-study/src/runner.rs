@@ -1025,6 +1025,10 @@ mod tests {
             preset: String::new(),
             widths: vec![2],
             wide_collapse: CollapseKind::Dp,
+            gpu_variant: GpuVariant::Speculative,
+            gpu_resolution: GPU_RESOLUTION,
+            gpu_block_size: 0,
+            gpu_library: None,
         }
     }
 
@@ -1046,6 +1050,26 @@ mod tests {
         assert!(bad(TimingParams { reps: 0, ..t }).contains("reps"));
         let mut c = config();
         c.kernels.push("gpu".into());
-        assert!(check_study(&c).unwrap_err().contains("unknown kernel 'gpu' (scalar, simd, throughput)"));
+        assert!(check_study(&c)
+            .unwrap_err()
+            .contains("unknown kernel 'gpu' (scalar, simd, throughput, gpu_scalar, gpu_simd)"));
+    }
+
+    #[test]
+    fn check_study_takes_the_gpu_kernels_and_refuses_bad_gpu_parameters() {
+        let mut c = config();
+        c.kernels = vec!["scalar".into(), "gpu_scalar".into(), "gpu_simd".into()];
+        assert_eq!(check_study(&c), Ok(()));
+        assert_eq!(c.gpu_rays().width, 1024);
+        assert_eq!((c.gpu_rays().height, c.gpu_rays().spp, c.gpu_rays().seed), (768, c.rays.spp, c.rays.seed));
+        for (res, block, what) in
+            [([0, 768], 0, "GPU resolution"), ([1024, 9000], 0, "GPU resolution"), ([64, 48], 48, "block size")]
+        {
+            let mut b = c.clone();
+            b.gpu_resolution = res;
+            b.gpu_block_size = block;
+            assert!(check_study(&b).unwrap_err().contains(what), "{res:?} {block}");
+        }
+        assert!(is_simd_kernel("gpu_simd") && is_simd_kernel("simd") && !is_simd_kernel("gpu_scalar"));
     }
 }

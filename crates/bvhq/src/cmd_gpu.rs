@@ -19,7 +19,7 @@ pub enum GpuCommand {
     /// Print the GPU the library finds (name, compute capability, clocks, driver).
     Info(GpuLibArgs),
     /// Trace a ray file through a tree on the GPU: ns/ray, Grays/s, counters, active lanes.
-    Trace(GpuTraceArgs),
+    Trace(Box<GpuTraceArgs>),
 }
 
 #[derive(Args)]
@@ -66,7 +66,7 @@ pub struct GpuTraceArgs {
 pub fn run(c: GpuCommand) -> Result<(), CliError> {
     match c {
         GpuCommand::Info(a) => info(a),
-        GpuCommand::Trace(a) => trace(a),
+        GpuCommand::Trace(a) => trace(*a),
     }
 }
 
