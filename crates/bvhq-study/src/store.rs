@@ -193,11 +193,13 @@ mod tests {
                       timing_converged,mean_inner_visited,\
                       mean_leaves_visited,mean_triangles_tested,lcv,simd_util_inner,simd_util_leaf,\
                       simd_inner_steps,simd_leaf_steps,tree_width,wide_collapse,collapse_seconds,wide_sah,wide_epo,\
-                      wide_mean_children,mean_boxes_tested,machine";
+                      wide_mean_children,mean_boxes_tested,gpu_name,gpu_emulation,gpu_compute_capability,\
+                      gpu_clock_mhz,gpu_memory_clock_mhz,gpu_driver,gpu_runtime,gpu_library_hash,gpu_variant,\
+                      gpu_block_size,gpu_grid_size,gpu_active_lanes,gpu_hit_differences,machine";
         assert_eq!(ResultRow::csv_header(), header);
         let line = format!(
             "\"{}\",\"git:0 exe:0 isa:portable\",\"s\",\"zoo:s\",\"0\",1,0.0,\"b\",\"{{}}\",0.0,false,1.0,0.5,0.5,1.0,0.5,0.5,1.0,,,,,,,,,1,1,1,\
-             0.0,\"depth_first\",\"scalar\",1,1,\"diffuse\",\"{{}}\",1,1,1.0,1.0,1.0,1,1.0,1.0,true,1.0,1.0,1.0,0.0,,,,,2,,,,,,,\"test\"",
+             0.0,\"depth_first\",\"scalar\",1,1,\"diffuse\",\"{{}}\",1,1,1.0,1.0,1.0,1,1.0,1.0,true,1.0,1.0,1.0,0.0,,,,,2,,,,,,,,,,,,,,,,,,,,\"test\"",
             env!("CARGO_PKG_VERSION")
         );
         assert_eq!(ResultRow::example().csv_line(), line);
