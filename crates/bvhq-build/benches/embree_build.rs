@@ -30,6 +30,7 @@
 //! system's libembree3; Debian: libembree-dev).
 
 use bvhq_build::make_builder;
+use bvhq_core::stats::median;
 use bvhq_core::{Aabb, Scene, Vec3};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -365,16 +366,6 @@ impl Drop for EmbreeBuilder<'_> {
     }
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
-
 fn shared_scenes() -> PathBuf {
     match std::env::var("BVHQ_SHARED") {
         Ok(s) => PathBuf::from(s).join("scenes"),
@@ -464,7 +455,7 @@ fn main() {
                 }
             }
             for (i, p) in pairs.iter().enumerate() {
-                let (tb, te) = (median(times[2 * i].clone()), median(times[2 * i + 1].clone()));
+                let (tb, te) = (median(&times[2 * i]), median(&times[2 * i + 1]));
                 println!(
                     "{:<26} {:>8} {:>3} {:>11} {:>10.1} {:>8} {:>11.1} {:>7.2} {:>8.3} {:>8.3} {:>8.4} {:>8.4}",
                     spec,

@@ -10,22 +10,13 @@
 //! specs (default `zoo:hair:20000:1 zoo:city:100000:1`).
 
 use bvhq_build::make_builder;
+use bvhq_core::stats::median;
 use bvhq_core::{treefile, Bvh};
 use std::time::Instant;
 
 #[path = "common/mod.rs"]
 mod common;
 use common::sah;
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
 
 /// FNV-1a of the tree file bytes (nodes and references).
 fn tree_hash(bvh: &Bvh) -> u64 {
@@ -63,7 +54,7 @@ fn main() {
                 times.push(t0.elapsed().as_secs_f64() * 1e3);
                 last = Some(bvh);
             }
-            (median(times), last.unwrap())
+            (median(&times), last.unwrap())
         };
         let (t_sweep, sweep) = run("sweep_sah");
         let (t_sbvh, sbvh) = run("sbvh");

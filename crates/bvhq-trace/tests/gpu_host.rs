@@ -115,14 +115,11 @@ fn hand_worked_single_triangle() {
     }
 }
 
-fn scenes() -> Vec<Scene> {
-    vec![
-        testing::random_soup(150, 0.15, 3),
-        testing::awkward_soup(40, 5),
-        testing::clustered(4, 25, 2),
-        testing::icosphere(2),
-        edges_in_planes(),
-    ]
+/// The kernel tests' scenes and the face-plane scene.
+fn gpu_scenes() -> Vec<Scene> {
+    let mut s = scenes();
+    s.push(edges_in_planes());
+    s
 }
 
 /// Rays with a zero direction component lying exactly in box face planes (x = k, +0 and −0),
@@ -253,7 +250,7 @@ fn check_run(
 fn hits_equal_the_scalar_kernel(lib: &GpuLibrary, lanes: u32) {
     let mut spec_differ = 0;
     let mut checked = 0;
-    for (si, scene) in scenes().into_iter().enumerate() {
+    for (si, scene) in gpu_scenes().into_iter().enumerate() {
         let rays = rays_for(&scene, 21 + si as u64);
         let mut trees = vec![median_tree(&scene, 1), median_tree(&scene, 4), random_tree(&scene, 3, 7)];
         trees.push(single_leaf(&scene));

@@ -8,15 +8,6 @@ use bvhq_trace::simd::{trace_simd_with, Isa, SimdVariant, WIDTHS};
 use bvhq_trace::{scalar::trace_rays, Query, Ray, RayCounters, TraceLayout};
 use common::*;
 
-fn scenes() -> Vec<Scene> {
-    vec![
-        testing::random_soup(150, 0.15, 3),
-        testing::awkward_soup(40, 5),
-        testing::clustered(4, 25, 2),
-        testing::icosphere(2),
-    ]
-}
-
 #[test]
 fn closest_and_any_hits_equal_brute_force_for_every_tree() {
     for scene in scenes() {

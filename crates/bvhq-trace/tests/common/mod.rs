@@ -163,3 +163,15 @@ pub fn edges_in_planes() -> Scene {
     }
     Scene::new("edges-in-planes", "<test>", p, idx).unwrap()
 }
+
+/// The generated scenes of the kernel tests: a random soup, the awkward soup (duplicates,
+/// coincident triangles), clusters and an icosphere.
+pub fn scenes() -> Vec<Scene> {
+    use bvhq_core::testing;
+    vec![
+        testing::random_soup(150, 0.15, 3),
+        testing::awkward_soup(40, 5),
+        testing::clustered(4, 25, 2),
+        testing::icosphere(2),
+    ]
+}
