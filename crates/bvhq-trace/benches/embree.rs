@@ -306,6 +306,11 @@ fn main() {
         .ok()
         .and_then(|s| s.split_once('x').and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?))))
         .unwrap_or((192u32, 144u32));
+    let kinds: Vec<RayKind> = std::env::var("BVHQ_EMBREE_KINDS")
+        .unwrap_or_else(|_| "primary,diffuse,shadow,ao".into())
+        .split(',')
+        .map(|k| RayKind::parse(k).unwrap_or_else(|| panic!("BVHQ_EMBREE_KINDS: unknown ray kind {k}")))
+        .collect();
     let m = machine_info();
     println!(
         "machine: {} ({} logical CPUs, features {:?}), wide ISA {:?}",
@@ -344,7 +349,7 @@ fn main() {
             "{name}: {} triangles; bvhq sweep_sah + collapses {t_bvhq:.1} s, Embree build (1 thread) {t_embree:.1} s",
             scene.triangle_count()
         );
-        for kind in [RayKind::Primary, RayKind::Diffuse, RayKind::Shadow, RayKind::Ao] {
+        for kind in kinds.iter().copied() {
             let p = RayParams { kind, width: w, height: h, spp: 1, ..RayParams::default() };
             let rays = RaySet::generate(&scene, &tree, &p).unwrap();
             let q = rays.query();

@@ -15,6 +15,14 @@
 //! distance; a popped entry farther than the current hit (times [`HIT_SLACK`]) is skipped,
 //! and box tests cull against the same limit.
 //!
+//! Any-hit queries (shadow and AO rays) visit the hit children farthest first (key: the
+//! negated entry distance, then the slot). Such a ray starts on a surface, so its nearest child
+//! is the box around its origin, full of small triangles the ray leaves without touching,
+//! while an occluder is anywhere along the segment; near-first order descends that box to the
+//! bottom first. Farthest first took the kitchens' shadow rays from 6 wide-node visits to 1
+//! (docs/performance.md has the measurements). Every entry is then popped unculled: the limit
+//! changes only when the query ends, and the box tests already applied it.
+//!
 //! Leaves test their triangles four at a time from the layout's pre-gathered blocks with the
 //! watertight test of Woop, Benthin & Wald: lane `l` performs exactly the operations of
 //! [`intersect`] (an exact-zero edge function is redone by [`intersect`] itself) and every
@@ -325,6 +333,17 @@ unsafe fn test_leaf<const COUNT: bool, const ANY: bool>(
     false
 }
 
+/// The key the hit children are visited by, smallest first: the entry distance for closest
+/// hits, its negation for any hits (farthest child first; see the module notes).
+#[inline(always)]
+fn order_key<const ANY: bool>(entry: f32) -> f32 {
+    if ANY {
+        -entry
+    } else {
+        entry
+    }
+}
+
 /// Traces one ray (see the module notes for the order and the culling).
 ///
 /// # Safety
@@ -376,7 +395,7 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
                 mask &= mask - 1;
                 let (c0, c1) = (c0 & (W - 1), c1 & (W - 1));
                 if mask == 0 {
-                    let (t0, t1) = (dist.0[c0], dist.0[c1]);
+                    let (t0, t1) = (order_key::<ANY>(dist.0[c0]), order_key::<ANY>(dist.0[c1]));
                     let (near, far, t_far) = if t1 < t0 { (c1, c0, t0) } else { (c0, c1, t1) };
                     // SAFETY: see `st`.
                     unsafe { st.add(sp).write(entry(node.child_ref(far), t_far)) };
@@ -389,13 +408,13 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
                 let base = sp;
                 // SAFETY: see `st`.
                 unsafe {
-                    st.add(sp).write(entry(node.child_ref(c0), dist.0[c0]));
-                    st.add(sp + 1).write(entry(node.child_ref(c1), dist.0[c1]));
+                    st.add(sp).write(entry(node.child_ref(c0), order_key::<ANY>(dist.0[c0])));
+                    st.add(sp + 1).write(entry(node.child_ref(c1), order_key::<ANY>(dist.0[c1])));
                     sp += 2;
                     while mask != 0 {
                         let c = mask.trailing_zeros() as usize & (W - 1);
                         mask &= mask - 1;
-                        st.add(sp).write(entry(node.child_ref(c), dist.0[c]));
+                        st.add(sp).write(entry(node.child_ref(c), order_key::<ANY>(dist.0[c])));
                         sp += 1;
                     }
                     sort_run(st, base, sp);
@@ -424,7 +443,7 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
             sp -= 1;
             // SAFETY: see `st`.
             let e = unsafe { *st.add(sp) };
-            if e.t <= far_limit {
+            if ANY || e.t <= far_limit {
                 cur = ChildRef { index: e.index, count: e.count };
                 break;
             }

@@ -82,7 +82,7 @@ fn wide_trees(bvh: &Bvh) -> Vec<WideBvh> {
 
 /// The slow wide traversal, on the core [`WideBvh`] (not the layout): recursion-free, the
 /// children of a node in the wide tree's order, hit children visited by (entry distance,
-/// slot), culled against the closest hit times [`HIT_SLACK`], each leaf's distinct triangles in
+/// slot) for closest hits and by (entry distance descending, slot) for any hits, culled against the closest hit times [`HIT_SLACK`], each leaf's distinct triangles in
 /// reference order. Box tests per child with the plain f32 slab test of the binary kernels.
 fn slow_wide(wide: &WideBvh, scene: &Scene, ray: &Ray, query: Query) -> (Hit, WideCounters) {
     let pre = RayPre::new(ray);
@@ -145,8 +145,12 @@ fn slow_wide(wide: &WideBvh, scene: &Scene, ray: &Ray, query: Query) -> (Hit, Wi
                         slab(&wide.nodes[k as usize].bounds, best.t * HIT_SLACK).map(|t| (t, slot, k as usize))
                     })
                     .collect();
-                // farthest first onto the stack, so the nearest (then lowest slot) pops first
-                hit.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1)));
+                // Closest hit: the nearest (then the lowest slot) pops first; any hit: the
+                // farthest (then the lowest slot).
+                match query {
+                    Query::Closest => hit.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1))),
+                    Query::Any => hit.sort_by(|a, b| a.0.total_cmp(&b.0).then(b.1.cmp(&a.1))),
+                }
                 stack.extend(hit.iter().map(|&(t, _, k)| (k, t)));
             }
         }
