@@ -5,14 +5,38 @@
 //! Every triangle starts as a cluster; the globally closest pair is merged until one cluster is
 //! left, with the distance d(A, B) = area of box(A ∪ B) (half area in f32, which orders pairs
 //! exactly like the full area). This distance is *reducible* (d(A ∪ B, C) ≥ min(d(A, C),
-//! d(B, C))), so the nearest-neighbour-chain algorithm (follow nearest neighbours until two
-//! clusters are each other's nearest, merge them) yields the same hierarchy as the greedy
-//! global-minimum loop (up to exact ties), in O(n) nearest-neighbour queries. The queries run
-//! on a complete binary tree over the Morton-ordered primitive slots whose boxes are refitted
-//! after every merge (a merged cluster lives in the lower slot of its two parts), with branch
-//! and bound on a lower bound of the union area. Ties are broken deterministically: the
-//! previous chain element first (this keeps the chain finite), then the first cluster found in
-//! the (fixed) traversal order.
+//! d(B, C)); in f32 too, since the computed half area grows with the box), so merging any pair
+//! of *mutual* nearest neighbours yields the same hierarchy as the greedy global-minimum loop:
+//! the pair stays mutual until the loop merges it, and every other cluster keeps its nearest
+//! neighbour unless that one merges. This is what makes the nearest-neighbour chain of Walter
+//! et al. exact, and it also allows every mutual pair to merge at once, which is how the
+//! clustering runs here, in parallel rounds (the round structure of PLOC, Meister & Bittner,
+//! TVCG 2018, but with exact, global nearest neighbours):
+//!
+//! 1. the nearest neighbour of every active cluster that does not know it (all of them at
+//!    first, later the merged clusters and those whose neighbour merged) is looked up, in
+//!    parallel with rayon;
+//! 2. every mutual pair merges, in position order;
+//! 3. the surviving clusters are compacted in order and the search tree is rebuilt over them.
+//!
+//! When few clusters are left, or a round merges less than 1/64 of them, the rest runs as the
+//! sequential nearest-neighbour chain on a refitted tree (rounds cost a pass over all active
+//! clusters, which few merges do not pay for).
+//!
+//! Ties are broken by a strict total order on pairs: (distance, lower key, higher key), where
+//! a cluster's key is the Morton rank of its lowest triangle (a merged cluster takes the lower
+//! key of its parts, and keys follow the positions of the compacted array). That order is
+//! reducible as well, so the hierarchy is a function of the boxes alone — the same for every
+//! thread count and for the chain and the rounds — and the merges are reported in that order,
+//! which is the greedy loop's (a merge's parts always come first).
+//!
+//! Nearest-neighbour queries run on a complete 4-ary tree over buckets of 4 consecutive
+//! clusters (Morton order of the box centres), each node storing its children's boxes side by
+//! side so that four lower bounds (or four distances) cost one SIMD evaluation. The lower bound
+//! of d(q, x) over the clusters x under a node is the half area of the smallest box holding q
+//! and one point of the node's box; branch and bound visits the nearest child first, seeded
+//! with the clusters next to q in position order and, where q's neighbour merged, the merged
+//! cluster.
 //!
 //! One triangle per leaf, then the SAH leaf collapse (`optimize::leaf_collapse`). Defaults:
 //! C_inn = 1.2, C_tri = 1.0, no leaf-size cap (`max_leaf_size = 0`; the paper's
@@ -23,9 +47,11 @@ use crate::optimize::leaf_collapse::collapse_leaves;
 use crate::params::{invalid, BuildError, Params};
 use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, BuildInfo, Bvh, Node, Reference, Scene};
+use glam::{Vec3, Vec4};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-/// Marks a missing cluster or slot.
+/// Marks a missing cluster or position.
 const NONE: u32 = u32::MAX;
 
 /// Parameters of the `agglo` builder (Walter et al. 2008): exact greedy agglomerative
@@ -108,41 +134,58 @@ pub fn cluster_distance(a: &Aabb, b: &Aabb) -> f32 {
     a.union(b).half_area().min(f32::INFINITY)
 }
 
-/// A lower bound of `cluster_distance(q, x)` over every non-empty box `x` inside `node`: the
-/// smallest box holding `q` and one point of `node` (NaN taken as +∞, as in the distance).
-#[inline]
-fn distance_lower_bound(q: &Aabb, node: &Aabb) -> f32 {
-    Aabb::new(q.min.min(node.max), q.max.max(node.min)).half_area().min(f32::INFINITY)
-}
-
 /// The greedy agglomerative clustering of `boxes`: the merge sequence in the order the greedy
 /// global-minimum loop performs it. Cluster `i < n` is box `i`; the k-th merge makes cluster
 /// `n + k`. Each pair is `(smaller id, larger id)`. `n − 1` merges (none for n ≤ 1).
+///
+/// Equal distances are ordered by the Morton ranks of the clusters (see the module comment),
+/// so the result is a function of `boxes` alone, whatever the thread count.
 pub fn agglomerate(boxes: &[Aabb]) -> Vec<(u32, u32)> {
     let n = boxes.len();
     if n <= 1 {
         return Vec::new();
     }
-    let chain_merges = nearest_neighbour_chain(boxes);
-    greedy_order(n, chain_merges)
+    let merges = reciprocal_rounds(boxes);
+    greedy_order(n, merges)
 }
 
-/// One merge of the chain algorithm: the two clusters and the merged cluster's distance.
-struct ChainMerge {
+/// One merge as made: the two clusters (creation ids), the distance, and the keys (Morton
+/// ranks of the lowest leaves) of the two clusters, lower first.
+struct Merge {
     a: u32,
     b: u32,
     distance: f32,
+    keys: (u32, u32),
 }
 
-/// Reorders merges made in chain order into the greedy order (by distance; equal distances keep
-/// their creation order, so a merge's parts still come before it) and renumbers the clusters.
-fn greedy_order(n: usize, merges: Vec<ChainMerge>) -> Vec<(u32, u32)> {
+/// Reorders merges into the greedy order and renumbers the clusters. The greedy loop under the
+/// total order (distance, lower key, higher key) takes the merges in that order; a merge's parts
+/// come before it (its distance is at least theirs, and at an equal distance its lower key is
+/// not larger and its pair of keys differs). Should a rounding corner ever break that, the
+/// creation order (which always has parts first) breaks the ties instead.
+fn greedy_order(n: usize, merges: Vec<Merge>) -> Vec<(u32, u32)> {
     let mut order: Vec<u32> = (0..merges.len() as u32).collect();
-    order.sort_by(|&x, &y| merges[x as usize].distance.total_cmp(&merges[y as usize].distance).then(x.cmp(&y)));
-    // new id of the cluster made by chain merge k
+    let by_key = |x: &u32, y: &u32| {
+        let (p, q) = (&merges[*x as usize], &merges[*y as usize]);
+        p.distance.total_cmp(&q.distance).then(p.keys.cmp(&q.keys))
+    };
+    order.par_sort_unstable_by(by_key);
     let mut renamed = vec![0u32; merges.len()];
-    for (pos, &k) in order.iter().enumerate() {
-        renamed[k as usize] = (n + pos) as u32;
+    let rename_all = |order: &[u32], renamed: &mut [u32]| {
+        for (pos, &k) in order.iter().enumerate() {
+            renamed[k as usize] = (n + pos) as u32;
+        }
+    };
+    rename_all(&order, &mut renamed);
+    let parts_first = |renamed: &[u32]| {
+        merges.iter().zip(renamed).all(|(m, &r)| {
+            let before = |c: u32| (c as usize) < n || renamed[c as usize - n] < r;
+            before(m.a) && before(m.b)
+        })
+    };
+    if !parts_first(&renamed) {
+        order.sort_by(|&x, &y| merges[x as usize].distance.total_cmp(&merges[y as usize].distance).then(x.cmp(&y)));
+        rename_all(&order, &mut renamed);
     }
     let rename = |c: u32| if (c as usize) < n { c } else { renamed[c as usize - n] };
     order
@@ -155,146 +198,454 @@ fn greedy_order(n: usize, merges: Vec<ChainMerge>) -> Vec<(u32, u32)> {
         .collect()
 }
 
-/// The nearest-neighbour search structure: a complete binary tree (heap layout, root 1) over
-/// `slot_count` leaf slots, each slot holding at most one active cluster.
-struct ClusterTree {
-    /// Leaf slots start here (a power of two).
-    first_leaf: usize,
-    boxes: Vec<Aabb>,
-    slot_cluster: Vec<u32>,
+/// Clusters per leaf bucket of the search tree, and children per inner node: the lanes of one
+/// SSE register (`SearchTree::first_position` relies on 4).
+const WIDTH: usize = 4;
+const _: () = assert!(WIDTH == 4);
+
+/// Below this many active clusters, or when a round merges fewer than 1 / `SPARSE_ROUND` of
+/// the active clusters, the rest is clustered by the sequential nearest-neighbour chain (a
+/// round costs a pass over every active cluster, which few merges do not pay for).
+const CHAIN_BELOW: usize = 64;
+const SPARSE_ROUND: usize = 64;
+
+/// Queries per rayon task.
+const QUERY_GRAIN: usize = 64;
+
+/// Four boxes in structure-of-arrays form, one per SIMD lane. An empty lane holds the empty
+/// box (+∞ minima, −∞ maxima).
+#[derive(Clone, Copy)]
+struct Box4 {
+    min: [Vec4; 3],
+    max: [Vec4; 3],
 }
 
-impl ClusterTree {
-    fn new(slot_boxes: &[Aabb], slot_cluster: Vec<u32>) -> Self {
-        let first_leaf = slot_boxes.len().next_power_of_two();
-        let mut boxes = vec![Aabb::EMPTY; 2 * first_leaf];
-        boxes[first_leaf..first_leaf + slot_boxes.len()].copy_from_slice(slot_boxes);
-        for i in (1..first_leaf).rev() {
-            boxes[i] = boxes[2 * i].union(&boxes[2 * i + 1]);
-        }
-        let mut slots = slot_cluster;
-        slots.resize(first_leaf, NONE);
-        ClusterTree { first_leaf, boxes, slot_cluster: slots }
-    }
+impl Box4 {
+    const EMPTY: Box4 = Box4 { min: [Vec4::INFINITY; 3], max: [Vec4::NEG_INFINITY; 3] };
 
-    /// Puts `cluster` (or nothing) with `bounds` in `slot` and refits the ancestors.
-    fn set_slot(&mut self, slot: u32, cluster: u32, bounds: Aabb) {
-        let mut i = self.first_leaf + slot as usize;
-        self.boxes[i] = bounds;
-        self.slot_cluster[slot as usize] = cluster;
-        while i > 1 {
-            i /= 2;
-            self.boxes[i] = self.boxes[2 * i].union(&self.boxes[2 * i + 1]);
+    fn of(boxes: &[Aabb]) -> Box4 {
+        let mut lanes = [Aabb::EMPTY; WIDTH];
+        lanes[..boxes.len()].copy_from_slice(boxes);
+        let get = |f: fn(&Aabb) -> f32| Vec4::from_array(lanes.each_ref().map(f));
+        Box4 {
+            min: [get(|b| b.min.x), get(|b| b.min.y), get(|b| b.min.z)],
+            max: [get(|b| b.max.x), get(|b| b.max.y), get(|b| b.max.z)],
         }
     }
 
-    /// The nearest active cluster to the cluster in `own_slot` with box `q`, other than itself:
-    /// `start` (with its distance) unless a strictly closer one exists; ties go to the first
-    /// found, nearer subtrees first. Without a `start` (`NONE`) the first cluster found is taken
-    /// whatever its distance, so that one is found even when every distance is +∞. `stack` is
-    /// scratch space.
-    fn nearest(&self, q: &Aabb, own_slot: u32, start: (u32, f32), stack: &mut Vec<(u32, f32)>) -> (u32, f32) {
-        let (mut best, mut best_d) = start;
-        // a subtree or cluster at `d` cannot beat the best so far
-        let beaten = |d: f32, best: u32, best_d: f32| best != NONE && d >= best_d;
+    /// The union of the four lanes.
+    fn bounds(&self) -> Aabb {
+        Aabb::new(
+            Vec3::new(self.min[0].min_element(), self.min[1].min_element(), self.min[2].min_element()),
+            Vec3::new(self.max[0].max_element(), self.max[1].max_element(), self.max[2].max_element()),
+        )
+    }
+
+    fn set(&mut self, lane: usize, b: &Aabb) {
+        for k in 0..3 {
+            self.min[k][lane] = b.min[k];
+            self.max[k][lane] = b.max[k];
+        }
+    }
+
+    /// Half area of the box spanned by per-axis `lo` and `hi`, NaN as +∞: the operations of
+    /// `Aabb::half_area` on each lane.
+    #[inline]
+    fn half_area(lo: [Vec4; 3], hi: [Vec4; 3]) -> Vec4 {
+        let (dx, dy, dz) = (hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]);
+        // `minps` returns its second operand when the first is NaN
+        (dx * dy + dy * dz + dz * dx).min(Vec4::INFINITY)
+    }
+
+    /// `cluster_distance(q, lane)` for each lane (meaningless for empty lanes).
+    #[inline]
+    fn distances(&self, q: &Box4) -> Vec4 {
+        let lo = [0, 1, 2].map(|k| q.min[k].min(self.min[k]));
+        let hi = [0, 1, 2].map(|k| q.max[k].max(self.max[k]));
+        Box4::half_area(lo, hi)
+    }
+
+    /// For each lane, a lower bound of `cluster_distance(q, x)` over every box x inside the
+    /// lane's box: the half area of the smallest box holding q and one point of the lane's box
+    /// (NaN as +∞). That box lies inside every such union and the f32 half area grows with the
+    /// box, so the bound holds exactly. +∞ for empty lanes.
+    #[inline]
+    fn lower_bounds(&self, q: &Box4) -> Vec4 {
+        let lo = [0, 1, 2].map(|k| q.min[k].min(self.max[k]));
+        let hi = [0, 1, 2].map(|k| q.max[k].max(self.min[k]));
+        Box4::half_area(lo, hi)
+    }
+
+    /// Bit k set where lane k holds a box.
+    #[inline]
+    fn occupied(&self) -> u32 {
+        self.min[0].cmple(self.max[0]).bitmask()
+    }
+
+    /// `b` in every lane.
+    fn splat(b: &Aabb) -> Box4 {
+        Box4 { min: [0, 1, 2].map(|k| Vec4::splat(b.min[k])), max: [0, 1, 2].map(|k| Vec4::splat(b.max[k])) }
+    }
+}
+
+/// The nearest-neighbour search structure over the active clusters (positions in Morton
+/// order): buckets of `WIDTH` consecutive positions under a complete `WIDTH`-ary tree (heap
+/// layout, root 0, children of node v at `WIDTH v + 1 ..= WIDTH v + WIDTH`) whose nodes hold
+/// their children's boxes side by side, so that one query step bounds four subtrees (or
+/// measures four clusters) at once. An empty box marks a position without a cluster.
+struct SearchTree {
+    /// Inner nodes; node `inner + k` is bucket k.
+    inner: usize,
+    /// Tree levels below the root (the buckets' level).
+    depth: u32,
+    /// Children's boxes of each inner node.
+    nodes: Vec<Box4>,
+    /// Cluster boxes of each bucket.
+    buckets: Vec<Box4>,
+    /// Cluster boxes by position, padded with empty boxes.
+    elems: Vec<Aabb>,
+}
+
+/// `(distance, position)` of a candidate; smaller is nearer (positions break ties).
+type Candidate = (f32, u32);
+
+#[inline]
+fn nearer(d: f32, j: u32, best: Candidate) -> bool {
+    d < best.0 || (d == best.0 && j < best.1)
+}
+
+impl SearchTree {
+    fn new() -> Self {
+        SearchTree { inner: 0, depth: 0, nodes: Vec::new(), buckets: Vec::new(), elems: Vec::new() }
+    }
+
+    /// Rebuilds the tree over `boxes`, reusing the allocations.
+    fn rebuild(&mut self, boxes: &[Aabb]) {
+        let mut depth = 1u32;
+        while WIDTH.pow(depth) * WIDTH < boxes.len() {
+            depth += 1;
+        }
+        let bucket_count = WIDTH.pow(depth);
+        self.depth = depth;
+        self.inner = (bucket_count - 1) / (WIDTH - 1);
+        self.elems.clear();
+        self.elems.extend_from_slice(boxes);
+        self.elems.resize(bucket_count * WIDTH, Aabb::EMPTY);
+        let parallel = boxes.len() >= 1 << 14;
+        self.buckets.clear();
+        if parallel {
+            self.elems.par_chunks(WIDTH).map(Box4::of).collect_into_vec(&mut self.buckets);
+        } else {
+            self.buckets.extend(self.elems.chunks(WIDTH).map(Box4::of));
+        }
+        self.nodes.clear();
+        self.nodes.resize(self.inner, Box4::EMPTY);
+        // levels bottom-up; level l starts at (WIDTH^l − 1) / (WIDTH − 1)
+        for level in (0..depth).rev() {
+            let start = (WIDTH.pow(level) - 1) / (WIDTH - 1);
+            let end = start + WIDTH.pow(level);
+            let (upper, lower) = self.nodes.split_at_mut(end);
+            let children: &[Box4] = if level + 1 == depth { &self.buckets } else { &lower[..] };
+            let fill = |(k, node): (usize, &mut Box4)| {
+                let lanes: [Aabb; WIDTH] = std::array::from_fn(|c| children[WIDTH * k + c].bounds());
+                *node = Box4::of(&lanes);
+            };
+            if parallel && end - start >= 1024 {
+                upper[start..end].par_iter_mut().enumerate().for_each(fill);
+            } else {
+                upper[start..end].iter_mut().enumerate().for_each(fill);
+            }
+        }
+    }
+
+    /// Sets the box at `pos` (empty: no cluster) and refits the bucket and its ancestors.
+    fn set(&mut self, pos: usize, bounds: Aabb) {
+        self.elems[pos] = bounds;
+        let bucket = pos / WIDTH;
+        self.buckets[bucket].set(pos % WIDTH, &bounds);
+        let mut child = self.inner + bucket;
+        let mut b = self.buckets[bucket].bounds();
+        while child > 0 {
+            let parent = (child - 1) / WIDTH;
+            self.nodes[parent].set((child - 1) % WIDTH, &b);
+            b = self.nodes[parent].bounds();
+            child = parent;
+        }
+    }
+
+    /// The first position under node `node`.
+    #[inline]
+    fn first_position(&self, node: usize) -> u32 {
+        // level l holds nodes (4^l − 1) / 3 .. (4^(l+1) − 1) / 3, so 3 node + 1 ∈ [4^l, 4^(l+1))
+        let x = (WIDTH - 1) * node + 1;
+        let level = (usize::BITS - 1 - x.leading_zeros()) / 2;
+        let offset = node - (WIDTH.pow(level) - 1) / (WIDTH - 1);
+        ((offset << (2 * (self.depth - level))) * WIDTH) as u32
+    }
+
+    /// Whether nothing under `node`, whose lower bound is `bound`, can beat `best`.
+    #[inline]
+    fn pruned(&self, node: usize, bound: f32, best: Candidate) -> bool {
+        bound > best.0 || (bound == best.0 && self.first_position(node) > best.1)
+    }
+
+    /// The nearest cluster to the one at position `own` under the order (distance, position),
+    /// other than itself; `best` is a candidate known beforehand (or `(∞, NONE)`), returned if
+    /// nothing nearer exists. `stack` is scratch space.
+    fn nearest(&self, own: usize, mut best: Candidate, stack: &mut Vec<(u32, f32)>) -> Candidate {
+        let q = Box4::splat(&self.elems[own]);
         stack.clear();
-        stack.push((1, distance_lower_bound(q, &self.boxes[1])));
+        stack.push((0, 0.0));
         while let Some((node, bound)) = stack.pop() {
-            if beaten(bound, best, best_d) {
+            let node = node as usize;
+            if self.pruned(node, bound, best) {
                 continue;
             }
-            let node = node as usize;
-            if node >= self.first_leaf {
-                let slot = (node - self.first_leaf) as u32;
-                let cluster = self.slot_cluster[slot as usize];
-                if slot == own_slot || cluster == NONE {
+            if node >= self.inner {
+                let bucket = node - self.inner;
+                let b = &self.buckets[bucket];
+                let d = b.distances(&q);
+                let mut lanes = d.cmple(Vec4::splat(best.0)).bitmask() & b.occupied();
+                if own / WIDTH == bucket {
+                    lanes &= !(1 << (own % WIDTH));
+                }
+                let d = d.to_array();
+                while lanes != 0 {
+                    let lane = lanes.trailing_zeros() as usize;
+                    lanes &= lanes - 1;
+                    let j = (bucket * WIDTH + lane) as u32;
+                    if nearer(d[lane], j, best) {
+                        best = (d[lane], j);
+                    }
+                }
+                continue;
+            }
+            let bounds = self.nodes[node].lower_bounds(&q);
+            let mut lanes = bounds.cmple(Vec4::splat(best.0)).bitmask();
+            let bounds = bounds.to_array();
+            // surviving children by increasing bound (lower lane first on ties)
+            let mut kept = [(0f32, 0usize); WIDTH];
+            let mut count = 0;
+            while lanes != 0 {
+                let lane = lanes.trailing_zeros() as usize;
+                lanes &= lanes - 1;
+                let child = WIDTH * node + 1 + lane;
+                let d = bounds[lane];
+                // an empty child's bound is +∞; a search whose best is +∞ must still skip it
+                if self.pruned(child, d, best) || (d == f32::INFINITY && self.child_empty(node, lane)) {
                     continue;
                 }
-                let d = cluster_distance(q, &self.boxes[node]);
-                if !beaten(d, best, best_d) {
-                    best_d = d;
-                    best = cluster;
+                let mut k = count;
+                while k > 0 && kept[k - 1].0 > d {
+                    kept[k] = kept[k - 1];
+                    k -= 1;
                 }
-                continue;
+                kept[k] = (d, child);
+                count += 1;
             }
-            let (l, r) = (2 * node, 2 * node + 1);
-            let lb = &self.boxes[l];
-            let rb = &self.boxes[r];
-            // empty subtrees hold no cluster and are never searched
-            let dl = if lb.is_empty() { None } else { Some(distance_lower_bound(q, lb)) };
-            let dr = if rb.is_empty() { None } else { Some(distance_lower_bound(q, rb)) };
-            // push the farther child first so that the nearer one is searched first
-            let (near, dn, far, df) = match (dl, dr) {
-                (Some(a), Some(b)) if a <= b => (l, dl, r, dr),
-                (Some(_), Some(_)) | (None, _) => (r, dr, l, dl),
-                (Some(_), None) => (l, dl, r, dr),
-            };
-            for (child, d) in [(far, df), (near, dn)] {
-                if let Some(d) = d.filter(|&d| !beaten(d, best, best_d)) {
-                    stack.push((child as u32, d));
+            // the nearest is searched first
+            for &(d, child) in kept[..count].iter().rev() {
+                stack.push((child as u32, d));
+            }
+        }
+        best
+    }
+
+    /// Whether child `c` of inner node `node` holds no cluster.
+    #[inline]
+    fn child_empty(&self, node: usize, c: usize) -> bool {
+        self.nodes[node].min[0][c] > self.nodes[node].max[0][c]
+    }
+
+    /// The best of `best` and the clusters at `candidates` (positions; out of range, `own`
+    /// and empty ones are skipped).
+    #[inline]
+    fn seed(&self, own: usize, candidates: impl IntoIterator<Item = usize>, mut best: Candidate) -> Candidate {
+        let q = &self.elems[own];
+        for j in candidates {
+            if j != own && j < self.elems.len() && !self.elems[j].is_empty() {
+                let d = cluster_distance(q, &self.elems[j]);
+                if nearer(d, j as u32, best) {
+                    best = (d, j as u32);
                 }
             }
         }
-        (best, best_d)
+        best
     }
 }
 
-/// The nearest-neighbour-chain clustering: merges in the order they are made.
-fn nearest_neighbour_chain(boxes: &[Aabb]) -> Vec<ChainMerge> {
+/// The active clusters of a round, by position (Morton order of their lowest leaf).
+#[derive(Default)]
+struct Active {
+    boxes: Vec<Aabb>,
+    /// Creation id (leaves `0..n`, merge k makes `n + k`).
+    ids: Vec<u32>,
+    /// Morton rank of the lowest leaf: ties between equal distances go to lower keys.
+    keys: Vec<u32>,
+    /// Nearest neighbour `(distance, position)`, valid where `hint` is `FRESH`.
+    nn: Vec<Candidate>,
+    /// `FRESH` where `nn` holds, otherwise the position of a cluster to try first (or `NONE`).
+    hint: Vec<u32>,
+}
+
+/// `hint` value of a cluster whose nearest neighbour is known.
+const FRESH: u32 = u32::MAX - 1;
+
+/// The clustering in rounds: the nearest neighbour of every active cluster whose neighbour is
+/// not known (in parallel), then every mutual pair merges (in position order), then the
+/// positions are compacted. A cluster's neighbour stays valid while that neighbour is active:
+/// by reducibility a merged cluster is never nearer than the nearer of its parts.
+fn reciprocal_rounds(boxes: &[Aabb]) -> Vec<Merge> {
     let n = boxes.len();
-    // Slots in Morton order of the box centres.
     let refs: Vec<Reference> = boxes.iter().enumerate().map(|(i, b)| Reference { tri: i as u32, bounds: *b }).collect();
     let (_, order) = crate::builders::lbvh::sorted_morton_codes(&refs, 21);
     drop(refs);
-    let total = 2 * n - 1;
-    let mut cluster_box = vec![Aabb::EMPTY; total];
-    cluster_box[..n].copy_from_slice(boxes);
-    let mut cluster_slot = vec![NONE; total];
-    for (slot, &c) in order.iter().enumerate() {
-        cluster_slot[c as usize] = slot as u32;
-    }
-    let slot_boxes: Vec<Aabb> = order.iter().map(|&c| boxes[c as usize]).collect();
-    let mut tree = ClusterTree::new(&slot_boxes, order);
-    drop(slot_boxes);
-
-    let mut merges: Vec<ChainMerge> = Vec::with_capacity(n - 1);
-    let mut chain: Vec<u32> = Vec::new();
-    let mut stack: Vec<(u32, f32)> = Vec::new();
-    let mut cursor = 0usize; // the lowest slot that may still hold a cluster
-    while merges.len() < n - 1 {
-        if chain.is_empty() {
-            while tree.slot_cluster[cursor] == NONE {
-                cursor += 1;
+    let mut cur = Active {
+        boxes: order.iter().map(|&c| boxes[c as usize]).collect(),
+        ids: order,
+        keys: (0..n as u32).collect(),
+        nn: vec![(f32::INFINITY, NONE); n],
+        hint: vec![NONE; n],
+    };
+    let mut next = Active::default();
+    let mut merges: Vec<Merge> = Vec::with_capacity(n - 1);
+    let mut tree = SearchTree::new();
+    let mut mate: Vec<u32> = Vec::new();
+    let mut new_pos: Vec<u32> = Vec::new();
+    let mut todo: Vec<u32> = (0..n as u32).collect();
+    while cur.boxes.len() > 1 {
+        let m = cur.boxes.len();
+        if m < CHAIN_BELOW {
+            break;
+        }
+        tree.rebuild(&cur.boxes);
+        if std::env::var("AGGLO_STATS").is_ok() {
+            eprintln!("round m {} todo {}", m, todo.len());
+        }
+        let found: Vec<Candidate> = todo
+            .par_iter()
+            .with_min_len(QUERY_GRAIN)
+            .map_init(Vec::new, |stack, &i| {
+                let i = i as usize;
+                let h = cur.hint[i] as usize;
+                let start = tree.seed(i, [h, i.wrapping_sub(1), i + 1], (f32::INFINITY, NONE));
+                tree.nearest(i, start, stack)
+            })
+            .collect();
+        for (&i, &c) in todo.iter().zip(&found) {
+            cur.nn[i as usize] = c;
+        }
+        // mutual pairs; `mate` of both, `new_pos` of every position
+        mate.clear();
+        mate.resize(m, NONE);
+        new_pos.clear();
+        new_pos.resize(m, NONE);
+        let mut count = 0u32;
+        let mut pairs = 0usize;
+        for i in 0..m {
+            if mate[i] != NONE {
+                continue; // the upper part of a pair
             }
-            chain.push(tree.slot_cluster[cursor]);
+            let j = cur.nn[i].1 as usize;
+            if j > i && cur.nn[j].1 as usize == i {
+                mate[i] = j as u32;
+                mate[j] = i as u32;
+                new_pos[j] = count;
+                pairs += 1;
+            }
+            new_pos[i] = count;
+            count += 1;
         }
-        let a = *chain.last().expect("chain is not empty");
-        let previous = if chain.len() >= 2 { chain[chain.len() - 2] } else { NONE };
-        let start = if previous == NONE {
-            (NONE, f32::INFINITY)
-        } else {
-            (previous, cluster_distance(&cluster_box[a as usize], &cluster_box[previous as usize]))
-        };
-        let (b, distance) = tree.nearest(&cluster_box[a as usize], cluster_slot[a as usize], start, &mut stack);
-        assert_ne!(b, NONE, "an active cluster always has a neighbour (another cluster is active)");
-        if b != previous {
-            chain.push(b);
-            continue;
+        next.boxes.clear();
+        next.ids.clear();
+        next.keys.clear();
+        next.nn.clear();
+        next.hint.clear();
+        todo.clear();
+        for i in 0..m {
+            let j = mate[i] as usize;
+            if j == NONE as usize {
+                let (d, t) = cur.nn[i];
+                let t = t as usize;
+                next.boxes.push(cur.boxes[i]);
+                next.ids.push(cur.ids[i]);
+                next.keys.push(cur.keys[i]);
+                if mate[t] == NONE {
+                    next.nn.push((d, new_pos[t]));
+                    next.hint.push(FRESH);
+                } else {
+                    // the neighbour merged: the merged cluster is a good first guess
+                    next.nn.push((f32::INFINITY, NONE));
+                    next.hint.push(new_pos[t]);
+                    todo.push(new_pos[i]);
+                }
+            } else if j > i {
+                let c = (n + merges.len()) as u32;
+                merges.push(Merge {
+                    a: cur.ids[i],
+                    b: cur.ids[j],
+                    distance: cur.nn[i].0,
+                    keys: (cur.keys[i], cur.keys[j]),
+                });
+                next.boxes.push(cur.boxes[i].union(&cur.boxes[j]));
+                next.ids.push(c);
+                next.keys.push(cur.keys[i]);
+                next.nn.push((f32::INFINITY, NONE));
+                next.hint.push(NONE);
+                todo.push(new_pos[i]);
+            }
         }
-        // a and b are mutual nearest neighbours: merge them
-        chain.pop();
-        chain.pop();
-        let c = (n + merges.len()) as u32;
-        let merged = cluster_box[a as usize].union(&cluster_box[b as usize]);
-        cluster_box[c as usize] = merged;
-        let (sa, sb) = (cluster_slot[a as usize], cluster_slot[b as usize]);
-        let (keep, free) = (sa.min(sb), sa.max(sb));
-        tree.set_slot(free, NONE, Aabb::EMPTY);
-        tree.set_slot(keep, c, merged);
-        cluster_slot[c as usize] = keep;
-        merges.push(ChainMerge { a, b, distance });
+        std::mem::swap(&mut cur, &mut next);
+        if pairs * SPARSE_ROUND < m {
+            break;
+        }
+    }
+    if cur.boxes.len() > 1 {
+        nearest_neighbour_chain(&cur, &mut tree, n, &mut merges);
     }
     merges
+}
+
+/// The nearest-neighbour chain over the active clusters `act` (Walter et al. 2008): follow
+/// nearest neighbours until two clusters are each other's nearest, merge them (the merged
+/// cluster takes the lower position, the tree is refitted), repeat. Under the strict order
+/// (distance, position) every chain step is strictly nearer, so the chain ends in a mutual pair.
+fn nearest_neighbour_chain(act: &Active, tree: &mut SearchTree, n: usize, merges: &mut Vec<Merge>) {
+    let m = act.boxes.len();
+    tree.rebuild(&act.boxes);
+    let mut ids = act.ids.clone();
+    let mut chain: Vec<u32> = Vec::new();
+    let mut stack: Vec<(u32, f32)> = Vec::new();
+    let mut cursor = 0usize; // the lowest position that may still hold a cluster
+    for _ in 1..m {
+        loop {
+            if chain.is_empty() {
+                while tree.elems[cursor].is_empty() {
+                    cursor += 1;
+                }
+                chain.push(cursor as u32);
+            }
+            let a = *chain.last().expect("chain is not empty") as usize;
+            let previous = if chain.len() >= 2 { chain[chain.len() - 2] as usize } else { NONE as usize };
+            let start = tree.seed(a, [previous], (f32::INFINITY, NONE));
+            let (distance, b) = tree.nearest(a, start, &mut stack);
+            assert_ne!(b, NONE, "an active cluster always has a neighbour (another cluster is active)");
+            let b = b as usize;
+            if b != previous {
+                chain.push(b as u32);
+                continue;
+            }
+            chain.truncate(chain.len() - 2);
+            let (lo, hi) = (a.min(b), a.max(b));
+            let c = (n + merges.len()) as u32;
+            merges.push(Merge { a: ids[lo], b: ids[hi], distance, keys: (act.keys[lo], act.keys[hi]) });
+            let merged = tree.elems[lo].union(&tree.elems[hi]);
+            tree.set(hi, Aabb::EMPTY);
+            tree.set(lo, merged);
+            ids[lo] = c;
+            break;
+        }
+    }
 }
 
 /// The one-reference-per-leaf tree of a merge sequence over `refs` (cluster `i < n` is
