@@ -2,9 +2,11 @@
 //! triangles and the same rays, single thread, in one run: Embree with its default build
 //! (BVH8 on AVX2, medium build quality) against bvhq's binary scalar kernel on a `sweep_sah`
 //! tree and the wide kernels on that tree collapsed by `bvhq_build::wide` to width 4 (greedy)
-//! and width 8 (greedy, and the SAH-optimal DP with its default parameters; the greedy one
-//! also with the prefetch of hit children off). Counters per ray of the wide trees go to
-//! stderr.
+//! and width 8 (greedy; the SAH-optimal DP with its default parameters, and with leaves of up to
+//! 16 triangles and C_inn = 8; the greedy one also with the prefetch of hit children off). The
+//! wide kernels write into the caller's hit buffer as Embree does (`trace_wide_into`); the
+//! binary kernel's time includes allocating and copying its hits. Counters per ray of the
+//! wide trees go to stderr.
 //!
 //! Before timing, every contender's hits are checked against bvhq's scalar kernel: closest
 //! hits must name the same triangle at a distance within 1e-4 (relative), any-hit queries must
@@ -18,14 +20,14 @@
 //! Scenes from /work/shared/scenes (or $BVHQ_SHARED/scenes), viewpoints from the `.views.json`
 //! beside each; `BVHQ_EMBREE_SCENES=a,b` picks scenes, `BVHQ_EMBREE_ROUNDS=N` the measured
 //! rounds (default 9), `BVHQ_EMBREE_RES=WxH` the image size (default 192x144, 1 sample per
-//! pixel for every ray kind).
+//! pixel for every ray kind), `BVHQ_EMBREE_KINDS=primary,diffuse,shadow,ao` the ray kinds.
 //!
 //! Run: `cargo bench -p bvhq-trace --features embree --bench embree`.
 
 use bvhq_build::wide::{collapse, CollapseKind, CollapseParams};
 use bvhq_core::Scene;
 use bvhq_trace::scalar::trace_rays;
-use bvhq_trace::wide_kernel::{trace_wide_prefetch, trace_wide_with};
+use bvhq_trace::wide_kernel::{trace_wide_into, trace_wide_with, PREFETCH_DEFAULT};
 use bvhq_trace::{machine_info, Hit, Isa, Query, Ray, RayKind, RayParams, RaySet, TraceLayout, WideLayout};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -337,9 +339,18 @@ fn main() {
         let mut df = tree.clone();
         df.reorder_depth_first();
         let mut wides = Vec::new();
-        for (kind, width) in [(CollapseKind::Greedy, 4), (CollapseKind::Greedy, 8), (CollapseKind::Dp, 8)] {
-            let wide = collapse(&df, &CollapseParams::new(kind, width)).expect("collapse");
-            wides.push((format!("bvhq_wide{width}_{}", kind.name()), WideLayout::from_wide(&wide, &scene).unwrap()));
+        // The DP with its defaults (Ylitie et al.'s GPU leaves of at most 3 triangles, the
+        // paper's C_inn = 1.2), and with larger leaves and a dearer node visit: on this CPU an
+        // 8-wide node visit costs several 4-triangle block tests.
+        let dp_cpu = CollapseParams { max_leaf: 16, c_inn: 8.0, ..CollapseParams::new(CollapseKind::Dp, 8) };
+        for (name, params) in [
+            ("greedy".to_string(), CollapseParams::new(CollapseKind::Greedy, 4)),
+            ("greedy".to_string(), CollapseParams::new(CollapseKind::Greedy, 8)),
+            ("dp".to_string(), CollapseParams::new(CollapseKind::Dp, 8)),
+            (format!("dp_leaf{}_cinn{}", dp_cpu.max_leaf, dp_cpu.c_inn), dp_cpu),
+        ] {
+            let wide = collapse(&df, &params).expect("collapse");
+            wides.push((format!("bvhq_wide{}_{name}", params.width), WideLayout::from_wide(&wide, &scene).unwrap()));
         }
         let t_bvhq = t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
@@ -375,18 +386,14 @@ fn main() {
             for (wname, layout) in &wides {
                 runs.push((
                     wname.clone(),
-                    Box::new(move |out: &mut [Hit]| {
-                        out.copy_from_slice(&trace_wide_with(layout, rs, q, Isa::best(), false).hits)
-                    }),
+                    Box::new(move |out: &mut [Hit]| trace_wide_into(layout, rs, q, Isa::best(), PREFETCH_DEFAULT, out)),
                 ));
             }
             // The prefetch of hit children off, on the width-8 greedy tree.
             let w8 = &wides[1].1;
             runs.push((
                 format!("{}_no_prefetch", wides[1].0),
-                Box::new(move |out: &mut [Hit]| {
-                    out.copy_from_slice(&trace_wide_prefetch(w8, rs, q, Isa::best(), false, false).hits)
-                }),
+                Box::new(move |out: &mut [Hit]| trace_wide_into(w8, rs, q, Isa::best(), false, out)),
             ));
             // Checks against bvhq's scalar kernel.
             let reference = trace_rays(&binary, rs, q, false).hits;

@@ -75,5 +75,5 @@ pub use simd::{trace_simd, trace_simd_with, Isa, SimdStats, SimdVariant};
 pub use timing::{
     machine_info, measure_interleaved, measure_interleaved_wide, Kernel, MachineInfo, Timing, TimingParams,
 };
-pub use wide_kernel::{trace_wide, trace_wide_rays, trace_wide_with, WideCounters, WideResult};
+pub use wide_kernel::{trace_wide, trace_wide_into, trace_wide_rays, trace_wide_with, WideCounters, WideResult};
 pub use wide_layout::WideLayout;

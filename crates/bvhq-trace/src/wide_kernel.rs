@@ -614,24 +614,43 @@ pub fn trace_wide_prefetch(
     counters: bool,
     prefetch: bool,
 ) -> WideResult {
-    let isa = if isa.supported() { isa } else { Isa::best() };
     let mut hits = vec![Hit { t: 0.0, tri: Hit::NONE }; rays.len()];
     let mut c = if counters { vec![WideCounters::default(); rays.len()] } else { Vec::new() };
+    run(layout, rays, query, isa, prefetch, &mut hits, counters.then_some(&mut c[..]));
+    WideResult { hits, counters: counters.then_some(c) }
+}
+
+/// Traces `rays` into `hits` (one per ray) without counters and without allocating, as
+/// Embree's `rtcIntersect1` / `rtcOccluded1` write into the caller's rays: for benchmarks
+/// that time the kernel alone.
+///
+/// # Panics
+/// When `hits` and `rays` differ in length.
+pub fn trace_wide_into(layout: &WideLayout, rays: &[Ray], query: Query, isa: Isa, prefetch: bool, hits: &mut [Hit]) {
+    assert_eq!(hits.len(), rays.len(), "trace_wide_into: one hit per ray");
+    run(layout, rays, query, isa, prefetch, hits, None);
+}
+
+/// Dispatches on width, query and counting (`counters`: one entry per ray).
+fn run(
+    layout: &WideLayout,
+    rays: &[Ray],
+    query: Query,
+    isa: Isa,
+    prefetch: bool,
+    hits: &mut [Hit],
+    counters: Option<&mut [WideCounters]>,
+) {
+    let isa = if isa.supported() { isa } else { Isa::best() };
+    let counting = counters.is_some();
+    let c = counters.unwrap_or_default();
     macro_rules! go {
         ($w:literal, $nodes:expr) => {
-            match (counters, query) {
-                (false, Query::Closest) => {
-                    dispatch::<$w, false, false>($nodes, layout, rays, isa, &mut hits, &mut c, prefetch)
-                }
-                (false, Query::Any) => {
-                    dispatch::<$w, false, true>($nodes, layout, rays, isa, &mut hits, &mut c, prefetch)
-                }
-                (true, Query::Closest) => {
-                    dispatch::<$w, true, false>($nodes, layout, rays, isa, &mut hits, &mut c, prefetch)
-                }
-                (true, Query::Any) => {
-                    dispatch::<$w, true, true>($nodes, layout, rays, isa, &mut hits, &mut c, prefetch)
-                }
+            match (counting, query) {
+                (false, Query::Closest) => dispatch::<$w, false, false>($nodes, layout, rays, isa, hits, c, prefetch),
+                (false, Query::Any) => dispatch::<$w, false, true>($nodes, layout, rays, isa, hits, c, prefetch),
+                (true, Query::Closest) => dispatch::<$w, true, false>($nodes, layout, rays, isa, hits, c, prefetch),
+                (true, Query::Any) => dispatch::<$w, true, true>($nodes, layout, rays, isa, hits, c, prefetch),
             }
         };
     }
@@ -639,7 +658,6 @@ pub fn trace_wide_prefetch(
         WideNodes::W4(n) => go!(4, n),
         WideNodes::W8(n) => go!(8, n),
     }
-    WideResult { hits, counters: counters.then_some(c) }
 }
 
 /// Traces rays of one query kind on the calling thread with the best instruction set.

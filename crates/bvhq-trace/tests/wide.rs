@@ -12,7 +12,7 @@ use bvhq_trace::brute::{brute_force, scene_tris};
 use bvhq_trace::scalar::trace_rays;
 use bvhq_trace::simd::Isa;
 use bvhq_trace::triangle::{closer, intersect, RayPre, HIT_SLACK};
-use bvhq_trace::wide_kernel::{trace_wide_with, WideCounters};
+use bvhq_trace::wide_kernel::{trace_wide_into, trace_wide_with, WideCounters};
 use bvhq_trace::{Hit, Query, Ray, TraceLayout, WideLayout};
 use common::*;
 
@@ -306,6 +306,9 @@ fn every_isa_and_the_slow_traversal_agree_on_hits_and_counters() {
                         let counters = got.counters.unwrap();
                         let uncounted = trace_wide_with(&layout, &rays, query, isa, false);
                         assert_eq!(got.hits, uncounted.hits);
+                        let mut into = vec![Hit { t: -1.0, tri: 7 }; rays.len()];
+                        trace_wide_into(&layout, &rays, query, isa, false, &mut into);
+                        assert_eq!(into, got.hits, "trace_wide_into (no prefetch) / {isa:?} / {query:?}");
                         for (i, (s, (h, c))) in slow.iter().zip(got.hits.iter().zip(&counters)).enumerate() {
                             let what = format!(
                                 "{} / {} width {} / {isa:?} / {query:?}: ray {i}",
