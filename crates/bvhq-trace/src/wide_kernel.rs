@@ -15,13 +15,14 @@
 //! distance; a popped entry farther than the current hit (times [`HIT_SLACK`]) is skipped,
 //! and box tests cull against the same limit.
 //!
-//! Any-hit queries (shadow and AO rays) visit the hit children farthest first (key: the
-//! negated entry distance, then the slot). Such a ray starts on a surface, so its nearest child
-//! is the box around its origin, full of small triangles the ray leaves without touching,
-//! while an occluder is anywhere along the segment; near-first order descends that box to the
-//! bottom first. Farthest first took the kitchens' shadow rays from 6 wide-node visits to 1
-//! (docs/performance.md has the measurements). Every entry is then popped unculled: the limit
-//! changes only when the query ends, and the box tests already applied it.
+//! Any-hit queries (shadow and AO rays) enter the farthest hit child (the lowest slot among
+//! equals) and push the others unsorted, the lowest slot on top. Such a ray starts on a
+//! surface, so its nearest child is the box around its origin, full of small triangles the ray
+//! leaves without touching, while an occluder is anywhere along the segment: near-first order
+//! descends that box to the bottom first. Farthest first took the kitchens' shadow rays from 6
+//! wide-node visits to 1; sorting the others as well bought nothing (docs/performance.md has
+//! the measurements). Every entry is popped unculled: the limit changes only when the query
+//! ends, and the box tests already applied it.
 //!
 //! Leaves test their triangles four at a time from the layout's pre-gathered blocks with the
 //! watertight test of Woop, Benthin & Wald: lane `l` performs exactly the operations of
@@ -333,17 +334,6 @@ unsafe fn test_leaf<const COUNT: bool, const ANY: bool>(
     false
 }
 
-/// The key the hit children are visited by, smallest first: the entry distance for closest
-/// hits, its negation for any hits (farthest child first; see the module notes).
-#[inline(always)]
-fn order_key<const ANY: bool>(entry: f32) -> f32 {
-    if ANY {
-        -entry
-    } else {
-        entry
-    }
-}
-
 /// Traces one ray (see the module notes for the order and the culling).
 ///
 /// # Safety
@@ -381,6 +371,22 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
                 counters.nodes += 1;
                 counters.boxes += node.child_count() as u32;
             }
+            if ANY && mask & mask.wrapping_sub(1) != 0 {
+                if prefetch {
+                    prefetch_children(nodes, blocks, node, mask);
+                }
+                let far = farthest::<W>(mask, &dist);
+                // The others in slot order, the lowest on top. SAFETY: see `st`.
+                let mut rest = mask & !(1 << far);
+                while rest != 0 {
+                    let c = 31 - rest.leading_zeros() as usize;
+                    rest &= !(1 << c);
+                    unsafe { st.add(sp).write(entry(node.child_ref(c & (W - 1)), 0.0)) };
+                    sp += 1;
+                }
+                cur = node.child_ref(far);
+                continue;
+            }
             if mask != 0 {
                 let c0 = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
@@ -395,7 +401,7 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
                 mask &= mask - 1;
                 let (c0, c1) = (c0 & (W - 1), c1 & (W - 1));
                 if mask == 0 {
-                    let (t0, t1) = (order_key::<ANY>(dist.0[c0]), order_key::<ANY>(dist.0[c1]));
+                    let (t0, t1) = (dist.0[c0], dist.0[c1]);
                     let (near, far, t_far) = if t1 < t0 { (c1, c0, t0) } else { (c0, c1, t1) };
                     // SAFETY: see `st`.
                     unsafe { st.add(sp).write(entry(node.child_ref(far), t_far)) };
@@ -408,13 +414,13 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
                 let base = sp;
                 // SAFETY: see `st`.
                 unsafe {
-                    st.add(sp).write(entry(node.child_ref(c0), order_key::<ANY>(dist.0[c0])));
-                    st.add(sp + 1).write(entry(node.child_ref(c1), order_key::<ANY>(dist.0[c1])));
+                    st.add(sp).write(entry(node.child_ref(c0), dist.0[c0]));
+                    st.add(sp + 1).write(entry(node.child_ref(c1), dist.0[c1]));
                     sp += 2;
                     while mask != 0 {
                         let c = mask.trailing_zeros() as usize & (W - 1);
                         mask &= mask - 1;
-                        st.add(sp).write(entry(node.child_ref(c), order_key::<ANY>(dist.0[c])));
+                        st.add(sp).write(entry(node.child_ref(c), dist.0[c]));
                         sp += 1;
                     }
                     sort_run(st, base, sp);
@@ -449,6 +455,23 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
             }
         }
     }
+}
+
+/// The hit child (bit of `mask`, at least one set) with the largest entry distance, the
+/// lowest slot among equals.
+#[inline(always)]
+fn farthest<const W: usize>(mask: u32, dist: &Lanes<W>) -> usize {
+    let mut m = mask;
+    let mut far = m.trailing_zeros() as usize & (W - 1);
+    m &= m - 1;
+    while m != 0 {
+        let c = m.trailing_zeros() as usize & (W - 1);
+        m &= m - 1;
+        if dist.0[c] > dist.0[far] {
+            far = c;
+        }
+    }
+    far
 }
 
 /// Cache hints for the hit children (bits of `mask`) of `node`: every line of an inner

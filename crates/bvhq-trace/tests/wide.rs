@@ -82,7 +82,8 @@ fn wide_trees(bvh: &Bvh) -> Vec<WideBvh> {
 
 /// The slow wide traversal, on the core [`WideBvh`] (not the layout): recursion-free, the
 /// children of a node in the wide tree's order, hit children visited by (entry distance,
-/// slot) for closest hits and by (entry distance descending, slot) for any hits, culled against the closest hit times [`HIT_SLACK`], each leaf's distinct triangles in
+/// slot) for closest hits; for any hits the farthest first (then the lowest slot), the others
+/// by slot; culled against the closest hit times [`HIT_SLACK`], each leaf's distinct triangles in
 /// reference order. Box tests per child with the plain f32 slab test of the binary kernels.
 fn slow_wide(wide: &WideBvh, scene: &Scene, ray: &Ray, query: Query) -> (Hit, WideCounters) {
     let pre = RayPre::new(ray);
@@ -145,11 +146,17 @@ fn slow_wide(wide: &WideBvh, scene: &Scene, ray: &Ray, query: Query) -> (Hit, Wi
                         slab(&wide.nodes[k as usize].bounds, best.t * HIT_SLACK).map(|t| (t, slot, k as usize))
                     })
                     .collect();
-                // Closest hit: the nearest (then the lowest slot) pops first; any hit: the
-                // farthest (then the lowest slot).
                 match query {
+                    // the nearest (then the lowest slot) pops first
                     Query::Closest => hit.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1))),
-                    Query::Any => hit.sort_by(|a, b| a.0.total_cmp(&b.0).then(b.1.cmp(&a.1))),
+                    // the farthest (then the lowest slot) pops first, the others by slot
+                    Query::Any => {
+                        hit.sort_by(|a, b| b.1.cmp(&a.1));
+                        if let Some(far) = (0..hit.len()).rev().reduce(|f, i| if hit[i].0 > hit[f].0 { i } else { f }) {
+                            let e = hit.remove(far);
+                            hit.push(e);
+                        }
+                    }
                 }
                 stack.extend(hit.iter().map(|&(t, _, k)| (k, t)));
             }
