@@ -55,6 +55,14 @@ pub struct WideArgs {
     /// leaves of up to 3 triangles) or `greedy` (Embree's: open the largest child).
     #[arg(long = "wide-collapse", default_value = "dp")]
     pub wide_collapse: String,
+    /// DP collapse: the most distinct triangles in a wide leaf merged from binary leaves
+    /// (default 3, Ylitie et al.'s; larger leaves suit the CPU's 4-triangle blocks).
+    #[arg(long = "wide-max-leaf", default_value_t = bvhq_build::wide::DEFAULT_MAX_LEAF)]
+    pub wide_max_leaf: u32,
+    /// DP collapse: the cost of one wide-node visit against one triangle test (default the
+    /// paper's 1.2; in `metrics`, its --c-inn, the cost the wide SAH is reported with).
+    #[arg(long = "wide-c-inn")]
+    pub wide_c_inn: Option<f64>,
 }
 
 impl WideArgs {
@@ -63,8 +71,14 @@ impl WideArgs {
         let kind: CollapseKind = self.wide_collapse.parse().map_err(|e: bvhq_build::BuildError| {
             CliError::usage(format!("--wide-collapse {}: {e}", self.wide_collapse))
         })?;
-        let p = CollapseParams::new(kind, self.width);
-        p.check().map_err(|e| CliError::usage(format!("--width {}: {e}", self.width)))?;
+        let c_inn = self.wide_c_inn.unwrap_or(bvhq_core::C_INN);
+        let p = CollapseParams { max_leaf: self.wide_max_leaf, c_inn, ..CollapseParams::new(kind, self.width) };
+        p.check().map_err(|e| {
+            CliError::usage(format!(
+                "--width {} --wide-max-leaf {} --wide-c-inn {c_inn}: {e}",
+                self.width, self.wide_max_leaf
+            ))
+        })?;
         Ok(if self.width == 2 { None } else { Some(p) })
     }
 }
@@ -435,7 +449,7 @@ pub fn metrics(a: MetricsArgs) -> Result<(), CliError> {
     let m = tree_metrics(&bvh, &scene, cost);
     let wm = match wide {
         Some(p) => {
-            let p = CollapseParams { c_inn: cost.c_inn, c_tri: cost.c_tri, ..p };
+            let p = CollapseParams { c_inn: a.wide.wide_c_inn.unwrap_or(cost.c_inn), c_tri: cost.c_tri, ..p };
             let (w, _) = collapse_wide(&bvh, &scene, &p)?;
             Some(wide_tree_metrics(&w, &scene, cost, None))
         }

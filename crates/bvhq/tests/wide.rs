@@ -52,6 +52,22 @@ fn build_and_metrics_print_the_wide_tree_and_keep_the_file_binary() {
     assert_eq!(j["wide"]["collapse"]["max_leaf"], 3);
     assert!(j["wide"]["epo"].as_f64().unwrap() > 0.0);
 
+    // the DP's leaf limit and node cost are parameters, recorded with the wide tree
+    let j: serde_json::Value = serde_json::from_str(&ok(
+        p,
+        &["metrics", "a.bvhq", "--width", "8", "--wide-max-leaf", "16", "--wide-c-inn", "8", "--json"],
+    ))
+    .unwrap();
+    assert_eq!(j["wide"]["collapse"]["max_leaf"], 16);
+    assert_eq!(j["wide"]["collapse"]["c_inn"], 8.0);
+    let dp8_big = j["wide"]["sah"].as_f64().unwrap_or_else(|| panic!("no wide SAH in {j}"));
+    let dp8_big_default_costs = field(&ok(p, &["metrics", "a.bvhq", "--width", "8", "--wide-max-leaf", "16"]), "SAH_W");
+    assert!(
+        dp8_big_default_costs <= dp8,
+        "a larger leaf limit cannot raise the optimum: {dp8_big_default_costs} {dp8}"
+    );
+    assert!(dp8_big > 0.0);
+
     let c = ok(p, &["compare", ZOO, "--builders", "lbvh,sweep_sah", "--width", "4", "--wide-collapse", "greedy"]);
     assert!(c.contains("SAH_W") && c.contains("4-wide, greedy collapse"), "{c}");
 }
@@ -79,6 +95,8 @@ fn bad_widths_and_collapses_are_exit_2_without_output() {
         ("--width", "3", "must be 2, 4 or 8"),
         ("--width", "16", "must be 2, 4 or 8"),
         ("--wide-collapse", "fast", "'dp' or 'greedy'"),
+        ("--wide-max-leaf", "0", "max_leaf"),
+        ("--wide-c-inn", "0", "c_inn"),
     ] {
         let o = bvhq(p, &["build", ZOO, "--builder", "lbvh", flag, value, "--out", "x.bvhq"]);
         let e = String::from_utf8_lossy(&o.stderr);
