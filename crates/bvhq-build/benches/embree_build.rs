@@ -19,6 +19,12 @@
 //! Embree of the medians. Embree's time includes the copy of its primitive array (the build
 //! consumes it) but not the reading of the scene; bvhq's includes computing its references.
 //!
+//! Beside the generic builder, each quality's own scene build (`rtcCommitScene` after
+//! `rtcSetSceneBuildQuality`: Embree's BVH8 (or BVH4) over 4-triangle leaves, what its renderers
+//! trace; faster than `rtcBuildBVH`, which calls back for every node and leaf) is timed on
+//! the same device, from the copy of the triangles into Embree's buffers; its tree is not
+//! visible through the API, so it has no SAH column.
+//!
 //! Scenes: the Stanford dragon from ../shared/scenes (or $BVHQ_SHARED/scenes) and the zoo's
 //! conference at 1M triangles (about 10 minutes in all on 2 cores, most of it sbvh);
 //! `BVHQ_BUILD_SCENES=a,b` picks others (a file name in the shared folder, a path, or a
@@ -38,105 +44,9 @@ use std::time::Instant;
 #[path = "common/mod.rs"]
 mod common;
 
-/// A hand-written binding of the Embree 3 builder calls used here, following
-/// /usr/include/embree3 (3.13): rtcore_device.h, rtcore_builder.h, rtcore_common.h.
-#[allow(non_camel_case_types, non_snake_case, dead_code, clippy::upper_case_acronyms)]
-mod ffi {
-    use std::ffi::{c_char, c_uint, c_void};
-
-    pub type RTCDevice = *mut c_void;
-    pub type RTCBVH = *mut c_void;
-    pub type RTCThreadLocalAllocator = *mut c_void;
-
-    pub const RTC_BUILD_QUALITY_LOW: c_uint = 0;
-    pub const RTC_BUILD_QUALITY_MEDIUM: c_uint = 1;
-    pub const RTC_BUILD_QUALITY_HIGH: c_uint = 2;
-    pub const RTC_BUILD_FLAG_NONE: c_uint = 0;
-
-    #[repr(C, align(32))]
-    #[derive(Clone, Copy, Debug)]
-    pub struct RTCBuildPrimitive {
-        pub lower_x: f32,
-        pub lower_y: f32,
-        pub lower_z: f32,
-        pub geomID: c_uint,
-        pub upper_x: f32,
-        pub upper_y: f32,
-        pub upper_z: f32,
-        pub primID: c_uint,
-    }
-
-    #[repr(C, align(16))]
-    #[derive(Clone, Copy, Debug)]
-    pub struct RTCBounds {
-        pub lower_x: f32,
-        pub lower_y: f32,
-        pub lower_z: f32,
-        pub align0: f32,
-        pub upper_x: f32,
-        pub upper_y: f32,
-        pub upper_z: f32,
-        pub align1: f32,
-    }
-
-    pub type RTCCreateNodeFunction =
-        unsafe extern "C" fn(allocator: RTCThreadLocalAllocator, child_count: c_uint, user: *mut c_void) -> *mut c_void;
-    pub type RTCSetNodeChildrenFunction =
-        unsafe extern "C" fn(node: *mut c_void, children: *mut *mut c_void, child_count: c_uint, user: *mut c_void);
-    pub type RTCSetNodeBoundsFunction =
-        unsafe extern "C" fn(node: *mut c_void, bounds: *mut *const RTCBounds, child_count: c_uint, user: *mut c_void);
-    pub type RTCCreateLeafFunction = unsafe extern "C" fn(
-        allocator: RTCThreadLocalAllocator,
-        primitives: *const RTCBuildPrimitive,
-        count: usize,
-        user: *mut c_void,
-    ) -> *mut c_void;
-    pub type RTCSplitPrimitiveFunction = unsafe extern "C" fn(
-        primitive: *const RTCBuildPrimitive,
-        dimension: c_uint,
-        position: f32,
-        left: *mut RTCBounds,
-        right: *mut RTCBounds,
-        user: *mut c_void,
-    );
-    pub type RTCProgressMonitorFunction = unsafe extern "C" fn(ptr: *mut c_void, n: f64) -> bool;
-
-    #[repr(C)]
-    pub struct RTCBuildArguments {
-        pub byteSize: usize,
-        pub buildQuality: c_uint,
-        pub buildFlags: c_uint,
-        pub maxBranchingFactor: c_uint,
-        pub maxDepth: c_uint,
-        pub sahBlockSize: c_uint,
-        pub minLeafSize: c_uint,
-        pub maxLeafSize: c_uint,
-        pub traversalCost: f32,
-        pub intersectionCost: f32,
-        pub bvh: RTCBVH,
-        pub primitives: *mut RTCBuildPrimitive,
-        pub primitiveCount: usize,
-        pub primitiveArrayCapacity: usize,
-        pub createNode: Option<RTCCreateNodeFunction>,
-        pub setNodeChildren: Option<RTCSetNodeChildrenFunction>,
-        pub setNodeBounds: Option<RTCSetNodeBoundsFunction>,
-        pub createLeaf: Option<RTCCreateLeafFunction>,
-        pub splitPrimitive: Option<RTCSplitPrimitiveFunction>,
-        pub buildProgress: Option<RTCProgressMonitorFunction>,
-        pub userPtr: *mut c_void,
-    }
-
-    #[link(name = "embree3")]
-    extern "C" {
-        pub fn rtcNewDevice(config: *const c_char) -> RTCDevice;
-        pub fn rtcReleaseDevice(device: RTCDevice);
-        pub fn rtcGetDeviceError(device: RTCDevice) -> c_uint;
-        pub fn rtcNewBVH(device: RTCDevice) -> RTCBVH;
-        pub fn rtcBuildBVH(args: *const RTCBuildArguments) -> *mut c_void;
-        pub fn rtcThreadLocalAlloc(allocator: RTCThreadLocalAllocator, bytes: usize, align: usize) -> *mut c_void;
-        pub fn rtcReleaseBVH(bvh: RTCBVH);
-    }
-}
+/// The Embree 3 binding, shared with bvhq-trace's Embree bench.
+#[path = "../../bvhq-trace/benches/embree_ffi/mod.rs"]
+mod ffi;
 
 /// The nodes the callbacks build in Embree's thread-local memory (freed with the RTCBVH).
 /// Both start with the tag, so a child pointer can be read as either.
@@ -359,6 +269,22 @@ impl<'a> EmbreeBuilder<'a> {
     }
 }
 
+impl EmbreeBuilder<'_> {
+    /// Builds Embree's own acceleration structure once (`rtcCommitScene` with `quality` on
+    /// this device: BVH8 or BVH4 with 4-triangle leaves, as its renderers use): ms, from the
+    /// copy of the triangles into Embree's buffers to the committed scene.
+    fn commit(&self, quality: u32) -> f64 {
+        let t0 = Instant::now();
+        // SAFETY: the device is live; the scene is released once, after the build.
+        unsafe {
+            let es = ffi::commit_triangle_scene(self.device, self.scene, quality);
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            ffi::rtcReleaseScene(es);
+            ms
+        }
+    }
+}
+
 impl Drop for EmbreeBuilder<'_> {
     fn drop(&mut self) {
         // SAFETY: the device was made by rtcNewDevice and every BVH on it is released.
@@ -411,7 +337,7 @@ fn main() {
     let pairs: Vec<_> = PAIRS.iter().filter(|p| wanted.iter().any(|w| w == p.0)).collect();
     println!("rounds: {rounds} (after one warm-up), medians in ms");
     println!(
-        "{:<26} {:>8} {:>3} {:>11} {:>10} {:>8} {:>11} {:>7} {:>8} {:>8} {:>8} {:>8}",
+        "{:<26} {:>8} {:>3} {:>11} {:>10} {:>8} {:>11} {:>7} {:>10} {:>7} {:>8} {:>8} {:>8} {:>8}",
         "scene",
         "tris",
         "thr",
@@ -419,6 +345,8 @@ fn main() {
         "bvhq ms",
         "embree",
         "embree ms",
+        "ratio",
+        "scene ms",
         "ratio",
         "SAH bvhq",
         "SAH emb",
@@ -431,22 +359,25 @@ fn main() {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().expect("rayon pool");
             let embree = EmbreeBuilder::new(&scene, t);
             let builders: Vec<_> = pairs.iter().map(|p| make_builder(p.0, &[]).expect("builder")).collect();
-            // contender 2i: bvhq's builder of pair i; 2i + 1: Embree's quality
-            let k = 2 * pairs.len();
+            // contender 3i: bvhq's builder of pair i; 3i + 1: rtcBuildBVH at its quality;
+            // 3i + 2: rtcCommitScene at that quality
+            let k = 3 * pairs.len();
             let mut times = vec![Vec::new(); k];
-            let mut sah = vec![0.0; k];
-            let mut dup = vec![0.0; k];
+            let mut sah = vec![f64::NAN; k];
+            let mut dup = vec![f64::NAN; k];
             for round in 0..=rounds {
                 for j in 0..k {
                     let c = (j + round) % k;
-                    let i = c / 2;
-                    let (ms, s, d) = if c % 2 == 0 {
-                        let t0 = Instant::now();
-                        let bvh = pool.install(|| builders[i].build(&scene).expect("build"));
-                        let ms = t0.elapsed().as_secs_f64() * 1e3;
-                        (ms, common::sah(&bvh), bvh.refs.len() as f64 / scene.triangle_count() as f64 - 1.0)
-                    } else {
-                        embree.build(pairs[i].1)
+                    let i = c / 3;
+                    let (ms, s, d) = match c % 3 {
+                        0 => {
+                            let t0 = Instant::now();
+                            let bvh = pool.install(|| builders[i].build(&scene).expect("build"));
+                            let ms = t0.elapsed().as_secs_f64() * 1e3;
+                            (ms, common::sah(&bvh), bvh.refs.len() as f64 / scene.triangle_count() as f64 - 1.0)
+                        }
+                        1 => embree.build(pairs[i].1),
+                        _ => (embree.commit(pairs[i].1), f64::NAN, f64::NAN),
                     };
                     (sah[c], dup[c]) = (s, d);
                     if round > 0 {
@@ -455,9 +386,9 @@ fn main() {
                 }
             }
             for (i, p) in pairs.iter().enumerate() {
-                let (tb, te) = (median(&times[2 * i]), median(&times[2 * i + 1]));
+                let (tb, te, ts) = (median(&times[3 * i]), median(&times[3 * i + 1]), median(&times[3 * i + 2]));
                 println!(
-                    "{:<26} {:>8} {:>3} {:>11} {:>10.1} {:>8} {:>11.1} {:>7.2} {:>8.3} {:>8.3} {:>8.4} {:>8.4}",
+                    "{:<26} {:>8} {:>3} {:>11} {:>10.1} {:>8} {:>11.1} {:>7.2} {:>10.1} {:>7.2} {:>8.3} {:>8.3} {:>8.4} {:>8.4}",
                     spec,
                     scene.triangle_count(),
                     t,
@@ -466,10 +397,12 @@ fn main() {
                     p.2,
                     te,
                     tb / te,
-                    sah[2 * i],
-                    sah[2 * i + 1],
-                    dup[2 * i],
-                    dup[2 * i + 1]
+                    ts,
+                    tb / ts,
+                    sah[3 * i],
+                    sah[3 * i + 1],
+                    dup[3 * i],
+                    dup[3 * i + 1]
                 );
             }
         }

@@ -32,99 +32,8 @@ use bvhq_trace::{machine_info, Hit, Isa, Query, Ray, RayKind, RayParams, RaySet,
 use std::path::PathBuf;
 use std::time::Instant;
 
-/// A hand-written binding of the dozen Embree 3 calls this harness needs. Bindings on
-/// crates.io could not be searched from the development machine (`cargo search` had no
-/// registry access), and the Embree 3 crates known there are not kept up to date; the
-/// declarations below follow /usr/include/embree3 (3.13) field by field.
-#[allow(non_camel_case_types, non_snake_case, dead_code)]
-mod ffi {
-    use std::ffi::{c_char, c_uint, c_void};
-
-    pub type RTCDevice = *mut c_void;
-    pub type RTCScene = *mut c_void;
-    pub type RTCGeometry = *mut c_void;
-
-    pub const RTC_GEOMETRY_TYPE_TRIANGLE: c_uint = 0;
-    pub const RTC_BUFFER_TYPE_INDEX: c_uint = 0;
-    pub const RTC_BUFFER_TYPE_VERTEX: c_uint = 1;
-    pub const RTC_FORMAT_UINT3: c_uint = 0x5003;
-    pub const RTC_FORMAT_FLOAT3: c_uint = 0x9003;
-    pub const RTC_INVALID_GEOMETRY_ID: c_uint = u32::MAX;
-    pub const RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT: c_uint = 0;
-
-    /// `struct RTCIntersectContext` with RTC_MAX_INSTANCE_LEVEL_COUNT = 1 and RTC_MIN_WIDTH
-    /// off (rtcore_config.h of the installed build).
-    #[repr(C)]
-    pub struct RTCIntersectContext {
-        pub flags: c_uint,
-        pub filter: *const c_void,
-        pub instID: [c_uint; 1],
-    }
-
-    #[repr(C, align(16))]
-    #[derive(Clone, Copy)]
-    pub struct RTCRay {
-        pub org: [f32; 3],
-        pub tnear: f32,
-        pub dir: [f32; 3],
-        pub time: f32,
-        pub tfar: f32,
-        pub mask: c_uint,
-        pub id: c_uint,
-        pub flags: c_uint,
-    }
-
-    #[repr(C, align(16))]
-    #[derive(Clone, Copy)]
-    pub struct RTCHit {
-        pub Ng: [f32; 3],
-        pub u: f32,
-        pub v: f32,
-        pub primID: c_uint,
-        pub geomID: c_uint,
-        pub instID: [c_uint; 1],
-    }
-
-    #[repr(C)]
-    #[derive(Clone, Copy)]
-    pub struct RTCRayHit {
-        pub ray: RTCRay,
-        pub hit: RTCHit,
-    }
-
-    #[link(name = "embree3")]
-    extern "C" {
-        pub fn rtcNewDevice(config: *const c_char) -> RTCDevice;
-        pub fn rtcReleaseDevice(device: RTCDevice);
-        pub fn rtcGetDeviceError(device: RTCDevice) -> c_uint;
-        pub fn rtcNewScene(device: RTCDevice) -> RTCScene;
-        pub fn rtcReleaseScene(scene: RTCScene);
-        pub fn rtcNewGeometry(device: RTCDevice, kind: c_uint) -> RTCGeometry;
-        pub fn rtcReleaseGeometry(geometry: RTCGeometry);
-        pub fn rtcSetNewGeometryBuffer(
-            geometry: RTCGeometry,
-            kind: c_uint,
-            slot: c_uint,
-            format: c_uint,
-            byte_stride: usize,
-            item_count: usize,
-        ) -> *mut c_void;
-        pub fn rtcCommitGeometry(geometry: RTCGeometry);
-        pub fn rtcAttachGeometry(scene: RTCScene, geometry: RTCGeometry) -> c_uint;
-        pub fn rtcCommitScene(scene: RTCScene);
-        pub fn rtcIntersect1(scene: RTCScene, context: *mut RTCIntersectContext, rayhit: *mut RTCRayHit);
-        pub fn rtcOccluded1(scene: RTCScene, context: *mut RTCIntersectContext, ray: *mut RTCRay);
-    }
-
-    /// `rtcInitIntersectContext` (an inline function of the header).
-    pub fn init_context() -> RTCIntersectContext {
-        RTCIntersectContext {
-            flags: RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT,
-            filter: std::ptr::null(),
-            instID: [RTC_INVALID_GEOMETRY_ID],
-        }
-    }
-}
+#[path = "embree_ffi/mod.rs"]
+mod ffi;
 
 /// An Embree device and scene holding one triangle mesh, released on drop.
 struct Embree {
@@ -134,39 +43,14 @@ struct Embree {
 
 impl Embree {
     /// The scene's triangles in id order (Embree's primID = bvhq's triangle id), built with
-    /// Embree's defaults; one build thread, so that the build does not crowd the machine.
+    /// Embree's defaults (medium quality); one build thread, so that the build does not crowd
+    /// the machine.
     fn new(scene: &Scene) -> Embree {
-        // SAFETY: the calls follow the Embree 3 API: every pointer passed is valid for the
-        // call, the buffers returned by rtcSetNewGeometryBuffer hold `item_count` items of
-        // `byte_stride` bytes and are filled within those bounds.
+        // SAFETY: a NUL-terminated configuration string; the device is live for the build.
         unsafe {
             let device = ffi::rtcNewDevice(c"threads=1".as_ptr());
             assert!(!device.is_null(), "rtcNewDevice failed");
-            let es = ffi::rtcNewScene(device);
-            let geom = ffi::rtcNewGeometry(device, ffi::RTC_GEOMETRY_TYPE_TRIANGLE);
-            let nv = scene.positions.len();
-            let vb = ffi::rtcSetNewGeometryBuffer(geom, ffi::RTC_BUFFER_TYPE_VERTEX, 0, ffi::RTC_FORMAT_FLOAT3, 12, nv)
-                as *mut f32;
-            assert!(!vb.is_null(), "vertex buffer");
-            for (i, p) in scene.positions.iter().enumerate() {
-                *vb.add(3 * i) = p.x;
-                *vb.add(3 * i + 1) = p.y;
-                *vb.add(3 * i + 2) = p.z;
-            }
-            let nt = scene.indices.len();
-            let ib = ffi::rtcSetNewGeometryBuffer(geom, ffi::RTC_BUFFER_TYPE_INDEX, 0, ffi::RTC_FORMAT_UINT3, 12, nt)
-                as *mut u32;
-            assert!(!ib.is_null(), "index buffer");
-            for (i, t) in scene.indices.iter().enumerate() {
-                for (k, &v) in t.iter().enumerate() {
-                    *ib.add(3 * i + k) = v;
-                }
-            }
-            ffi::rtcCommitGeometry(geom);
-            ffi::rtcAttachGeometry(es, geom);
-            ffi::rtcReleaseGeometry(geom);
-            ffi::rtcCommitScene(es);
-            assert_eq!(ffi::rtcGetDeviceError(device), 0, "Embree reported an error while building");
+            let es = ffi::commit_triangle_scene(device, scene, ffi::RTC_BUILD_QUALITY_MEDIUM);
             Embree { device, scene: es }
         }
     }

@@ -151,7 +151,7 @@ fn slow_wide(wide: &WideBvh, scene: &Scene, ray: &Ray, query: Query) -> (Hit, Wi
                     Query::Closest => hit.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1))),
                     // the farthest (then the lowest slot) pops first, the others by slot
                     Query::Any => {
-                        hit.sort_by(|a, b| b.1.cmp(&a.1));
+                        hit.sort_by_key(|h| std::cmp::Reverse(h.1));
                         if let Some(far) = (0..hit.len()).rev().reduce(|f, i| if hit[i].0 > hit[f].0 { i } else { f }) {
                             let e = hit.remove(far);
                             hit.push(e);
