@@ -6,7 +6,7 @@
 //! here) and a hash of the tree file bytes, which must not depend on the thread count.
 //!
 //! Scenes: the Stanford dragon from the shared scenes directory (`$BVHQ_SHARED/scenes`, else
-//! `/work/shared/scenes`; skipped with a message when absent) and the zoo's `scanned` scene at
+//! `../shared/scenes` beside the repository; skipped with a message when absent) and the zoo's `scanned` scene at
 //! one million triangles; other `bvhq_scenes::open_scene` specs may be given as arguments.
 //!
 //! `cargo bench -p bvhq-build --bench agglo [-- SCENE ...]`
@@ -14,7 +14,6 @@
 use bvhq_build::make_builder;
 use bvhq_core::stats::median;
 use bvhq_core::{treefile, Bvh};
-use std::path::PathBuf;
 use std::time::Instant;
 
 #[path = "common/mod.rs"]
@@ -22,16 +21,9 @@ mod common;
 use common::sah;
 
 /// FNV-1a of the tree file bytes (nodes and references).
-fn tree_hash(bvh: &Bvh) -> u64 {
-    let bytes = treefile::to_bytes(bvh, serde_json::json!({}));
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3))
-}
-
-fn scene_dir() -> PathBuf {
-    match std::env::var("BVHQ_SHARED") {
-        Ok(s) => PathBuf::from(s).join("scenes"),
-        Err(_) => PathBuf::from("/work/shared/scenes"),
-    }
+/// The tree's content hash (its file bytes), to show that 1 and 2 threads give the same tree.
+fn tree_hash(bvh: &Bvh) -> String {
+    bvhq_core::hash::content_hash(&[&treefile::to_bytes(bvh, serde_json::json!({}))])
 }
 
 fn main() {
@@ -39,14 +31,14 @@ fn main() {
     let mut specs: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
     if specs.is_empty() {
         specs = vec![
-            scene_dir().join("stanford-dragon.ply").to_string_lossy().into_owned(),
+            common::shared_scenes().join("stanford-dragon.ply").to_string_lossy().into_owned(),
             "zoo:scanned:1000000:1".into(),
         ];
     }
     let reps: usize = std::env::var("BVHQ_BENCH_REPS").ok().and_then(|s| s.parse().ok()).unwrap_or(3).max(1);
     let builder = make_builder("agglo", &[]).expect("agglo");
     println!("reps: {reps}");
-    println!("{:<28} {:>9} {:>8} {:>10} {:>10} {:>18}", "scene", "tris", "threads", "ms", "SAH", "tree hash");
+    println!("{:<28} {:>9} {:>8} {:>10} {:>10} {:>34}", "scene", "tris", "threads", "ms", "SAH", "tree hash");
     for spec in &specs {
         let scene = match bvhq_scenes::open_scene(spec) {
             Ok(s) => s,
@@ -67,7 +59,7 @@ fn main() {
             }
             let bvh = last.expect("at least one build");
             println!(
-                "{:<28} {:>9} {:>8} {:>10.1} {:>10.4} {:>18x}",
+                "{:<28} {:>9} {:>8} {:>10.1} {:>10.4} {:>34}",
                 scene.name,
                 scene.triangle_count(),
                 threads,

@@ -3,7 +3,7 @@
 //! parameters) of that tree, and each collapse's time as a fraction of the build's.
 //!
 //! Scenes are PLY files of the shared scenes directory (`$BVHQ_SHARED/scenes`, else
-//! `/work/shared/scenes`), named by `BVHQ_COLLAPSE_SCENES` (comma-separated file stems,
+//! `../shared/scenes` beside the repository), named by `BVHQ_COLLAPSE_SCENES` (comma-separated file stems,
 //! default `stanford-dragon,bitterli-country-kitchen`); a missing one is skipped with a
 //! message. Threads: 1 and 2, each in its own rayon pool. `BVHQ_BENCH_REPS` rounds (default
 //! 7); a round times one build, one greedy and one DP collapse, interleaved so that a slow
@@ -15,15 +15,10 @@ use bvhq_build::make_builder;
 use bvhq_build::wide::{collapse, CollapseKind, CollapseParams};
 use bvhq_core::stats::median;
 use bvhq_core::Scene;
-use std::path::PathBuf;
-use std::time::Instant;
 
-fn scene_dir() -> PathBuf {
-    match std::env::var("BVHQ_SHARED") {
-        Ok(s) => PathBuf::from(s).join("scenes"),
-        Err(_) => PathBuf::from("/work/shared/scenes"),
-    }
-}
+#[path = "common/mod.rs"]
+mod common;
+use std::time::Instant;
 
 /// Milliseconds taken by `f`, and its result.
 fn timed<T>(f: impl FnOnce() -> T) -> (f64, T) {
@@ -70,7 +65,7 @@ fn main() {
     let names =
         std::env::var("BVHQ_COLLAPSE_SCENES").unwrap_or_else(|_| "stanford-dragon,bitterli-country-kitchen".into());
     let reps: usize = std::env::var("BVHQ_BENCH_REPS").ok().and_then(|s| s.parse().ok()).unwrap_or(7).max(1);
-    let dir = scene_dir();
+    let dir = common::shared_scenes();
     println!("scenes from {}, {reps} rounds, medians in ms", dir.display());
     println!(
         "{:<26} {:>9} {:>3} {:>11} {:>10} {:>7} {:>10} {:>7} {:>9} {:>9}",

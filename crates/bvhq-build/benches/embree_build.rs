@@ -38,7 +38,6 @@
 use bvhq_build::make_builder;
 use bvhq_core::stats::median;
 use bvhq_core::{Aabb, Scene, Vec3};
-use std::path::PathBuf;
 use std::time::Instant;
 
 #[path = "common/mod.rs"]
@@ -292,13 +291,6 @@ impl Drop for EmbreeBuilder<'_> {
     }
 }
 
-fn shared_scenes() -> PathBuf {
-    match std::env::var("BVHQ_SHARED") {
-        Ok(s) => PathBuf::from(s).join("scenes"),
-        Err(_) => PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/scenes")),
-    }
-}
-
 fn list(var: &str, default: &[&str]) -> Vec<String> {
     match std::env::var(var) {
         Ok(s) => s.split(',').map(str::trim).filter(|s| !s.is_empty()).map(String::from).collect(),
@@ -307,7 +299,7 @@ fn list(var: &str, default: &[&str]) -> Vec<String> {
 }
 
 fn open(spec: &str) -> Option<Scene> {
-    let in_shared = shared_scenes().join(spec);
+    let in_shared = common::shared_scenes().join(spec);
     let path = if !spec.starts_with("zoo:") && in_shared.exists() {
         in_shared.to_string_lossy().into_owned()
     } else {

@@ -1,10 +1,11 @@
-//! Shared by the sbvh bench, the split_report and build_one examples and the split-builder
+//! Shared by the benches, the split_report and build_one examples and the split-builder
 //! tests: the SAH of a tree computed directly (bvhq-metrics depends on this crate, so it
-//! cannot be used here).
+//! cannot be used here), and where the shared scenes are.
 
 use bvhq_core::{Bvh, NodeKind};
 
 /// SAH with C_inn 1.2, C_tri 1.0, distinct triangles per leaf.
+#[allow(dead_code)] // not every target that includes this module scores trees
 pub fn sah(bvh: &Bvh) -> f64 {
     let mut total = 0.0;
     for n in &bvh.nodes {
@@ -20,4 +21,14 @@ pub fn sah(bvh: &Bvh) -> f64 {
         }
     }
     total / bvh.root().bounds.surface_area_f64()
+}
+
+/// The shared scenes folder: `$BVHQ_SHARED/scenes`, else `../shared/scenes` beside the
+/// repository.
+#[allow(dead_code)] // not every target that includes this module loads shared scenes
+pub fn shared_scenes() -> std::path::PathBuf {
+    match std::env::var("BVHQ_SHARED") {
+        Ok(s) => std::path::PathBuf::from(s).join("scenes"),
+        Err(_) => concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/scenes").into(),
+    }
 }
