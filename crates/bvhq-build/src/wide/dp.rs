@@ -205,7 +205,10 @@ impl<const W: usize> Plan for Optimum<'_, W> {
         while i > 1 && choice(row, i) == FEWER {
             i -= 1;
         }
+        if i == 1 {
+            return None;
+        }
         let k = choice(row, i) as usize;
-        (i > 1).then_some((k, i - k))
+        Some((k, i - k))
     }
 }
