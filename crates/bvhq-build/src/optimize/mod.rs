@@ -10,6 +10,7 @@ pub mod bittner;
 pub mod leaf_collapse;
 pub mod reinsertion;
 pub mod rotations;
+pub mod subtrees;
 pub mod treelet;
 
 use crate::common::build_info;
