@@ -19,8 +19,8 @@
 //! SAH before the collapse) is kept.
 //!
 //! Stopping (the paper: "when the cost no longer improves for a few iterations"; it does not
-//! give the count, so we chose one as follows). A batch is 1% of the nodes and one iteration moves the cost
-//! by up to ~1% either way, so a new best is a rare event long before convergence: the best
+//! give the count, so we chose one as follows). A batch is 1% of the nodes and one iteration
+//! moves the cost by up to ~1% either way, so a new best is a rare event long before convergence: the best
 //! tree of zoo:scanned:100000:1 keeps improving for thousands of iterations (SAH 49.59 after
 //! stopping at patience 10, 47.03 at 30, 45.83 at 300 with 3000 iterations; sweep SAH 45.58).
 //! `patience = 30` (30% of the inner nodes reinserted without a new best) is our choice; on the
@@ -28,6 +28,14 @@
 //! 57.26, BBVH 56.74), and on zoo:atrium:100000:1 52.04 (10: 53.11). Selection by M alone
 //! stalls: zoo:scanned:100000:1 with `round_robin_every = 0` ends at 50.59 (patience 10) and
 //! 50.34 (patience 50).
+//!
+//! Speed. The removals and reinsertions are sequential (each search sees the tree the previous
+//! one left); what is not: one parallel pass per iteration ranks the nodes and sums the cost
+//! (in fixed chunks, so the sum and the tree are the same for any thread count). Refits stop at
+//! the first box that does not change, the best tree is kept by copying only the slots written
+//! since it was last copied, and the search prefetches the children it queues. Reinserting a
+//! group's children in parallel against a tree missing the group's other subtrees degrades the
+//! tree instead (docs/performance.md).
 
 use crate::builders::lbvh::{Lbvh, LbvhParams};
 use crate::optimize::treelet::check_costs;
@@ -98,69 +106,41 @@ impl Params for BittnerParams {
     }
 }
 
-/// A tree under edit: nodes with parent links and a root that may move.
-struct Work {
+/// Nodes summed per chunk of the cost pass (fixed, so the sum is the same for any thread count).
+const SUM_CHUNK: usize = 8192;
+
+/// A tree: nodes with parent links and a root that may move.
+#[derive(Clone)]
+struct Tree {
     nodes: Vec<Node>,
     parent: Vec<u32>,
     root: u32,
 }
 
-impl Clone for Work {
-    fn clone(&self) -> Self {
-        Work { nodes: self.nodes.clone(), parent: self.parent.clone(), root: self.root }
-    }
-
-    /// Reuses the allocations (the best tree is copied often).
-    fn clone_from(&mut self, source: &Self) {
-        self.nodes.clone_from(&source.nodes);
-        self.parent.clone_from(&source.parent);
-        self.root = source.root;
-    }
+/// The tree under edit, with the slots written since the best tree seen was last brought up to
+/// date (the best tree is kept by copying only those, not the whole array, at every new best).
+struct Work {
+    tree: Tree,
+    dirty: Vec<u32>,
+    is_dirty: Vec<bool>,
 }
 
-fn area(w: &Work, i: u32) -> f64 {
-    w.nodes[i as usize].bounds.surface_area_f64()
+fn area(t: &Tree, i: u32) -> f64 {
+    t.nodes[i as usize].bounds.surface_area_f64()
 }
 
-impl Work {
-    fn from_bvh(bvh: &Bvh) -> Work {
-        Work { nodes: bvh.nodes.clone(), parent: bvh.parents(), root: 0 }
-    }
-
-    /// Σ of inner-node areas: the part of the SAH that insertion changes. Every node of the
-    /// array is in the tree (removal reuses the two nodes it frees), so a pass in index order
-    /// sees each inner node once.
-    fn inner_area_sum(&self) -> f64 {
-        self.nodes.iter().filter(|n| !n.is_leaf()).map(|n| n.bounds.surface_area_f64()).sum()
-    }
-
-    fn replace_child(&mut self, parent: u32, old: u32, new: u32) {
-        if let NodeKind::Inner { left, right } = &mut self.nodes[parent as usize].kind {
-            if *left == old {
-                *left = new;
-            } else {
-                debug_assert_eq!(*right, old);
-                *right = new;
-            }
-        }
-    }
-
-    /// Recomputes boxes from `i` up to the root.
-    fn refit_up(&mut self, mut i: u32) {
-        while i != NONE {
-            if let Some([l, r]) = self.nodes[i as usize].children() {
-                self.nodes[i as usize].bounds = self.nodes[l as usize].bounds.union(&self.nodes[r as usize].bounds);
-            }
-            i = self.parent[i as usize];
-        }
+impl Tree {
+    fn from_bvh(bvh: &Bvh) -> Tree {
+        Tree { nodes: bvh.nodes.clone(), parent: bvh.parents(), root: 0 }
     }
 
     /// The node beside which inserting `x` costs least (branch and bound, see module notes).
-    fn best_sibling(&self, x: u32) -> u32 {
+    /// `queue` is scratch space.
+    fn best_sibling(&self, x: u32, queue: &mut BinaryHeap<Candidate>) -> u32 {
         let bx = self.nodes[x as usize].bounds;
         let ax = bx.surface_area_f64();
         let mut best = (f64::INFINITY, self.root);
-        let mut queue = BinaryHeap::new();
+        queue.clear();
         queue.push(Candidate { induced: 0.0, node: self.root });
         while let Some(Candidate { induced, node }) = queue.pop() {
             if induced + ax >= best.0 {
@@ -175,54 +155,15 @@ impl Work {
             if let Some([l, r]) = self.nodes[node as usize].children() {
                 let child_induced = cost - nb.surface_area_f64();
                 if child_induced + ax < best.0 {
+                    // the children are read when popped, usually a few pops later
+                    prefetch(&self.nodes[l as usize]);
+                    prefetch(&self.nodes[r as usize]);
                     queue.push(Candidate { induced: child_induced, node: l });
                     queue.push(Candidate { induced: child_induced, node: r });
                 }
             }
         }
         best.1
-    }
-
-    /// Makes `free` the parent of `sibling` and `x`, in `sibling`'s place.
-    fn insert_beside(&mut self, x: u32, sibling: u32, free: u32) {
-        let up = self.parent[sibling as usize];
-        if up == NONE {
-            self.root = free;
-        } else {
-            self.replace_child(up, sibling, free);
-        }
-        self.parent[free as usize] = up;
-        self.parent[sibling as usize] = free;
-        self.parent[x as usize] = free;
-        let bounds = self.nodes[sibling as usize].bounds.union(&self.nodes[x as usize].bounds);
-        self.nodes[free as usize] = Node::inner(bounds, sibling, x);
-        self.refit_up(up);
-    }
-
-    /// Removes inner node `n` and its parent and reinserts n's children. No effect on the
-    /// root or its children's parent-less cases that leave nothing to do.
-    fn remove_and_reinsert(&mut self, n: u32) {
-        let p = self.parent[n as usize];
-        let Some([a, b]) = self.nodes[n as usize].children() else { return };
-        if p == NONE {
-            return;
-        }
-        let [pl, pr] = self.nodes[p as usize].children().expect("a parent is inner");
-        let sibling = if pl == n { pr } else { pl };
-        let g = self.parent[p as usize];
-        if g == NONE {
-            self.root = sibling;
-        } else {
-            self.replace_child(g, p, sibling);
-        }
-        self.parent[sibling as usize] = g;
-        self.refit_up(g);
-        let (first, second) = if area(self, a) >= area(self, b) { (a, b) } else { (b, a) };
-        for (x, free) in [(first, n), (second, p)] {
-            self.parent[x as usize] = NONE;
-            let s = self.best_sibling(x);
-            self.insert_beside(x, s, free);
-        }
     }
 
     /// Combined inefficiency of an inner node.
@@ -236,6 +177,41 @@ impl Work {
         a * a * a / ((al + ar).max(1e-6 * a) * al.min(ar).max(1e-6 * a))
     }
 
+    /// One pass over the nodes: returns Σ of inner-node areas (the part of the SAH that
+    /// insertion changes) and fills `ranked` with every inner node but the root, in index
+    /// order, with its inefficiency (or 0 when `with_inefficiency` is false). Every node of the
+    /// array is in the tree between iterations (removal reuses the slots it frees), so a pass
+    /// in index order sees each inner node once.
+    fn survey(&self, with_inefficiency: bool, ranked: &mut Vec<(f64, u32)>) -> f64 {
+        let parts: Vec<(f64, Vec<(f64, u32)>)> = self
+            .nodes
+            .par_chunks(SUM_CHUNK)
+            .enumerate()
+            .map(|(c, chunk)| {
+                let mut sum = 0.0;
+                let mut part = Vec::new();
+                for (k, node) in chunk.iter().enumerate() {
+                    if node.is_leaf() {
+                        continue;
+                    }
+                    sum += node.bounds.surface_area_f64();
+                    let i = (c * SUM_CHUNK + k) as u32;
+                    if i != self.root {
+                        part.push((if with_inefficiency { self.inefficiency(i) } else { 0.0 }, i));
+                    }
+                }
+                (sum, part)
+            })
+            .collect();
+        ranked.clear();
+        let mut total = 0.0;
+        for (sum, part) in parts {
+            total += sum;
+            ranked.extend(part);
+        }
+        total
+    }
+
     /// Back to a `Bvh` node array: the root moved to index 0, then depth-first order.
     fn into_bvh(mut self, template: &Bvh) -> Bvh {
         if self.root != 0 {
@@ -243,16 +219,132 @@ impl Work {
             let z_parent = self.parent[0];
             self.nodes.swap(0, r as usize);
             // links to the old node 0 now point to its new index r
-            if z_parent == r {
-                self.replace_child(0, 0, r);
-            } else {
-                self.replace_child(z_parent, 0, r);
+            let at = if z_parent == r { 0 } else { z_parent };
+            if let NodeKind::Inner { left, right } = &mut self.nodes[at as usize].kind {
+                if *left == 0 {
+                    *left = r;
+                } else {
+                    *right = r;
+                }
             }
         }
         let mut bvh = Bvh { nodes: self.nodes, refs: template.refs.clone(), info: template.info.clone() };
         bvh.reorder_depth_first();
         bvh
     }
+}
+
+impl Work {
+    fn new(tree: Tree) -> Work {
+        let n = tree.nodes.len();
+        Work { tree, dirty: Vec::new(), is_dirty: vec![false; n] }
+    }
+
+    fn touch(&mut self, i: u32) {
+        if !self.is_dirty[i as usize] {
+            self.is_dirty[i as usize] = true;
+            self.dirty.push(i);
+        }
+    }
+
+    fn set_parent(&mut self, i: u32, p: u32) {
+        self.tree.parent[i as usize] = p;
+        self.touch(i);
+    }
+
+    /// Brings `best` (equal to this tree when last synced) up to date with it.
+    fn sync(&mut self, best: &mut Tree) {
+        for &i in &self.dirty {
+            best.nodes[i as usize] = self.tree.nodes[i as usize];
+            best.parent[i as usize] = self.tree.parent[i as usize];
+            self.is_dirty[i as usize] = false;
+        }
+        self.dirty.clear();
+        best.root = self.tree.root;
+    }
+
+    fn replace_child(&mut self, parent: u32, old: u32, new: u32) {
+        if let NodeKind::Inner { left, right } = &mut self.tree.nodes[parent as usize].kind {
+            if *left == old {
+                *left = new;
+            } else {
+                debug_assert_eq!(*right, old);
+                *right = new;
+            }
+        }
+        self.touch(parent);
+    }
+
+    /// Recomputes boxes from `i` upwards, stopping at the first box that does not change (its
+    /// ancestors, unions of the same boxes, do not change either).
+    fn refit_up(&mut self, mut i: u32) {
+        while i != NONE {
+            let [l, r] = self.tree.nodes[i as usize].children().expect("a parent is inner");
+            let bounds = self.tree.nodes[l as usize].bounds.union(&self.tree.nodes[r as usize].bounds);
+            if bounds == self.tree.nodes[i as usize].bounds {
+                break;
+            }
+            self.tree.nodes[i as usize].bounds = bounds;
+            self.touch(i);
+            i = self.tree.parent[i as usize];
+        }
+    }
+
+    /// Makes `free` the parent of `sibling` and `x`, in `sibling`'s place.
+    fn insert_beside(&mut self, x: u32, sibling: u32, free: u32) {
+        let up = self.tree.parent[sibling as usize];
+        if up == NONE {
+            self.tree.root = free;
+        } else {
+            self.replace_child(up, sibling, free);
+        }
+        self.set_parent(free, up);
+        self.set_parent(sibling, free);
+        self.set_parent(x, free);
+        let bounds = self.tree.nodes[sibling as usize].bounds.union(&self.tree.nodes[x as usize].bounds);
+        self.tree.nodes[free as usize] = Node::inner(bounds, sibling, x);
+        self.refit_up(up);
+    }
+
+    /// Removes inner node `n` and its parent (n's sibling takes the parent's place) and
+    /// reinserts n's children, the larger first, each beside the node where it costs least,
+    /// using the two freed slots. Nothing to do for the root. `queue` is scratch space.
+    fn remove_and_reinsert(&mut self, n: u32, queue: &mut BinaryHeap<Candidate>) {
+        let p = self.tree.parent[n as usize];
+        let Some([a, b]) = self.tree.nodes[n as usize].children() else { return };
+        if p == NONE {
+            return;
+        }
+        let [pl, pr] = self.tree.nodes[p as usize].children().expect("a parent is inner");
+        let sibling = if pl == n { pr } else { pl };
+        let g = self.tree.parent[p as usize];
+        if g == NONE {
+            self.tree.root = sibling;
+        } else {
+            self.replace_child(g, p, sibling);
+        }
+        self.set_parent(sibling, g);
+        self.refit_up(g);
+        let (first, second) = if area(&self.tree, a) >= area(&self.tree, b) { (a, b) } else { (b, a) };
+        for (x, free) in [(first, n), (second, p)] {
+            self.set_parent(x, NONE);
+            let s = self.tree.best_sibling(x, queue);
+            self.insert_beside(x, s, free);
+        }
+    }
+}
+
+/// A cache hint; no effect on results.
+#[inline(always)]
+fn prefetch<T>(p: *const T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        // SAFETY: a prefetch never faults and reads nothing the program sees.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(p as *const i8) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
 }
 
 #[derive(PartialEq)]
@@ -276,8 +368,8 @@ impl PartialOrd for Candidate {
     }
 }
 
-/// Bittner's optimisation of `bvh` (topology only; leaves untouched). Returns the best tree
-/// found (by SAH before any collapse) and the number of iterations made.
+/// Bittner's optimisation of `bvh` (topology only; leaves untouched). Returns the best tree found (by SAH before any collapse) and
+/// the number of iterations made.
 pub fn optimize_by_insertion(
     bvh: &Bvh,
     batch_fraction: f64,
@@ -285,29 +377,33 @@ pub fn optimize_by_insertion(
     patience: u32,
     max_iterations: u32,
 ) -> (Bvh, u32) {
-    let mut work = Work::from_bvh(bvh);
     let inner_count = bvh.inner_count();
     if inner_count < 3 {
         return (bvh.clone(), 0);
     }
+    let mut work = Work::new(Tree::from_bvh(bvh));
+    let mut best = work.tree.clone();
     let batch = ((batch_fraction * inner_count as f64).ceil() as usize).clamp(1, inner_count);
-    let mut best = (work.inner_area_sum(), work.clone());
+    let mut best_cost = f64::INFINITY;
     let mut since_best = 0;
     let mut iterations = 0;
     let mut ranked: Vec<(f64, u32)> = Vec::with_capacity(inner_count);
+    let mut queue = BinaryHeap::new();
     let mut cursor = 0usize;
-    while iterations < max_iterations && since_best < patience {
+    loop {
+        let round_robin = round_robin_every > 0 && (iterations + 1) % round_robin_every == 0;
+        let cost = work.tree.survey(!round_robin, &mut ranked);
+        if cost < best_cost {
+            best_cost = cost;
+            work.sync(&mut best);
+            since_best = 0;
+        } else {
+            since_best += 1;
+        }
+        if iterations >= max_iterations || since_best >= patience {
+            break;
+        }
         iterations += 1;
-        let round_robin = round_robin_every > 0 && iterations % round_robin_every == 0;
-        ranked.clear();
-        let w = &work;
-        // in index order whatever the thread count; a round-robin window needs no ranking
-        ranked.par_extend(
-            (0..w.nodes.len() as u32)
-                .into_par_iter()
-                .filter(|&i| i != w.root && !w.nodes[i as usize].is_leaf())
-                .map(|i| (if round_robin { 0.0 } else { w.inefficiency(i) }, i)),
-        );
         let take = batch.min(ranked.len());
         if take == 0 {
             break;
@@ -325,18 +421,10 @@ pub fn optimize_by_insertion(
             ranked[..take].sort_unstable_by(by_worst);
         }
         for &(_, node) in &ranked[..take] {
-            work.remove_and_reinsert(node);
-        }
-        let cost = work.inner_area_sum();
-        if cost < best.0 {
-            best.0 = cost;
-            best.1.clone_from(&work);
-            since_best = 0;
-        } else {
-            since_best += 1;
+            work.remove_and_reinsert(node, &mut queue);
         }
     }
-    (best.1.into_bvh(bvh), iterations)
+    (best.into_bvh(bvh), iterations)
 }
 
 /// The `bittner` builder.
@@ -350,7 +438,9 @@ impl BuilderParams for BittnerParams {
         let start = Lbvh::new(p.lbvh.clone()).build(scene)?;
         let collapse = LeafCollapse::capped(p.c_inn, p.c_tri, p.max_leaf_size);
         Ok(optimise_from_start(scene, Self::NAME, self.to_json(), start, collapse, |start| {
-            optimize_by_insertion(start, p.batch_fraction, p.round_robin_every, p.patience, p.max_iterations).0
+            let (tree, _) =
+                optimize_by_insertion(start, p.batch_fraction, p.round_robin_every, p.patience, p.max_iterations);
+            tree
         }))
     }
 }
@@ -390,7 +480,7 @@ mod tests {
     }
 
     /// Exhaustive best sibling: the cost of inserting x beside every node.
-    fn brute_best_cost(w: &Work, x: u32) -> f64 {
+    fn brute_best_cost(w: &Tree, x: u32) -> f64 {
         let bx = w.nodes[x as usize].bounds;
         let mut best = f64::INFINITY;
         let mut stack = vec![(w.root, 0.0f64)];
@@ -410,27 +500,28 @@ mod tests {
     fn branch_and_bound_finds_the_cheapest_position() {
         for seed in 0..10 {
             let (_, bvh) = shuffled_tree(60, seed);
-            let mut w = Work::from_bvh(&bvh);
-            // detach a leaf by removing its parent's subtree root relation: use a removal
-            let leaf = (0..w.nodes.len() as u32).find(|&i| w.nodes[i as usize].is_leaf() && i > 10).unwrap();
-            let p = w.parent[leaf as usize];
-            let [a, b] = w.nodes[p as usize].children().unwrap();
+            let mut w = Work::new(Tree::from_bvh(&bvh));
+            // detach a leaf: its sibling takes its parent's place
+            let leaf = (0..w.tree.nodes.len() as u32).find(|&i| w.tree.nodes[i as usize].is_leaf() && i > 10).unwrap();
+            let p = w.tree.parent[leaf as usize];
+            let [a, b] = w.tree.nodes[p as usize].children().unwrap();
             let sibling = if a == leaf { b } else { a };
-            let g = w.parent[p as usize];
+            let g = w.tree.parent[p as usize];
             w.replace_child(g, p, sibling);
-            w.parent[sibling as usize] = g;
+            w.set_parent(sibling, g);
             w.refit_up(g);
-            let s = w.best_sibling(leaf);
-            let bx = w.nodes[leaf as usize].bounds;
+            let s = w.tree.best_sibling(leaf, &mut BinaryHeap::new());
+            let t = &w.tree;
+            let bx = t.nodes[leaf as usize].bounds;
             // cost of the chosen position, recomputed along its ancestors
-            let mut cost = w.nodes[s as usize].bounds.union(&bx).surface_area_f64();
-            let mut up = w.parent[s as usize];
+            let mut cost = t.nodes[s as usize].bounds.union(&bx).surface_area_f64();
+            let mut up = t.parent[s as usize];
             while up != NONE {
-                let nb = w.nodes[up as usize].bounds;
+                let nb = t.nodes[up as usize].bounds;
                 cost += nb.union(&bx).surface_area_f64() - nb.surface_area_f64();
-                up = w.parent[up as usize];
+                up = t.parent[up as usize];
             }
-            let brute = brute_best_cost(&w, leaf);
+            let brute = brute_best_cost(t, leaf);
             assert!((cost - brute).abs() <= 1e-9 * brute, "seed {seed}: {cost} vs {brute}");
         }
     }
@@ -442,37 +533,117 @@ mod tests {
             let (out, iterations) = optimize_by_insertion(&bvh, 0.05, 2, 3, 50);
             out.validate(&scene).unwrap();
             assert!(iterations >= 1);
-            assert!(sah_sum(&out, 1.2, 1.0) < 0.8 * sah_sum(&bvh, 1.2, 1.0));
+            assert!(sah_sum(&out, 1.2, 1.0) < 0.8 * sah_sum(&bvh, 1.2, 1.0), "seed {seed}");
             let (again, _) = optimize_by_insertion(&bvh, 0.05, 2, 3, 50);
             assert_eq!(again.nodes, out.nodes);
         }
     }
 
+    /// The paper's step written plainly: remove `n` and its parent, refit to the root, reinsert
+    /// the larger child and then the smaller beside their best siblings, refitting to the root.
+    fn plain_remove_and_reinsert(t: &mut Tree, n: u32) {
+        fn refit_to_root(t: &mut Tree, mut i: u32) {
+            while i != NONE {
+                let [l, r] = t.nodes[i as usize].children().unwrap();
+                t.nodes[i as usize].bounds = t.nodes[l as usize].bounds.union(&t.nodes[r as usize].bounds);
+                i = t.parent[i as usize];
+            }
+        }
+        fn relink(t: &mut Tree, parent: u32, old: u32, new: u32) {
+            let [l, r] = t.nodes[parent as usize].children().unwrap();
+            let b = t.nodes[parent as usize].bounds;
+            t.nodes[parent as usize] = if l == old { Node::inner(b, new, r) } else { Node::inner(b, l, new) };
+        }
+        let p = t.parent[n as usize];
+        let Some([a, b]) = t.nodes[n as usize].children() else { return };
+        if p == NONE {
+            return;
+        }
+        let [pl, pr] = t.nodes[p as usize].children().unwrap();
+        let sibling = if pl == n { pr } else { pl };
+        let g = t.parent[p as usize];
+        if g == NONE {
+            t.root = sibling;
+        } else {
+            relink(t, g, p, sibling);
+        }
+        t.parent[sibling as usize] = g;
+        refit_to_root(t, g);
+        let (first, second) = if area(t, a) >= area(t, b) { (a, b) } else { (b, a) };
+        for (x, free) in [(first, n), (second, p)] {
+            t.parent[x as usize] = NONE;
+            let s = t.best_sibling(x, &mut BinaryHeap::new());
+            let up = t.parent[s as usize];
+            if up == NONE {
+                t.root = free;
+            } else {
+                relink(t, up, s, free);
+            }
+            t.parent[free as usize] = up;
+            t.parent[s as usize] = free;
+            t.parent[x as usize] = free;
+            t.nodes[free as usize] = Node::inner(t.nodes[s as usize].bounds.union(&t.nodes[x as usize].bounds), s, x);
+            refit_to_root(t, up);
+        }
+    }
+
+    /// The step as implemented (refits that stop at the first unchanged box, the slots written
+    /// recorded for the best-tree copy) equals the plain step, node for node.
+    #[test]
+    fn the_step_equals_the_plain_step() {
+        for seed in 0..4 {
+            let (_, bvh) = shuffled_tree(200, seed);
+            let mut w = Work::new(Tree::from_bvh(&bvh));
+            let mut plain = Tree::from_bvh(&bvh);
+            let inner: Vec<u32> =
+                (1..plain.nodes.len() as u32).filter(|&i| !plain.nodes[i as usize].is_leaf()).collect();
+            let mut queue = BinaryHeap::new();
+            for &n in inner.iter().cycle().take(2 * inner.len()) {
+                plain_remove_and_reinsert(&mut plain, n);
+                w.remove_and_reinsert(n, &mut queue);
+                assert_eq!(w.tree.nodes, plain.nodes, "seed {seed}, node {n}");
+                assert_eq!(w.tree.parent, plain.parent, "seed {seed}, node {n}");
+                assert_eq!(w.tree.root, plain.root);
+            }
+        }
+    }
+
     /// The area sum in index order (used every iteration) presumes that removal and
     /// reinsertion keep every node of the array in the tree: check it against a walk from the
-    /// root after many moves, and that the tree stays valid.
+    /// root after many moves, that the tree stays valid, and that the best-tree copy kept by
+    /// syncing the written slots equals the tree.
     #[test]
     fn reinsertion_keeps_every_node_in_the_tree() {
         for seed in 0..4 {
             let (scene, bvh) = shuffled_tree(200, seed);
-            let mut w = Work::from_bvh(&bvh);
-            let inner: Vec<u32> = (1..w.nodes.len() as u32).filter(|&i| !w.nodes[i as usize].is_leaf()).collect();
-            for &n in inner.iter().cycle().take(3 * inner.len()) {
-                w.remove_and_reinsert(n);
-            }
-            let mut reached = 0;
-            let mut walked = 0.0;
-            let mut stack = vec![w.root];
-            while let Some(i) = stack.pop() {
-                reached += 1;
-                if let Some([l, r]) = w.nodes[i as usize].children() {
-                    walked += area(&w, i);
-                    stack.extend([l, r]);
+            for moves in [1, 10, 3] {
+                let mut w = Work::new(Tree::from_bvh(&bvh));
+                let mut synced = w.tree.clone();
+                let inner: Vec<u32> =
+                    (1..w.tree.nodes.len() as u32).filter(|&i| !w.tree.nodes[i as usize].is_leaf()).collect();
+                let mut queue = BinaryHeap::new();
+                for &n in inner.iter().cycle().take(moves * inner.len()) {
+                    w.remove_and_reinsert(n, &mut queue);
                 }
+                let mut reached = 0;
+                let mut walked = 0.0;
+                let mut stack = vec![w.tree.root];
+                while let Some(i) = stack.pop() {
+                    reached += 1;
+                    if let Some([l, r]) = w.tree.nodes[i as usize].children() {
+                        walked += area(&w.tree, i);
+                        stack.extend([l, r]);
+                    }
+                }
+                assert_eq!(reached, w.tree.nodes.len(), "seed {seed}, {moves} rounds: a node fell out of the tree");
+                let sum = w.tree.survey(false, &mut Vec::new());
+                assert!((sum - walked).abs() <= 1e-9 * walked, "seed {seed}, {moves} rounds");
+                w.sync(&mut synced);
+                assert_eq!(synced.nodes, w.tree.nodes);
+                assert_eq!(synced.parent, w.tree.parent);
+                assert_eq!(synced.root, w.tree.root);
+                w.tree.into_bvh(&bvh).validate(&scene).unwrap();
             }
-            assert_eq!(reached, w.nodes.len(), "seed {seed}: a node fell out of the tree");
-            assert!((w.inner_area_sum() - walked).abs() <= 1e-9 * walked, "seed {seed}");
-            w.into_bvh(&bvh).validate(&scene).unwrap();
         }
     }
 
