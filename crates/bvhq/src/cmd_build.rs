@@ -43,15 +43,30 @@ pub struct BuildArgs {
     pub wide: WideArgs,
 }
 
-/// `--width` and `--wide-collapse`: a wide tree made from the binary one once it is built or
-/// loaded. Tree files stay binary (`.bvhq`); the collapse is deterministic and its parameters
-/// are printed and recorded with every wide result, so the wide tree is made again on demand.
+/// `--width` and the collapse's flags: a wide tree made from the binary one once it is built
+/// or loaded. Tree files stay binary (`.bvhq`); the collapse is deterministic and its
+/// parameters are printed and recorded with every wide result, so the wide tree is made again
+/// on demand.
 #[derive(Args, Clone, Debug)]
 pub struct WideArgs {
     /// Collapse the binary tree to this width: 2 (the binary tree itself, the default), 4 or 8.
     #[arg(long, default_value_t = 2)]
     pub width: u32,
-    /// The collapse for --width 4 or 8: `dp` (SAH-optimal, Ylitie, Karras & Laine 2017; wide
+    #[command(flatten)]
+    pub collapse: WideCollapseArgs,
+}
+
+impl WideArgs {
+    /// The collapse asked for, `None` for width 2 (the binary tree); bad values are exit 2.
+    pub fn params(&self) -> Result<Option<CollapseParams>, CliError> {
+        self.collapse.params(self.width, "--width")
+    }
+}
+
+/// How a binary tree is collapsed to a wide one (`--width`, or `--tree-width` in `trace`).
+#[derive(Args, Clone, Debug)]
+pub struct WideCollapseArgs {
+    /// The collapse to width 4 or 8: `dp` (SAH-optimal, Ylitie, Karras & Laine 2017; wide
     /// leaves of up to 3 triangles) or `greedy` (Embree's: open the largest child).
     #[arg(long = "wide-collapse", default_value = "dp")]
     pub wide_collapse: String,
@@ -65,21 +80,22 @@ pub struct WideArgs {
     pub wide_c_inn: Option<f64>,
 }
 
-impl WideArgs {
-    /// The collapse asked for, `None` for width 2 (the binary tree); bad values are exit 2.
-    pub fn params(&self) -> Result<Option<CollapseParams>, CliError> {
+impl WideCollapseArgs {
+    /// The collapse to `width` (given by the flag `width_flag`), `None` for width 2; bad
+    /// values are exit 2.
+    pub fn params(&self, width: u32, width_flag: &str) -> Result<Option<CollapseParams>, CliError> {
         let kind: CollapseKind = self.wide_collapse.parse().map_err(|e: bvhq_build::BuildError| {
             CliError::usage(format!("--wide-collapse {}: {e}", self.wide_collapse))
         })?;
         let c_inn = self.wide_c_inn.unwrap_or(bvhq_core::C_INN);
-        let p = CollapseParams { max_leaf: self.wide_max_leaf, c_inn, ..CollapseParams::new(kind, self.width) };
+        let p = CollapseParams { max_leaf: self.wide_max_leaf, c_inn, ..CollapseParams::new(kind, width) };
         p.check().map_err(|e| {
             CliError::usage(format!(
-                "--width {} --wide-max-leaf {} --wide-c-inn {c_inn}: {e}",
-                self.width, self.wide_max_leaf
+                "{width_flag} {width} --wide-max-leaf {} --wide-c-inn {c_inn}: {e}",
+                self.wide_max_leaf
             ))
         })?;
-        Ok(if self.width == 2 { None } else { Some(p) })
+        Ok(if width == 2 { None } else { Some(p) })
     }
 }
 
@@ -449,7 +465,7 @@ pub fn metrics(a: MetricsArgs) -> Result<(), CliError> {
     let m = tree_metrics(&bvh, &scene, cost);
     let wm = match wide {
         Some(p) => {
-            let p = CollapseParams { c_inn: a.wide.wide_c_inn.unwrap_or(cost.c_inn), c_tri: cost.c_tri, ..p };
+            let p = CollapseParams { c_inn: a.wide.collapse.wide_c_inn.unwrap_or(cost.c_inn), c_tri: cost.c_tri, ..p };
             let (w, _) = collapse_wide(&bvh, &scene, &p)?;
             Some(wide_tree_metrics(&w, &scene, cost, None))
         }

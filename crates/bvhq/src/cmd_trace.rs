@@ -107,15 +107,8 @@ pub struct TraceArgs {
     /// default) traces the binary tree only. (`--width` is the SIMD packet width here.)
     #[arg(long = "tree-width", default_value_t = 2)]
     pub tree_width: u32,
-    /// The collapse for --tree-width 4 or 8: `dp` (default) or `greedy`.
-    #[arg(long = "wide-collapse", default_value = "dp")]
-    pub wide_collapse: String,
-    /// DP collapse: the most distinct triangles in a merged wide leaf (default 3).
-    #[arg(long = "wide-max-leaf", default_value_t = bvhq_build::wide::DEFAULT_MAX_LEAF)]
-    pub wide_max_leaf: u32,
-    /// DP collapse: the cost of a wide-node visit against a triangle test (default 1.2).
-    #[arg(long = "wide-c-inn")]
-    pub wide_c_inn: Option<f64>,
+    #[command(flatten)]
+    pub collapse: crate::cmd_build::WideCollapseArgs,
 }
 
 #[derive(Args)]
@@ -318,13 +311,7 @@ fn counters_json(r: &TraceResult) -> (CounterSummary, f64) {
 pub fn trace(a: TraceArgs) -> Result<(), CliError> {
     let ks = kernels(&a.kernel, &a.simd)?;
     let tp = a.timing.params()?;
-    let wide = crate::cmd_build::WideArgs {
-        width: a.tree_width,
-        wide_collapse: a.wide_collapse.clone(),
-        wide_max_leaf: a.wide_max_leaf,
-        wide_c_inn: a.wide_c_inn,
-    }
-    .params()?;
+    let wide = a.collapse.params(a.tree_width, "--tree-width")?;
     let Traced { bvh, scene, rays } = a.input.load(&[&a.hits, &a.json], &[])?;
     let layout = TraceLayout::from_bvh(&bvh, &scene)?;
     let machine = machine_info();
