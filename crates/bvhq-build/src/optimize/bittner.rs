@@ -290,15 +290,20 @@ impl Work {
         }
     }
 
+    /// Hangs `new` where `old` hung below `up` (as the root when `up` is `NONE`).
+    fn take_place(&mut self, up: u32, old: u32, new: u32) {
+        if up == NONE {
+            self.tree.root = new;
+        } else {
+            self.replace_child(up, old, new);
+        }
+        self.set_parent(new, up);
+    }
+
     /// Makes `free` the parent of `sibling` and `x`, in `sibling`'s place.
     fn insert_beside(&mut self, x: u32, sibling: u32, free: u32) {
         let up = self.tree.parent[sibling as usize];
-        if up == NONE {
-            self.tree.root = free;
-        } else {
-            self.replace_child(up, sibling, free);
-        }
-        self.set_parent(free, up);
+        self.take_place(up, sibling, free);
         self.set_parent(sibling, free);
         self.set_parent(x, free);
         let bounds = self.tree.nodes[sibling as usize].bounds.union(&self.tree.nodes[x as usize].bounds);
@@ -318,12 +323,7 @@ impl Work {
         let [pl, pr] = self.tree.nodes[p as usize].children().expect("a parent is inner");
         let sibling = if pl == n { pr } else { pl };
         let g = self.tree.parent[p as usize];
-        if g == NONE {
-            self.tree.root = sibling;
-        } else {
-            self.replace_child(g, p, sibling);
-        }
-        self.set_parent(sibling, g);
+        self.take_place(g, p, sibling);
         self.refit_up(g);
         let (first, second) = if area(&self.tree, a) >= area(&self.tree, b) { (a, b) } else { (b, a) };
         for (x, free) in [(first, n), (second, p)] {
@@ -507,8 +507,7 @@ mod tests {
             let [a, b] = w.tree.nodes[p as usize].children().unwrap();
             let sibling = if a == leaf { b } else { a };
             let g = w.tree.parent[p as usize];
-            w.replace_child(g, p, sibling);
-            w.set_parent(sibling, g);
+            w.take_place(g, p, sibling);
             w.refit_up(g);
             let s = w.tree.best_sibling(leaf, &mut BinaryHeap::new());
             let t = &w.tree;
@@ -549,10 +548,16 @@ mod tests {
                 i = t.parent[i as usize];
             }
         }
-        fn relink(t: &mut Tree, parent: u32, old: u32, new: u32) {
-            let [l, r] = t.nodes[parent as usize].children().unwrap();
-            let b = t.nodes[parent as usize].bounds;
-            t.nodes[parent as usize] = if l == old { Node::inner(b, new, r) } else { Node::inner(b, l, new) };
+        // `new` hangs where `old` hung below `up` (as the root when `up` is NONE)
+        fn hang(t: &mut Tree, up: u32, old: u32, new: u32) {
+            if up == NONE {
+                t.root = new;
+            } else {
+                let [l, r] = t.nodes[up as usize].children().unwrap();
+                let b = t.nodes[up as usize].bounds;
+                t.nodes[up as usize] = if l == old { Node::inner(b, new, r) } else { Node::inner(b, l, new) };
+            }
+            t.parent[new as usize] = up;
         }
         let p = t.parent[n as usize];
         let Some([a, b]) = t.nodes[n as usize].children() else { return };
@@ -562,24 +567,14 @@ mod tests {
         let [pl, pr] = t.nodes[p as usize].children().unwrap();
         let sibling = if pl == n { pr } else { pl };
         let g = t.parent[p as usize];
-        if g == NONE {
-            t.root = sibling;
-        } else {
-            relink(t, g, p, sibling);
-        }
-        t.parent[sibling as usize] = g;
+        hang(t, g, p, sibling);
         refit_to_root(t, g);
         let (first, second) = if area(t, a) >= area(t, b) { (a, b) } else { (b, a) };
         for (x, free) in [(first, n), (second, p)] {
             t.parent[x as usize] = NONE;
             let s = t.best_sibling(x, &mut BinaryHeap::new());
             let up = t.parent[s as usize];
-            if up == NONE {
-                t.root = free;
-            } else {
-                relink(t, up, s, free);
-            }
-            t.parent[free as usize] = up;
+            hang(t, up, s, free);
             t.parent[s as usize] = free;
             t.parent[x as usize] = free;
             t.nodes[free as usize] = Node::inner(t.nodes[s as usize].bounds.union(&t.nodes[x as usize].bounds), s, x);
