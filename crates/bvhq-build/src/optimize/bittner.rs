@@ -24,7 +24,7 @@
 //! tree of zoo:scanned:100000:1 keeps improving for thousands of iterations (SAH 49.59 after
 //! stopping at patience 10, 47.03 at 30, 45.83 at 300 with 3000 iterations; sweep SAH 45.58).
 //! `patience = 30` (30% of the inner nodes reinserted without a new best) is our choice; on the
-//! Stanford dragon it gives 56.80, ending at the 1000-iteration cap (patience 10: 57.79; paper:
+//! Stanford dragon it gives 56.80, stopping after 602 iterations (patience 10: 57.79; paper:
 //! 57.26, BBVH 56.74), and on zoo:atrium:100000:1 52.04 (10: 53.11). Selection by M alone
 //! stalls: zoo:scanned:100000:1 with `round_robin_every = 0` ends at 50.59 (patience 10) and
 //! 50.34 (patience 50).
