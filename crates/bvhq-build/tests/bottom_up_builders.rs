@@ -459,3 +459,64 @@ fn bottom_up_builders_take_coordinates_whose_areas_overflow_f32() {
         }
     }
 }
+
+/// The pre-order tree of a merge sequence, built by recursion from the root: the reference
+/// `bvh_from_merges` must match node for node.
+fn merge_tree_by_recursion(refs: &[bvhq_core::Reference], merges: &[(u32, u32)]) -> (Vec<bvhq_core::Node>, Vec<u32>) {
+    fn emit(
+        c: usize,
+        refs: &[bvhq_core::Reference],
+        merges: &[(u32, u32)],
+        nodes: &mut Vec<bvhq_core::Node>,
+        leaf_tris: &mut Vec<u32>,
+    ) -> (u32, Aabb) {
+        let n = refs.len();
+        let index = nodes.len() as u32;
+        if c < n {
+            nodes.push(bvhq_core::Node::leaf(refs[c].bounds, leaf_tris.len() as u32, 1));
+            leaf_tris.push(refs[c].tri);
+            return (index, refs[c].bounds);
+        }
+        nodes.push(bvhq_core::Node::leaf(Aabb::EMPTY, 0, 0)); // placeholder
+        let (a, b) = merges[c - n];
+        let (l, lb) = emit(a as usize, refs, merges, nodes, leaf_tris);
+        let (r, rb) = emit(b as usize, refs, merges, nodes, leaf_tris);
+        let bounds = lb.union(&rb);
+        nodes[index as usize] = bvhq_core::Node::inner(bounds, l, r);
+        (index, bounds)
+    }
+    let (mut nodes, mut leaf_tris) = (Vec::new(), Vec::new());
+    emit(2 * refs.len() - 2, refs, merges, &mut nodes, &mut leaf_tris);
+    (nodes, leaf_tris)
+}
+
+#[test]
+fn trees_of_random_merge_sequences_equal_the_recursive_construction() {
+    let info = make_builder("agglo", &[]).expect("agglo").build(&random_soup(4, 0.1, 1)).expect("a tree").info;
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = |m: u64| {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (state >> 33) % m
+    };
+    for n in [1usize, 2, 3, 5, 17, 64, 300, 5000] {
+        let refs: Vec<bvhq_core::Reference> = (0..n)
+            .map(|i| {
+                let p = Vec3::new(next(1000) as f32, next(1000) as f32, next(1000) as f32);
+                bvhq_core::Reference { tri: (n - 1 - i) as u32, bounds: Aabb::new(p, p + Vec3::ONE) }
+            })
+            .collect();
+        // random merges of active clusters, either order within a pair
+        let mut active: Vec<u32> = (0..n as u32).collect();
+        let mut merges = Vec::new();
+        while active.len() > 1 {
+            let a = active.swap_remove(next(active.len() as u64) as usize);
+            let b = active.swap_remove(next(active.len() as u64) as usize);
+            active.push((n + merges.len()) as u32);
+            merges.push((a, b));
+        }
+        let bvh = bvhq_build::builders::agglo::bvh_from_merges(refs.clone(), &merges, info.clone());
+        let (nodes, leaf_tris) = merge_tree_by_recursion(&refs, &merges);
+        assert_eq!(bvh.nodes, nodes, "n = {n}");
+        assert_eq!(bvh.refs.iter().map(|r| r.tri).collect::<Vec<_>>(), leaf_tris, "n = {n}");
+    }
+}

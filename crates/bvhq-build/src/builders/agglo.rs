@@ -649,41 +649,62 @@ fn nearest_neighbour_chain(act: &Active, tree: &mut SearchTree, n: usize, merges
 }
 
 /// The one-reference-per-leaf tree of a merge sequence over `refs` (cluster `i < n` is
-/// `refs[i]`, merge k makes cluster `n + k`, the last merge is the root), in depth-first order.
-/// `merges` must form one binary tree over all references.
+/// `refs[i]`, merge k makes cluster `n + k`, the last merge is the root), in depth-first order
+/// (pre-order, a merge's first cluster on the left). `merges` must form one binary tree over all
+/// references.
+///
+/// Rather than walking the tree (a cache miss per node), each cluster's place is computed in
+/// passes over the merges: subtree sizes forwards, then pre-order positions and first leaves
+/// backwards from the root; the nodes are then written in parallel, in position order.
 pub fn bvh_from_merges(refs: Vec<Reference>, merges: &[(u32, u32)], info: BuildInfo) -> Bvh {
     let n = refs.len();
     assert!(n >= 1 && merges.len() == n - 1, "a merge tree over n references has n − 1 merges");
     if n == 1 {
         return Bvh { nodes: vec![Node::leaf(refs[0].bounds, 0, 1)], refs, info };
     }
-    let mut bounds: Vec<Aabb> = refs.iter().map(|r| r.bounds).collect();
-    bounds.reserve(n - 1);
-    for &(a, b) in merges {
-        let u = bounds[a as usize].union(&bounds[b as usize]);
-        bounds.push(u);
+    let clusters = 2 * n - 1;
+    let mut bounds: Vec<Aabb> = Vec::with_capacity(clusters);
+    bounds.extend(refs.iter().map(|r| r.bounds));
+    // nodes in each cluster's subtree (a leaf: 1)
+    let mut size = vec![1u32; clusters];
+    for (k, &(a, b)) in merges.iter().enumerate() {
+        let (a, b) = (a as usize, b as usize);
+        bounds.push(bounds[a].union(&bounds[b]));
+        size[n + k] = size[a] + size[b] + 1;
     }
-    let mut nodes: Vec<Node> = Vec::with_capacity(2 * n - 1);
-    let mut out_refs: Vec<Reference> = Vec::with_capacity(n);
-    // (cluster, (new parent, is right child))
-    let mut stack: Vec<(u32, Option<(usize, bool)>)> = vec![((2 * n - 2) as u32, None)];
-    while let Some((cluster, patch)) = stack.pop() {
-        let index = nodes.len() as u32;
-        if let Some((p, is_right)) = patch {
-            if let bvhq_core::NodeKind::Inner { left, right } = &mut nodes[p].kind {
-                *(if is_right { right } else { left }) = index;
+    // pre-order position and rank of the first leaf below, top-down (the root is the last merge)
+    let mut pos = vec![0u32; clusters];
+    let mut first_leaf = vec![0u32; clusters];
+    for (k, &(a, b)) in merges.iter().enumerate().rev() {
+        let (c, a, b) = (n + k, a as usize, b as usize);
+        pos[a] = pos[c] + 1;
+        pos[b] = pos[c] + 1 + size[a];
+        first_leaf[a] = first_leaf[c];
+        // a subtree of s nodes has (s + 1) / 2 leaves
+        first_leaf[b] = first_leaf[c] + size[a].div_ceil(2);
+    }
+    drop(size);
+    let mut at = vec![0u32; clusters];
+    for (c, &p) in pos.iter().enumerate() {
+        at[p as usize] = c as u32;
+    }
+    let nodes: Vec<Node> = at
+        .par_iter()
+        .with_min_len(1 << 12)
+        .map(|&c| {
+            let c = c as usize;
+            if c < n {
+                Node::leaf(bounds[c], first_leaf[c], 1)
+            } else {
+                let (a, b) = merges[c - n];
+                Node::inner(bounds[c], pos[a as usize], pos[b as usize])
             }
-        }
-        let c = cluster as usize;
-        if c < n {
-            nodes.push(Node::leaf(bounds[c], out_refs.len() as u32, 1));
-            out_refs.push(refs[c]);
-        } else {
-            nodes.push(Node::inner(bounds[c], u32::MAX, u32::MAX));
-            let (a, b) = merges[c - n];
-            stack.push((b, Some((index as usize, true))));
-            stack.push((a, Some((index as usize, false))));
-        }
+        })
+        .collect();
+    let mut leaf_at = vec![0u32; n];
+    for (c, &r) in first_leaf[..n].iter().enumerate() {
+        leaf_at[r as usize] = c as u32;
     }
+    let out_refs: Vec<Reference> = leaf_at.iter().map(|&c| refs[c as usize]).collect();
     Bvh { nodes, refs: out_refs, info }
 }

@@ -23,9 +23,31 @@ pub(crate) struct SubtreeCounts {
 }
 
 /// Distinct triangle ids per subtree, for every node.
+#[cfg(test)]
 pub(crate) fn subtree_distinct_counts(bvh: &Bvh) -> SubtreeCounts {
+    subtree_distinct_counts_in(bvh, &children_first_order(bvh))
+}
+
+/// An order of `bvh`'s nodes with every node after its children. The pass below computes each
+/// node from its children alone, so any such order gives the same result; when every child
+/// sits after its parent in memory (a depth-first layout, as most builders make) it is simply
+/// the reverse of memory order, which needs no walk of the tree.
+fn children_first_order(bvh: &Bvh) -> Vec<u32> {
+    let n = bvh.nodes.len() as u32;
+    let parents_first = bvh.nodes.iter().zip(0..n).all(|(node, i)| match node.kind {
+        NodeKind::Inner { left, right } => left > i && right > i,
+        NodeKind::Leaf { .. } => true,
+    });
+    if parents_first {
+        (0..n).rev().collect()
+    } else {
+        bvh.bottom_up_order()
+    }
+}
+
+/// `subtree_distinct_counts` over a children-first `order` of the nodes.
+fn subtree_distinct_counts_in(bvh: &Bvh, order: &[u32]) -> SubtreeCounts {
     let n = bvh.nodes.len();
-    let order = bvh.bottom_up_order();
     let tri_count = bvh.refs.iter().map(|r| r.tri as usize + 1).max().unwrap_or(0);
     let mut seen = vec![0u32; tri_count];
     let mut has_duplicates = false;
@@ -76,7 +98,7 @@ pub(crate) fn subtree_distinct_counts(bvh: &Bvh) -> SubtreeCounts {
     // distinct(n) = references(n) − Σ_{m in subtree(n)} minus[m]
     let mut refs_in = vec![0u32; n];
     let mut minus_in = vec![0u32; n];
-    for &i in &order {
+    for &i in order {
         let i = i as usize;
         let (r, m) = match bvh.nodes[i].kind {
             NodeKind::Inner { left, right } => {
@@ -100,11 +122,12 @@ pub(crate) fn subtree_distinct_counts(bvh: &Bvh) -> SubtreeCounts {
 /// `max_leaf_size` set to the cap (`None` when uncapped). A leaf of the input that already
 /// exceeds the cap cannot be split here: it is kept, and `max_leaf_size` is raised to its size.
 pub fn collapse_leaves(bvh: &Bvh, c_inn: f64, c_tri: f64, max_leaf: Option<u32>) -> Bvh {
-    let counts = subtree_distinct_counts(bvh);
+    let order = children_first_order(bvh);
+    let counts = subtree_distinct_counts_in(bvh, &order);
     let n = bvh.nodes.len();
     let mut cost = vec![0.0f64; n];
     let mut collapse = vec![false; n];
-    for i in bvh.bottom_up_order() {
+    for &i in &order {
         let i = i as usize;
         let node = &bvh.nodes[i];
         let area = node.bounds.surface_area_f64();
