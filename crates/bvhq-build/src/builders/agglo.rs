@@ -109,17 +109,21 @@ impl BuilderParams for AggloParams {
         let boxes: Vec<Aabb> = refs.iter().map(|r| r.bounds).collect();
         let merges = agglomerate(&boxes);
         let info = build_info(scene, Self::NAME, self.to_json(), Some(1), false);
-        let tree = bvh_from_merges(refs, &merges, info);
+        // The collapse lays its result out depth-first, so the tree it reads need not be.
+        let tree = bvh_in_merge_order(refs, &merges, info);
         Ok(collapse_one_per_leaf(tree, self.c_inn, self.c_tri, self.max_leaf_size))
     }
 }
 
 /// The SAH leaf collapse of a one-triangle-per-leaf tree with `max_leaf_size` as the
 /// bottom-up builders read it (0 = no cap, 1 = keep one triangle per leaf), `info.max_leaf_size`
-/// set to match.
-pub(crate) fn collapse_one_per_leaf(tree: Bvh, c_inn: f64, c_tri: f64, max_leaf_size: u32) -> Bvh {
+/// set to match; the result is laid out depth-first.
+pub(crate) fn collapse_one_per_leaf(mut tree: Bvh, c_inn: f64, c_tri: f64, max_leaf_size: u32) -> Bvh {
     match max_leaf_size {
-        1 => tree,
+        1 => {
+            tree.reorder_depth_first();
+            tree
+        }
         0 => collapse_leaves(&tree, c_inn, c_tri, None),
         cap => collapse_leaves(&tree, c_inn, c_tri, Some(cap)),
     }
@@ -519,9 +523,6 @@ fn reciprocal_rounds(boxes: &[Aabb]) -> Vec<Merge> {
             break;
         }
         tree.rebuild(&cur.boxes);
-        if std::env::var("AGGLO_STATS").is_ok() {
-            eprintln!("round m {} todo {}", m, todo.len());
-        }
         let found: Vec<Candidate> = todo
             .par_iter()
             .with_min_len(QUERY_GRAIN)
@@ -648,6 +649,17 @@ fn nearest_neighbour_chain(act: &Active, tree: &mut SearchTree, n: usize, merges
     }
 }
 
+/// The boxes of the clusters of a merge sequence over `refs`: the references' boxes, then one
+/// union per merge.
+fn merged_bounds(refs: &[Reference], merges: &[(u32, u32)]) -> Vec<Aabb> {
+    let mut bounds: Vec<Aabb> = Vec::with_capacity(refs.len() + merges.len());
+    bounds.extend(refs.iter().map(|r| r.bounds));
+    for &(a, b) in merges {
+        bounds.push(bounds[a as usize].union(&bounds[b as usize]));
+    }
+    bounds
+}
+
 /// The one-reference-per-leaf tree of a merge sequence over `refs` (cluster `i < n` is
 /// `refs[i]`, merge k makes cluster `n + k`, the last merge is the root), in depth-first order
 /// (pre-order, a merge's first cluster on the left). `merges` must form one binary tree over all
@@ -663,14 +675,11 @@ pub fn bvh_from_merges(refs: Vec<Reference>, merges: &[(u32, u32)], info: BuildI
         return Bvh { nodes: vec![Node::leaf(refs[0].bounds, 0, 1)], refs, info };
     }
     let clusters = 2 * n - 1;
-    let mut bounds: Vec<Aabb> = Vec::with_capacity(clusters);
-    bounds.extend(refs.iter().map(|r| r.bounds));
+    let bounds = merged_bounds(&refs, merges);
     // nodes in each cluster's subtree (a leaf: 1)
     let mut size = vec![1u32; clusters];
     for (k, &(a, b)) in merges.iter().enumerate() {
-        let (a, b) = (a as usize, b as usize);
-        bounds.push(bounds[a].union(&bounds[b]));
-        size[n + k] = size[a] + size[b] + 1;
+        size[n + k] = size[a as usize] + size[b as usize] + 1;
     }
     // pre-order position and rank of the first leaf below, top-down (the root is the last merge)
     let mut pos = vec![0u32; clusters];
@@ -707,4 +716,30 @@ pub fn bvh_from_merges(refs: Vec<Reference>, merges: &[(u32, u32)], info: BuildI
     }
     let out_refs: Vec<Reference> = leaf_at.iter().map(|&c| refs[c as usize]).collect();
     Bvh { nodes, refs: out_refs, info }
+}
+
+/// The tree of `bvh_from_merges` laid out by cluster instead: node k is cluster 2n − 2 − k (the
+/// root, the merges from the last to the first, then the leaves from reference n − 1 down to
+/// reference 0, leaf `2n − 2 − i` holding `refs[i]`), so every child comes after its parent.
+/// Linear passes only, for trees that are laid out anew anyway (the leaf collapse emits its
+/// result depth-first).
+pub fn bvh_in_merge_order(refs: Vec<Reference>, merges: &[(u32, u32)], info: BuildInfo) -> Bvh {
+    let n = refs.len();
+    assert!(n >= 1 && merges.len() == n - 1, "a merge tree over n references has n − 1 merges");
+    let last = 2 * n - 2;
+    let bounds = merged_bounds(&refs, merges);
+    let nodes: Vec<Node> = (0..last + 1)
+        .into_par_iter()
+        .with_min_len(1 << 12)
+        .map(|k| {
+            let c = last - k;
+            if c < n {
+                Node::leaf(bounds[c], c as u32, 1)
+            } else {
+                let (a, b) = merges[c - n];
+                Node::inner(bounds[c], (last - a as usize) as u32, (last - b as usize) as u32)
+            }
+        })
+        .collect();
+    Bvh { nodes, refs, info }
 }
