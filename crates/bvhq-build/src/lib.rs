@@ -3,8 +3,8 @@
 //!
 //! - `builders/`: top-down and bottom-up constructions (lbvh, sweep_sah, binned_sah, sbvh,
 //!   agglo, ploc),
-//! - `optimize/`: passes over an existing tree (leaf_collapse, rotations, bittner, treelet,
-//!   reinsertion),
+//! - `optimize/`: passes over an existing tree (leaf_collapse, rotations, anneal, bittner,
+//!   treelet, reinsertion),
 //! - `split/`: triangle splitting (the STreelet pre-pass),
 //! - `wide/`: collapses of a binary tree into a 4- or 8-wide one (greedy, SAH-optimal DP),
 //! - `params`: parameter parsing shared by all builders (`k=v` pairs over the defaults).

@@ -2,7 +2,7 @@
 //! The CLI and the study find builders only here.
 
 use crate::builders::{agglo, binned_sah, lbvh, ploc, sbvh, streelet, sweep_sah};
-use crate::optimize::{bittner, reinsertion, rotations, treelet};
+use crate::optimize::{anneal, bittner, reinsertion, rotations, treelet};
 use crate::{parse_params, BuildError, Builder, BuilderParams, ParamBuilder};
 
 /// Makes a builder from `key=value` overrides of its default parameters.
@@ -94,7 +94,7 @@ static ENTRIES: [BuilderEntry; 12] = [
         name: "anneal",
         summary: "LBVH optimised by tree rotations under simulated annealing, then SAH leaf collapse",
         paper: "Kensler 2008, Tree Rotations for Improving Bounding Volume Hierarchies",
-        make: make::<rotations::AnnealParams>,
+        make: make::<anneal::AnnealParams>,
     },
     BuilderEntry {
         name: "treelet",
@@ -144,7 +144,7 @@ mod tests {
         assert!(lbvh.build(&scene).unwrap_err().to_string().contains("morton_bits"));
         let bad = bittner::BittnerParams { patience: 0, ..Default::default() };
         assert!(bittner::Bittner::new(bad).build(&scene).unwrap_err().to_string().contains("patience"));
-        let bad = rotations::AnnealParams { cooling: 0.0, ..Default::default() };
-        assert!(rotations::Anneal::new(bad).build(&scene).unwrap_err().to_string().contains("cooling"));
+        let bad = anneal::AnnealParams { cooling: 0.0, ..Default::default() };
+        assert!(anneal::Anneal::new(bad).build(&scene).unwrap_err().to_string().contains("cooling"));
     }
 }

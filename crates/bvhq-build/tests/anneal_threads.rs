@@ -3,8 +3,9 @@
 //! and that the units stay independent: annealing never moves a node between cut subtrees.
 
 use bvhq_build::builders::lbvh::{Lbvh, LbvhParams};
+use bvhq_build::optimize::anneal::{anneal, AnnealSchedule};
 use bvhq_build::optimize::leaf_collapse::sah;
-use bvhq_build::optimize::rotations::{anneal, hill_climb_by_subtrees, AnnealSchedule};
+use bvhq_build::optimize::rotations::hill_climb_by_subtrees;
 use bvhq_build::optimize::subtrees::Cut;
 use bvhq_build::{make_builder, Builder};
 use bvhq_core::testing::clustered;

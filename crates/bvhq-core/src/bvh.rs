@@ -162,16 +162,10 @@ impl Bvh {
         }
     }
 
-    /// Parent index of every node (`u32::MAX` for the root and for unreachable nodes).
+    /// Parent index of every node (`u32::MAX` for the root and for unreachable nodes):
+    /// [`parents_of`] over the tree's nodes.
     pub fn parents(&self) -> Vec<u32> {
-        let mut parent = vec![u32::MAX; self.nodes.len()];
-        for (i, n) in self.nodes.iter().enumerate() {
-            if let Some([l, r]) = n.children() {
-                parent[l as usize] = i as u32;
-                parent[r as usize] = i as u32;
-            }
-        }
-        parent
+        parents_of(&self.nodes)
     }
 
     /// Depth of every node (root = 0), by a walk from the root.
@@ -267,4 +261,27 @@ impl Bvh {
     pub fn max_depth(&self) -> u32 {
         self.depths().into_iter().max().unwrap_or(0)
     }
+}
+
+/// Parent index of every node of a bare node array (a whole tree's, or a copy of part of one):
+/// `u32::MAX` for every node that is no inner node's child, so for the root and for unreachable
+/// nodes. [`Bvh::parents`] is this over a tree's nodes.
+///
+/// ```
+/// use bvhq_core::{parents_of, Aabb, Node};
+///
+/// let e = Aabb::EMPTY;
+/// let nodes =
+///     [Node::inner(e, 1, 2), Node::leaf(e, 0, 1), Node::inner(e, 3, 4), Node::leaf(e, 1, 1), Node::leaf(e, 2, 1)];
+/// assert_eq!(parents_of(&nodes), vec![u32::MAX, 0, 0, 2, 2]);
+/// ```
+pub fn parents_of(nodes: &[Node]) -> Vec<u32> {
+    let mut parent = vec![u32::MAX; nodes.len()];
+    for (i, n) in nodes.iter().enumerate() {
+        if let Some([l, r]) = n.children() {
+            parent[l as usize] = i as u32;
+            parent[r as usize] = i as u32;
+        }
+    }
+    parent
 }

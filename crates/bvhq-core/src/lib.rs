@@ -62,7 +62,7 @@ pub mod validate;
 pub mod wide;
 
 pub use aabb::Aabb;
-pub use bvh::{BuildInfo, Bvh, Node, NodeKind, Reference};
+pub use bvh::{parents_of, BuildInfo, Bvh, Node, NodeKind, Reference};
 pub use error::InputError;
 pub use glam::{Mat3, Mat4, Quat, Vec3};
 pub use scene::{Scene, SceneInfo, Viewpoint};

@@ -6,6 +6,7 @@
 //! tree unless it came out worse than the start; then the collapsed start tree is returned
 //! and `BuildInfo::kept_start_tree` says so.
 
+pub mod anneal;
 pub mod bittner;
 pub mod leaf_collapse;
 pub mod reinsertion;
