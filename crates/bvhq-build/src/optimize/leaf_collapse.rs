@@ -20,6 +20,8 @@ use bvhq_core::{Aabb, Bvh, Node, NodeKind, Reference};
 pub(crate) struct SubtreeCounts {
     /// Distinct triangle ids in each node's subtree.
     pub distinct: Vec<u32>,
+    /// References in each node's subtree.
+    pub refs: Vec<u32>,
 }
 
 /// Distinct triangle ids per subtree, for every node.
@@ -32,17 +34,21 @@ pub(crate) fn subtree_distinct_counts(bvh: &Bvh) -> SubtreeCounts {
 /// node from its children alone, so any such order gives the same result; when every child
 /// sits after its parent in memory (a depth-first layout, as most builders make) it is simply
 /// the reverse of memory order, which needs no walk of the tree.
+#[cfg(test)]
 fn children_first_order(bvh: &Bvh) -> Vec<u32> {
-    let n = bvh.nodes.len() as u32;
-    let parents_first = bvh.nodes.iter().zip(0..n).all(|(node, i)| match node.kind {
-        NodeKind::Inner { left, right } => left > i && right > i,
-        NodeKind::Leaf { .. } => true,
-    });
-    if parents_first {
-        (0..n).rev().collect()
+    if parents_first(bvh) {
+        (0..bvh.nodes.len() as u32).rev().collect()
     } else {
         bvh.bottom_up_order()
     }
+}
+
+/// Whether every child sits after its parent in memory (true of a depth-first layout).
+fn parents_first(bvh: &Bvh) -> bool {
+    bvh.nodes.iter().zip(0..bvh.nodes.len() as u32).all(|(node, i)| match node.kind {
+        NodeKind::Inner { left, right } => left > i && right > i,
+        NodeKind::Leaf { .. } => true,
+    })
 }
 
 /// `subtree_distinct_counts` over a children-first `order` of the nodes.
@@ -110,7 +116,7 @@ fn subtree_distinct_counts_in(bvh: &Bvh, order: &[u32]) -> SubtreeCounts {
         minus_in[i] = m + minus[i];
     }
     let distinct = refs_in.iter().zip(&minus_in).map(|(&r, &m)| r - m).collect();
-    SubtreeCounts { distinct }
+    SubtreeCounts { distinct, refs: refs_in }
 }
 
 /// Replaces the topmost subtrees whose SAH is lower as a single leaf by that leaf: the optimal
@@ -122,81 +128,107 @@ fn subtree_distinct_counts_in(bvh: &Bvh, order: &[u32]) -> SubtreeCounts {
 /// `max_leaf_size` set to the cap (`None` when uncapped). A leaf of the input that already
 /// exceeds the cap cannot be split here: it is kept, and `max_leaf_size` is raised to its size.
 pub fn collapse_leaves(bvh: &Bvh, c_inn: f64, c_tri: f64, max_leaf: Option<u32>) -> Bvh {
-    let order = children_first_order(bvh);
-    let counts = subtree_distinct_counts_in(bvh, &order);
+    if parents_first(bvh) {
+        collapse_parents_first(bvh, c_inn, c_tri, max_leaf)
+    } else {
+        // the same topology and leaf order, so the same result
+        let mut copy = bvh.clone();
+        copy.reorder_depth_first();
+        collapse_parents_first(&copy, c_inn, c_tri, max_leaf)
+    }
+}
+
+/// Where a node of the input ends up in the collapse's output.
+#[derive(Clone, Copy, PartialEq)]
+enum Fate {
+    /// Not reached from the root.
+    Unreached,
+    /// Written to the output: a kept inner node, or a leaf (a leaf of the input, or a collapsed
+    /// subtree's root).
+    Written,
+    /// Below a collapsed node: only its references are written.
+    Below,
+}
+
+/// [`collapse_leaves`] of a tree whose children sit after their parents. Instead of a walk of
+/// the tree (a cache miss per node where the layout is not depth-first), two passes over the
+/// nodes: bottom-up (reverse memory order) the costs, the decisions and each subtree's output
+/// size; top-down (memory order) each node's pre-order position in the output and the offset
+/// of its references, so that the output is written straight to its place.
+fn collapse_parents_first(bvh: &Bvh, c_inn: f64, c_tri: f64, max_leaf: Option<u32>) -> Bvh {
     let n = bvh.nodes.len();
+    let order: Vec<u32> = (0..n as u32).rev().collect();
+    let counts = subtree_distinct_counts_in(bvh, &order);
+    drop(order);
     let mut cost = vec![0.0f64; n];
     let mut collapse = vec![false; n];
-    for &i in &order {
-        let i = i as usize;
+    // nodes of the output under each node (a leaf or a collapsed node: 1)
+    let mut out_size = vec![1u32; n];
+    for i in (0..n).rev() {
         let node = &bvh.nodes[i];
         let area = node.bounds.surface_area_f64();
         let leaf_cost = c_tri * area * counts.distinct[i] as f64;
         match node.kind {
             NodeKind::Leaf { .. } => cost[i] = leaf_cost,
             NodeKind::Inner { left, right } => {
-                let inner_cost = c_inn * area + cost[left as usize] + cost[right as usize];
+                let (l, r) = (left as usize, right as usize);
+                let inner_cost = c_inn * area + cost[l] + cost[r];
                 let allowed = max_leaf.is_none_or(|cap| counts.distinct[i] <= cap);
                 if allowed && leaf_cost < inner_cost {
                     collapse[i] = true;
                     cost[i] = leaf_cost;
                 } else {
                     cost[i] = inner_cost;
+                    out_size[i] = 1 + out_size[l] + out_size[r];
                 }
             }
         }
     }
+    drop(cost);
 
-    // Top-down: emit the kept inner nodes and one leaf per topmost collapsed subtree.
-    let mut nodes: Vec<Node> = Vec::with_capacity(n);
-    let mut refs: Vec<Reference> = Vec::with_capacity(bvh.refs.len());
+    // Top-down: pre-order positions (left subtree first) and reference offsets (the leaves'
+    // references in depth-first order), each from the parent's.
+    let mut nodes = vec![Node::leaf(Aabb::EMPTY, 0, 0); out_size[0] as usize];
+    let mut refs = vec![Reference { tri: 0, bounds: Aabb::EMPTY }; counts.refs[0] as usize];
+    let mut fate = vec![Fate::Unreached; n];
+    let mut pos = vec![0u32; n];
+    let mut first_ref = vec![0u32; n];
+    fate[0] = Fate::Written;
     let mut largest_leaf = 0u32;
-    let mut gathered: Vec<Reference> = Vec::new();
-    // (old index, (new parent, is right child))
-    let mut stack: Vec<(u32, Option<(usize, bool)>)> = vec![(0, None)];
-    while let Some((old, patch)) = stack.pop() {
-        let new_index = nodes.len() as u32;
-        if let Some((p, is_right)) = patch {
-            if let NodeKind::Inner { left, right } = &mut nodes[p].kind {
-                *(if is_right { right } else { left }) = new_index;
+    for i in 0..n {
+        let node = &bvh.nodes[i];
+        match (fate[i], node.kind) {
+            (Fate::Unreached, _) => continue,
+            (Fate::Written, NodeKind::Inner { left, right }) if !collapse[i] => {
+                let (l, r) = (left as usize, right as usize);
+                nodes[pos[i] as usize] = Node::inner(node.bounds, pos[i] + 1, pos[i] + 1 + out_size[l]);
+                (pos[l], pos[r]) = (pos[i] + 1, pos[i] + 1 + out_size[l]);
+                (fate[l], fate[r]) = (Fate::Written, Fate::Written);
             }
+            (Fate::Written, _) => {
+                nodes[pos[i] as usize] = Node::leaf(node.bounds, first_ref[i], counts.refs[i]);
+                largest_leaf = largest_leaf.max(counts.distinct[i]);
+            }
+            (Fate::Below, _) => {}
         }
-        let node = bvh.nodes[old as usize];
         match node.kind {
-            NodeKind::Inner { left, right } if !collapse[old as usize] => {
-                nodes.push(Node::inner(node.bounds, u32::MAX, u32::MAX));
-                stack.push((right, Some((new_index as usize, true))));
-                stack.push((left, Some((new_index as usize, false))));
+            NodeKind::Inner { left, right } => {
+                let (l, r) = (left as usize, right as usize);
+                (first_ref[l], first_ref[r]) = (first_ref[i], first_ref[i] + counts.refs[l]);
+                if fate[i] == Fate::Below || collapse[i] {
+                    (fate[l], fate[r]) = (Fate::Below, Fate::Below);
+                }
             }
-            _ => {
-                gathered.clear();
-                gather_subtree_refs(bvh, old, &mut gathered);
-                let first = refs.len() as u32;
-                refs.extend_from_slice(&gathered);
-                let count = gathered.len() as u32;
-                largest_leaf = largest_leaf.max(counts.distinct[old as usize]);
-                nodes.push(Node::leaf(node.bounds, first, count));
+            NodeKind::Leaf { .. } => {
+                let at = first_ref[i] as usize;
+                let own = bvh.leaf_refs(node);
+                refs[at..at + own.len()].copy_from_slice(own);
             }
         }
     }
     let mut info = bvh.info.clone();
     info.max_leaf_size = max_leaf.map(|cap| cap.max(largest_leaf));
     Bvh { nodes, refs, info }
-}
-
-/// Appends the references of every leaf under `root`, in depth-first order.
-fn gather_subtree_refs(bvh: &Bvh, root: u32, out: &mut Vec<Reference>) {
-    let mut stack = vec![root];
-    while let Some(i) = stack.pop() {
-        let node = &bvh.nodes[i as usize];
-        match node.kind {
-            NodeKind::Inner { left, right } => {
-                stack.push(right);
-                stack.push(left);
-            }
-            NodeKind::Leaf { .. } => out.extend_from_slice(bvh.leaf_refs(node)),
-        }
-    }
 }
 
 /// The unnormalised SAH sum C_inn·ΣA_inner + C_tri·Σ T_l·A_l (T = distinct ids), in f64: the
@@ -333,5 +365,118 @@ mod tests {
         c.validate(&scene).unwrap();
         assert_eq!(subtree_distinct_counts(&bvh).distinct[0], 3);
         assert_eq!(c.refs.len(), 4);
+    }
+
+    /// The collapse written out by recursion: distinct ids per subtree by sorting, the cost and
+    /// the decision of each node from its children's, and the output in pre-order.
+    fn collapse_by_recursion(bvh: &Bvh, c_inn: f64, c_tri: f64, cap: Option<u32>) -> (Vec<Node>, Vec<Reference>) {
+        fn refs_under(bvh: &Bvh, i: u32, out: &mut Vec<Reference>) {
+            match bvh.nodes[i as usize].kind {
+                NodeKind::Inner { left, right } => {
+                    refs_under(bvh, left, out);
+                    refs_under(bvh, right, out);
+                }
+                NodeKind::Leaf { .. } => out.extend_from_slice(bvh.leaf_refs(&bvh.nodes[i as usize])),
+            }
+        }
+        fn distinct(bvh: &Bvh, i: u32) -> u32 {
+            let mut refs = Vec::new();
+            refs_under(bvh, i, &mut refs);
+            let mut ids: Vec<u32> = refs.iter().map(|r| r.tri).collect();
+            ids.sort_unstable();
+            ids.dedup();
+            ids.len() as u32
+        }
+        // (cost, collapsed) of every node, by recursion
+        fn cost(bvh: &Bvh, i: u32, k: (f64, f64, Option<u32>), collapsed: &mut Vec<bool>) -> f64 {
+            let node = &bvh.nodes[i as usize];
+            let area = node.bounds.surface_area_f64();
+            let t = distinct(bvh, i);
+            let leaf = k.1 * area * t as f64;
+            match node.kind {
+                NodeKind::Leaf { .. } => leaf,
+                NodeKind::Inner { left, right } => {
+                    let inner = k.0 * area + cost(bvh, left, k, collapsed) + cost(bvh, right, k, collapsed);
+                    if k.2.is_none_or(|c| t <= c) && leaf < inner {
+                        collapsed[i as usize] = true;
+                        leaf
+                    } else {
+                        inner
+                    }
+                }
+            }
+        }
+        fn emit(bvh: &Bvh, i: u32, collapsed: &[bool], nodes: &mut Vec<Node>, refs: &mut Vec<Reference>) -> u32 {
+            let node = bvh.nodes[i as usize];
+            let me = nodes.len() as u32;
+            match node.kind {
+                NodeKind::Inner { left, right } if !collapsed[i as usize] => {
+                    nodes.push(node);
+                    let l = emit(bvh, left, collapsed, nodes, refs);
+                    let r = emit(bvh, right, collapsed, nodes, refs);
+                    nodes[me as usize] = Node::inner(node.bounds, l, r);
+                }
+                _ => {
+                    let first = refs.len() as u32;
+                    refs_under(bvh, i, refs);
+                    nodes.push(Node::leaf(node.bounds, first, refs.len() as u32 - first));
+                }
+            }
+            me
+        }
+        let mut collapsed = vec![false; bvh.nodes.len()];
+        cost(bvh, 0, (c_inn, c_tri, cap), &mut collapsed);
+        let (mut nodes, mut refs) = (Vec::new(), Vec::new());
+        emit(bvh, 0, &collapsed, &mut nodes, &mut refs);
+        (nodes, refs)
+    }
+
+    /// `bvh` with its nodes in a random memory order (the root stays first).
+    fn shuffled(bvh: &Bvh, seed: u64) -> Bvh {
+        let n = bvh.nodes.len();
+        let mut rng = bvhq_core::rng::Rng::new(seed);
+        let mut new_index: Vec<u32> = (0..n as u32).collect();
+        for i in (2..n).rev() {
+            let j = 1 + (rng.next_u64() % i as u64) as usize;
+            new_index.swap(i, j);
+        }
+        let mut nodes = vec![Node::leaf(Aabb::EMPTY, 0, 0); n];
+        for (old, node) in bvh.nodes.iter().enumerate() {
+            nodes[new_index[old] as usize] = match node.kind {
+                NodeKind::Inner { left, right } => {
+                    Node::inner(node.bounds, new_index[left as usize], new_index[right as usize])
+                }
+                NodeKind::Leaf { .. } => *node,
+            };
+        }
+        Bvh { nodes, refs: bvh.refs.clone(), info: bvh.info.clone() }
+    }
+
+    #[test]
+    fn the_collapse_equals_the_recursive_definition_on_every_layout() {
+        use bvhq_core::testing::{clustered, random_soup};
+        let scenes = [random_soup(700, 0.05, 5), clustered(30, 20, 7)];
+        let mut trees = Vec::new();
+        for scene in &scenes {
+            for builder in ["lbvh", "sbvh", "binned_sah"] {
+                let one_per_leaf: Vec<(String, String)> =
+                    if builder == "lbvh" { vec![] } else { vec![("max_leaf_size".into(), "1".into())] };
+                let b = crate::make_builder(builder, &one_per_leaf).expect("a builder");
+                trees.push((builder, b.build(scene).expect("a tree")));
+            }
+        }
+        let mut checked_both_layouts = [false; 2];
+        for (k, (builder, tree)) in trees.iter().enumerate() {
+            for t in [tree.clone(), shuffled(tree, k as u64)] {
+                checked_both_layouts[parents_first(&t) as usize] = true;
+                for (c_inn, cap) in [(1.2, None), (1.2, Some(4)), (0.3, Some(2)), (8.0, None)] {
+                    let (nodes, refs) = collapse_by_recursion(&t, c_inn, 1.0, cap);
+                    let c = collapse_leaves(&t, c_inn, 1.0, cap);
+                    assert_eq!(c.nodes, nodes, "{builder} c_inn {c_inn} cap {cap:?}");
+                    assert_eq!(c.refs, refs, "{builder} c_inn {c_inn} cap {cap:?}");
+                }
+            }
+        }
+        assert_eq!(checked_both_layouts, [true, true], "both the walk-free pass and the reordering ran");
     }
 }
