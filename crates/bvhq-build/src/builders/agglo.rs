@@ -168,12 +168,29 @@ struct Merge {
 /// not larger and its pair of keys differs). Should a rounding corner ever break that, the
 /// creation order (which always has parts first) breaks the ties instead.
 fn greedy_order(n: usize, merges: Vec<Merge>) -> Vec<(u32, u32)> {
-    let mut order: Vec<u32> = (0..merges.len() as u32).collect();
-    let by_key = |x: &u32, y: &u32| {
-        let (p, q) = (&merges[*x as usize], &merges[*y as usize]);
-        p.distance.total_cmp(&q.distance).then(p.keys.cmp(&q.keys))
+    // Sorted as 128-bit keys (distance in `total_cmp` order, the two keys, the merge), which
+    // needs no lookups while sorting; no two merges share their pair of keys.
+    let total_order_bits = |d: f32| {
+        let b = d.to_bits();
+        if b >> 31 == 1 {
+            !b
+        } else {
+            b | 1 << 31
+        }
     };
-    order.par_sort_unstable_by(by_key);
+    let mut sorted: Vec<u128> = merges
+        .par_iter()
+        .enumerate()
+        .map(|(k, m)| {
+            (total_order_bits(m.distance) as u128) << 96
+                | (m.keys.0 as u128) << 64
+                | (m.keys.1 as u128) << 32
+                | k as u128
+        })
+        .collect();
+    sorted.par_sort_unstable();
+    let mut order: Vec<u32> = sorted.par_iter().map(|&x| x as u32).collect();
+    drop(sorted);
     let mut renamed = vec![0u32; merges.len()];
     let rename_all = |order: &[u32], renamed: &mut [u32]| {
         for (pos, &k) in order.iter().enumerate() {
@@ -514,8 +531,7 @@ fn reciprocal_rounds(boxes: &[Aabb]) -> Vec<Merge> {
     let mut next = Active::default();
     let mut merges: Vec<Merge> = Vec::with_capacity(n - 1);
     let mut tree = SearchTree::new();
-    let mut mate: Vec<u32> = Vec::new();
-    let mut new_pos: Vec<u32> = Vec::new();
+    let mut scratch = Scratch::default();
     let mut todo: Vec<u32> = (0..n as u32).collect();
     while cur.boxes.len() > 1 {
         let m = cur.boxes.len();
@@ -536,66 +552,7 @@ fn reciprocal_rounds(boxes: &[Aabb]) -> Vec<Merge> {
         for (&i, &c) in todo.iter().zip(&found) {
             cur.nn[i as usize] = c;
         }
-        // mutual pairs; `mate` of both, `new_pos` of every position
-        mate.clear();
-        mate.resize(m, NONE);
-        new_pos.clear();
-        new_pos.resize(m, NONE);
-        let mut count = 0u32;
-        let mut pairs = 0usize;
-        for i in 0..m {
-            if mate[i] != NONE {
-                continue; // the upper part of a pair
-            }
-            let j = cur.nn[i].1 as usize;
-            if j > i && cur.nn[j].1 as usize == i {
-                mate[i] = j as u32;
-                mate[j] = i as u32;
-                new_pos[j] = count;
-                pairs += 1;
-            }
-            new_pos[i] = count;
-            count += 1;
-        }
-        next.boxes.clear();
-        next.ids.clear();
-        next.keys.clear();
-        next.nn.clear();
-        next.hint.clear();
-        todo.clear();
-        for i in 0..m {
-            let j = mate[i] as usize;
-            if j == NONE as usize {
-                let (d, t) = cur.nn[i];
-                let t = t as usize;
-                next.boxes.push(cur.boxes[i]);
-                next.ids.push(cur.ids[i]);
-                next.keys.push(cur.keys[i]);
-                if mate[t] == NONE {
-                    next.nn.push((d, new_pos[t]));
-                    next.hint.push(FRESH);
-                } else {
-                    // the neighbour merged: the merged cluster is a good first guess
-                    next.nn.push((f32::INFINITY, NONE));
-                    next.hint.push(new_pos[t]);
-                    todo.push(new_pos[i]);
-                }
-            } else if j > i {
-                let c = (n + merges.len()) as u32;
-                merges.push(Merge {
-                    a: cur.ids[i],
-                    b: cur.ids[j],
-                    distance: cur.nn[i].0,
-                    keys: (cur.keys[i], cur.keys[j]),
-                });
-                next.boxes.push(cur.boxes[i].union(&cur.boxes[j]));
-                next.ids.push(c);
-                next.keys.push(cur.keys[i]);
-                next.nn.push((f32::INFINITY, NONE));
-                next.hint.push(NONE);
-                todo.push(new_pos[i]);
-            }
-        }
+        let pairs = merge_mutual_pairs(&cur, n, &mut merges, &mut next, &mut todo, &mut scratch);
         std::mem::swap(&mut cur, &mut next);
         if pairs * SPARSE_ROUND < m {
             break;
@@ -605,6 +562,134 @@ fn reciprocal_rounds(boxes: &[Aabb]) -> Vec<Merge> {
         nearest_neighbour_chain(&cur, &mut tree, n, &mut merges);
     }
     merges
+}
+
+/// What a position does in a round: it merges with a higher position, with a lower one, or
+/// stays single.
+const SINGLE: u8 = 0;
+const LOWER: u8 = 1;
+const UPPER: u8 = 2;
+
+/// Positions per chunk of the parallel prefix counts of [`merge_mutual_pairs`].
+const COMPACT_CHUNK: usize = 1 << 14;
+
+/// Per-position arrays of [`merge_mutual_pairs`], kept between rounds.
+#[derive(Default)]
+struct Scratch {
+    role: Vec<u8>,
+    /// Position in the next round (positions that survive: every single one and the lower end
+    /// of each pair, whose cluster is the merged one).
+    new_pos: Vec<u32>,
+    /// Rank among the round's pairs, for lower ends.
+    pair_rank: Vec<u32>,
+    /// The position of each next-round position in this round.
+    kept: Vec<u32>,
+}
+
+/// Merges every mutual pair of `cur` (in position order: merge ids follow the lower ends'
+/// positions), writes the next round's clusters to `next` in position order and the positions
+/// whose neighbour must be searched to `todo` (the merged clusters and those whose neighbour
+/// merged); returns the number of pairs. Every step is a parallel map or a prefix count in
+/// fixed chunks, so the result does not depend on the thread count.
+fn merge_mutual_pairs(
+    cur: &Active,
+    n: usize,
+    merges: &mut Vec<Merge>,
+    next: &mut Active,
+    todo: &mut Vec<u32>,
+    scratch: &mut Scratch,
+) -> usize {
+    let m = cur.boxes.len();
+    let nn = &cur.nn;
+    let Scratch { role, new_pos, pair_rank, kept } = scratch;
+    (0..m)
+        .into_par_iter()
+        .with_min_len(COMPACT_CHUNK)
+        .map(|i| {
+            let j = nn[i].1 as usize;
+            match (nn[j].1 as usize == i, j > i) {
+                (false, _) => SINGLE,
+                (true, true) => LOWER,
+                (true, false) => UPPER,
+            }
+        })
+        .collect_into_vec(role);
+    // exclusive prefix counts of the surviving positions and of the pairs, chunk by chunk
+    let counts: Vec<(u32, u32)> = role
+        .par_chunks(COMPACT_CHUNK)
+        .map(|c| (c.iter().filter(|&&r| r != UPPER).count() as u32, c.iter().filter(|&&r| r == LOWER).count() as u32))
+        .collect();
+    let mut starts = Vec::with_capacity(counts.len());
+    let (mut survivors, mut pairs) = (0u32, 0u32);
+    for &(s, p) in &counts {
+        starts.push((survivors, pairs));
+        survivors += s;
+        pairs += p;
+    }
+    new_pos.resize(m, NONE);
+    pair_rank.resize(m, NONE);
+    new_pos
+        .par_chunks_mut(COMPACT_CHUNK)
+        .zip(pair_rank.par_chunks_mut(COMPACT_CHUNK))
+        .zip(role.par_chunks(COMPACT_CHUNK))
+        .zip(&starts)
+        .for_each(|(((new_pos, pair_rank), role), &(mut s, mut p))| {
+            for ((new_pos, pair_rank), &r) in new_pos.iter_mut().zip(pair_rank.iter_mut()).zip(role) {
+                if r != UPPER {
+                    *new_pos = s;
+                    s += 1;
+                }
+                if r == LOWER {
+                    *pair_rank = p;
+                    p += 1;
+                }
+            }
+        });
+    let (role, new_pos, pair_rank) = (&*role, &*new_pos, &*pair_rank);
+    // an upper end's cluster lives on at its lower end's new position
+    let pos_of = |t: usize| if role[t] == UPPER { new_pos[nn[t].1 as usize] } else { new_pos[t] };
+    kept.clear();
+    kept.par_extend((0..m as u32).into_par_iter().filter(|&i| role[i as usize] != UPPER));
+    let kept = &*kept;
+    let base = (n + merges.len()) as u32;
+    kept.par_iter()
+        .map(|&i| {
+            let i = i as usize;
+            if role[i] == LOWER {
+                cur.boxes[i].union(&cur.boxes[nn[i].1 as usize])
+            } else {
+                cur.boxes[i]
+            }
+        })
+        .collect_into_vec(&mut next.boxes);
+    kept.par_iter()
+        .map(|&i| if role[i as usize] == LOWER { base + pair_rank[i as usize] } else { cur.ids[i as usize] })
+        .collect_into_vec(&mut next.ids);
+    kept.par_iter().map(|&i| cur.keys[i as usize]).collect_into_vec(&mut next.keys);
+    // a single cluster keeps its neighbour if that one stays single; the merged cluster of a
+    // neighbour that merged is a good first guess
+    let neighbour = |i: usize| -> (Candidate, u32) {
+        let (d, t) = nn[i];
+        match (role[i], role[t as usize]) {
+            (SINGLE, SINGLE) => ((d, new_pos[t as usize]), FRESH),
+            (SINGLE, _) => ((f32::INFINITY, NONE), pos_of(t as usize)),
+            _ => ((f32::INFINITY, NONE), NONE),
+        }
+    };
+    kept.par_iter().map(|&i| neighbour(i as usize).0).collect_into_vec(&mut next.nn);
+    kept.par_iter().map(|&i| neighbour(i as usize).1).collect_into_vec(&mut next.hint);
+    todo.clear();
+    todo.par_extend((0..kept.len() as u32).into_par_iter().filter(|&k| next.hint[k as usize] != FRESH));
+    let new_merges: Vec<Merge> = kept
+        .par_iter()
+        .filter(|&&i| role[i as usize] == LOWER)
+        .map(|&i| {
+            let (i, j) = (i as usize, nn[i as usize].1 as usize);
+            Merge { a: cur.ids[i], b: cur.ids[j], distance: nn[i].0, keys: (cur.keys[i], cur.keys[j]) }
+        })
+        .collect();
+    merges.extend(new_merges);
+    pairs as usize
 }
 
 /// The nearest-neighbour chain over the active clusters `act` (Walter et al. 2008): follow
