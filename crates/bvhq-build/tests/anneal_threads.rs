@@ -3,7 +3,7 @@
 //! and that the units stay independent: annealing never moves a node between cut subtrees.
 
 use bvhq_build::builders::lbvh::{Lbvh, LbvhParams};
-use bvhq_build::optimize::anneal::{anneal, AnnealSchedule};
+use bvhq_build::optimize::anneal::{anneal, AnnealParams};
 use bvhq_build::optimize::leaf_collapse::sah;
 use bvhq_build::optimize::rotations::hill_climb_by_subtrees;
 use bvhq_build::optimize::subtrees::Cut;
@@ -72,20 +72,21 @@ fn annealing_keeps_every_cut_subtree_and_improves_the_start() {
     for scene in scenes() {
         let start = lbvh(&scene);
         let k = 48;
-        let schedule = AnnealSchedule {
+        let schedule = AnnealParams {
             initial_temperature: 0.3,
             cooling: 0.95,
             steps_per_node: 40.0,
             seed: 4,
             grandchild_swaps: true,
             subtree_inner_nodes: k,
+            ..AnnealParams::default()
         };
         let cut = Cut::new(&start.nodes, k);
         let before = leaves_per_subtree(&start, &cut);
         let run = |threads| {
             in_pool(threads, || {
                 let mut tree = start.clone();
-                let accepted = anneal(&mut tree, &schedule, 1.2, 1.0);
+                let accepted = anneal(&mut tree, &schedule);
                 (tree, accepted)
             })
         };

@@ -25,44 +25,30 @@
 //! passes of the final climb: 19 at 512, 11 at 2048); from 8192 on a unit (16K packed nodes,
 //! 512 KB) no longer fits in L2 and the steps slow down.
 
-use crate::builders::lbvh::{Lbvh, LbvhParams};
+use crate::builders::lbvh::LbvhParams;
 use crate::optimize::rotations::{
     check_subtree_inner_nodes, hill_climb_by_subtrees, Rotation, DEFAULT_SUBTREE_INNER_NODES,
 };
 use crate::optimize::subtrees::{Cut, Local};
 use crate::optimize::treelet::check_costs;
-use crate::optimize::{optimise_from_start, LeafCollapse};
+use crate::optimize::{optimise_lbvh, LeafCollapse};
 use crate::params::{invalid, BuildError, Params};
-use crate::{Builder, BuilderParams, ParamBuilder};
+use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{rng::Rng, Aabb, Bvh, Node, Scene, C_INN, C_TRI};
 use serde::{Deserialize, Serialize};
 
-/// The annealing schedule (see the module notes).
-#[derive(Clone, Debug)]
-pub struct AnnealSchedule {
-    /// T0 as a multiple of SAH(start) / (inner nodes of the whole tree).
-    pub initial_temperature: f64,
-    /// Factor applied to T after every sweep, in (0, 1].
-    pub cooling: f64,
-    /// Steps as a multiple of the inner-node count (of each unit).
-    pub steps_per_node: f64,
-    /// Seed of the proposal and acceptance draws (unit u draws from `Rng::fork(seed, u)`).
-    pub seed: u64,
-    /// Also propose the two grandchild–grandchild swaps.
-    pub grandchild_swaps: bool,
-    /// The cut: units of at most this many inner nodes, annealed independently (0: one unit).
-    pub subtree_inner_nodes: u32,
-}
-
 /// Simulated annealing over rotations in place (without the final hill climb), unit by unit
-/// of the cut at `schedule.subtree_inner_nodes` (see the module notes), in parallel. Returns
-/// the number of accepted rotations. The tree does not depend on the thread count.
-pub fn anneal(bvh: &mut Bvh, schedule: &AnnealSchedule, c_inn: f64, c_tri: f64) -> u64 {
-    anneal_stats(bvh, schedule, c_inn, c_tri).0
+/// of the cut at `p.subtree_inner_nodes` (see the module notes), in parallel, with the schedule,
+/// seed, rotations and costs of `p` (its start tree, final climb and collapse are the
+/// builder's). Returns the number of accepted rotations. The tree does not depend on the thread
+/// count.
+pub fn anneal(bvh: &mut Bvh, p: &AnnealParams) -> u64 {
+    anneal_stats(bvh, p).0
 }
 
 /// [`anneal`], returning (accepted rotations, Σ predicted ΔSAH of the accepted rotations).
-fn anneal_stats(bvh: &mut Bvh, schedule: &AnnealSchedule, c_inn: f64, c_tri: f64) -> (u64, f64) {
+fn anneal_stats(bvh: &mut Bvh, schedule: &AnnealParams) -> (u64, f64) {
+    let (c_inn, c_tri) = (schedule.c_inn, schedule.c_tri);
     let inner = bvh.inner_count();
     if inner == 0 {
         return (0, 0.0);
@@ -335,24 +321,13 @@ impl BuilderParams for AnnealParams {
 
     fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
         let p = self;
-        let start = Lbvh::new(p.lbvh.clone()).build(scene)?;
-        let schedule = AnnealSchedule {
-            initial_temperature: p.initial_temperature,
-            cooling: p.cooling,
-            steps_per_node: p.steps_per_node,
-            seed: p.seed,
-            grandchild_swaps: p.grandchild_swaps,
-            subtree_inner_nodes: p.subtree_inner_nodes,
-        };
         let collapse = LeafCollapse::capped(p.c_inn, p.c_tri, p.max_leaf_size);
-        Ok(optimise_from_start(scene, Self::NAME, self.to_json(), start, collapse, |start| {
-            let mut tree = start.clone();
-            anneal(&mut tree, &schedule, p.c_inn, p.c_tri);
+        optimise_lbvh(scene, Self::NAME, self.to_json(), &p.lbvh, collapse, |tree| {
+            anneal(tree, p);
             if p.final_hill_climb {
-                hill_climb_by_subtrees(&mut tree, p.grandchild_swaps, 1000, p.subtree_inner_nodes);
+                hill_climb_by_subtrees(tree, p.grandchild_swaps, 1000, p.subtree_inner_nodes);
             }
-            tree
-        }))
+        })
     }
 }
 
@@ -365,23 +340,24 @@ mod tests {
 
     #[test]
     fn anneal_is_deterministic_and_improves_a_random_tree() {
-        let schedule = AnnealSchedule {
+        let schedule = AnnealParams {
             initial_temperature: 1.0,
             cooling: 0.9,
             steps_per_node: 30.0,
             seed: 5,
             grandchild_swaps: true,
             subtree_inner_nodes: 16,
+            ..AnnealParams::default()
         };
         let start = random_tree(300, 3);
         let mut a = start.clone();
         let mut b = start.clone();
-        anneal(&mut a, &schedule, 1.2, 1.0);
-        anneal(&mut b, &schedule, 1.2, 1.0);
+        anneal(&mut a, &schedule);
+        anneal(&mut b, &schedule);
         assert_eq!(a.nodes, b.nodes);
         assert!(sah_sum(&a, 1.2, 1.0) < sah_sum(&start, 1.2, 1.0));
         let mut c = start.clone();
-        anneal(&mut c, &AnnealSchedule { seed: 6, ..schedule }, 1.2, 1.0);
+        anneal(&mut c, &AnnealParams { seed: 6, ..schedule.clone() });
         assert_ne!(a.nodes, c.nodes);
     }
 
@@ -436,13 +412,14 @@ mod tests {
         ];
         for (name, start, scene) in &starts {
             for k in [0u32, 16, 100, u32::MAX >> 6] {
-                let schedule = AnnealSchedule {
+                let schedule = AnnealParams {
                     initial_temperature: 0.3,
                     cooling: 0.9,
                     steps_per_node: 30.0,
                     seed: 3,
                     grandchild_swaps: k % 2 == 0,
                     subtree_inner_nodes: k,
+                    ..AnnealParams::default()
                 };
                 let cut = Cut::new(&start.nodes, k);
                 if k == 16 {
@@ -450,7 +427,7 @@ mod tests {
                 }
                 let before_sets = subtree_node_sets(&start.nodes, &cut);
                 let mut tree = start.clone();
-                let (accepted, predicted) = anneal_stats(&mut tree, &schedule, 1.2, 1.0);
+                let (accepted, predicted) = anneal_stats(&mut tree, &schedule);
                 assert!(accepted > 100, "{name} K {k}: the case tests nothing");
                 tree.validate(scene).unwrap();
                 let mut refitted = tree.clone();
@@ -477,19 +454,20 @@ mod tests {
     #[test]
     fn anneal_does_not_depend_on_the_thread_count() {
         let start = random_tree(3000, 4);
-        let schedule = AnnealSchedule {
+        let schedule = AnnealParams {
             initial_temperature: 0.5,
             cooling: 0.9,
             steps_per_node: 10.0,
             seed: 9,
             grandchild_swaps: true,
             subtree_inner_nodes: 32,
+            ..AnnealParams::default()
         };
         let run = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             pool.install(|| {
                 let mut t = start.clone();
-                let accepted = anneal(&mut t, &schedule, 1.2, 1.0);
+                let accepted = anneal(&mut t, &schedule);
                 let passes = hill_climb_by_subtrees(&mut t, true, 1000, 32);
                 (t.nodes, accepted, passes)
             })

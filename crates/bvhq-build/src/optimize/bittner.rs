@@ -37,11 +37,11 @@
 //! group's children in parallel against a tree missing the group's other subtrees degrades the
 //! tree instead (docs/performance.md).
 
-use crate::builders::lbvh::{Lbvh, LbvhParams};
+use crate::builders::lbvh::LbvhParams;
 use crate::optimize::treelet::check_costs;
-use crate::optimize::{optimise_from_start, LeafCollapse};
+use crate::optimize::{optimise_lbvh, LeafCollapse};
 use crate::params::{invalid, BuildError, Params};
-use crate::{Builder, BuilderParams, ParamBuilder};
+use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Bvh, Node, NodeKind, Scene, C_INN, C_TRI};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -435,13 +435,10 @@ impl BuilderParams for BittnerParams {
 
     fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
         let p = self;
-        let start = Lbvh::new(p.lbvh.clone()).build(scene)?;
         let collapse = LeafCollapse::capped(p.c_inn, p.c_tri, p.max_leaf_size);
-        Ok(optimise_from_start(scene, Self::NAME, self.to_json(), start, collapse, |start| {
-            let (tree, _) =
-                optimize_by_insertion(start, p.batch_fraction, p.round_robin_every, p.patience, p.max_iterations);
-            tree
-        }))
+        optimise_lbvh(scene, Self::NAME, self.to_json(), &p.lbvh, collapse, |tree| {
+            *tree = optimize_by_insertion(tree, p.batch_fraction, p.round_robin_every, p.patience, p.max_iterations).0;
+        })
     }
 }
 

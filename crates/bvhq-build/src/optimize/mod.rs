@@ -14,7 +14,10 @@ pub mod rotations;
 pub mod subtrees;
 pub mod treelet;
 
+use crate::builders::lbvh::{Lbvh, LbvhParams};
 use crate::common::build_info;
+use crate::params::BuildError;
+use crate::Builder;
 use bvhq_core::{Bvh, Scene};
 use leaf_collapse::{collapse_leaves, sah_sum};
 
@@ -44,6 +47,25 @@ impl LeafCollapse {
             collapse_leaves(&tree, self.c_inn, self.c_tri, self.max_leaf)
         }
     }
+}
+
+/// [`optimise_from_start`] from the LBVH start that Aila et al. 2013 use for Bittner, hill
+/// climbing, annealing and treelets: builds the LBVH of `scene` with `lbvh`, then optimises a
+/// copy of it in place with `optimise`.
+pub(crate) fn optimise_lbvh(
+    scene: &Scene,
+    builder: &str,
+    params: serde_json::Value,
+    lbvh: &LbvhParams,
+    collapse: LeafCollapse,
+    optimise: impl FnOnce(&mut Bvh),
+) -> Result<Bvh, BuildError> {
+    let start = Lbvh::new(lbvh.clone()).build(scene)?;
+    Ok(optimise_from_start(scene, builder, params, start, collapse, |start| {
+        let mut tree = start.clone();
+        optimise(&mut tree);
+        tree
+    }))
 }
 
 /// Optimises `start` with `optimise`, collapses both trees with `collapse`, and returns the

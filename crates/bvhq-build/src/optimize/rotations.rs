@@ -54,12 +54,12 @@
 //! the collapse makes the rotated tree the costlier one, and record that in
 //! `BuildInfo::kept_start_tree` (`optimize::optimise_from_start`).
 
-use crate::builders::lbvh::{Lbvh, LbvhParams};
+use crate::builders::lbvh::LbvhParams;
 use crate::optimize::subtrees::Cut;
 use crate::optimize::treelet::check_costs;
-use crate::optimize::{optimise_from_start, LeafCollapse};
+use crate::optimize::{optimise_lbvh, LeafCollapse};
 use crate::params::{invalid, BuildError, Params};
-use crate::{Builder, BuilderParams, ParamBuilder};
+use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{parents_of, Aabb, Bvh, Node, NodeKind, Scene, C_INN, C_TRI};
 use serde::{Deserialize, Serialize};
 
@@ -430,13 +430,10 @@ impl BuilderParams for HillClimbParams {
 
     fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
         let p = self;
-        let start = Lbvh::new(p.lbvh.clone()).build(scene)?;
         let collapse = LeafCollapse::capped(p.c_inn, p.c_tri, p.max_leaf_size);
-        Ok(optimise_from_start(scene, Self::NAME, self.to_json(), start, collapse, |start| {
-            let mut tree = start.clone();
-            hill_climb_by_subtrees(&mut tree, p.grandchild_swaps, p.max_passes, p.subtree_inner_nodes);
-            tree
-        }))
+        optimise_lbvh(scene, Self::NAME, self.to_json(), &p.lbvh, collapse, |tree| {
+            hill_climb_by_subtrees(tree, p.grandchild_swaps, p.max_passes, p.subtree_inner_nodes);
+        })
     }
 }
 

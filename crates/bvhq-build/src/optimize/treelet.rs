@@ -21,10 +21,10 @@
 //! node indices, so the two children's slices are processed independently (`rayon::join`)
 //! before their parent — deterministic, since disjoint subtrees do not interact.
 
-use crate::builders::lbvh::{Lbvh, LbvhParams};
-use crate::optimize::{optimise_from_start, LeafCollapse};
+use crate::builders::lbvh::LbvhParams;
+use crate::optimize::{optimise_lbvh, LeafCollapse};
 use crate::params::{invalid, BuildError, Params};
-use crate::{Builder, BuilderParams, ParamBuilder};
+use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, Bvh, Node, NodeKind, Scene, C_INN, C_TRI};
 use serde::{Deserialize, Serialize};
 
@@ -372,14 +372,11 @@ impl BuilderParams for TreeletBuilderParams {
     const NAME: &'static str = "treelet";
 
     fn build_checked(&self, scene: &Scene) -> Result<Bvh, BuildError> {
-        let start = Lbvh::new(self.lbvh.clone()).build(scene)?;
         let collapse = LeafCollapse::capped(self.c_inn, self.c_tri, self.max_leaf_size);
         let treelet = self.treelet();
-        Ok(optimise_from_start(scene, Self::NAME, self.to_json(), start, collapse, |start| {
-            let mut tree = start.clone();
-            optimize_treelets(&mut tree, scene, &treelet);
-            tree
-        }))
+        optimise_lbvh(scene, Self::NAME, self.to_json(), &self.lbvh, collapse, |tree| {
+            optimize_treelets(tree, scene, &treelet);
+        })
     }
 }
 
