@@ -519,13 +519,9 @@ fn trees_of_random_merge_sequences_equal_the_recursive_construction() {
         let (nodes, leaf_tris) = merge_tree_by_recursion(&refs, &merges);
         assert_eq!(bvh.nodes, nodes, "n = {n}");
         assert_eq!(bvh.refs.iter().map(|r| r.tri).collect::<Vec<_>>(), leaf_tris, "n = {n}");
-        // the same tree laid out by cluster: depth-first again it is the same, node for node,
-        // and the leaf collapse makes the same tree of either layout
-        let mut by_cluster = bvh_in_merge_order(refs.clone(), &merges, info.clone());
+        // the same tree laid out by cluster: the leaf collapse makes the same tree of either layout
+        let by_cluster = bvh_in_merge_order(refs.clone(), &merges, info.clone());
         let collapsed = collapse_leaves(&by_cluster, 1.2, 1.0, None);
         assert_eq!(collapsed.nodes, collapse_leaves(&bvh, 1.2, 1.0, None).nodes, "n = {n}");
-        by_cluster.reorder_depth_first();
-        assert_eq!(by_cluster.nodes, bvh.nodes, "n = {n}");
-        assert_eq!(by_cluster.refs, bvh.refs, "n = {n}");
     }
 }

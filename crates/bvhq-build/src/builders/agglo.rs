@@ -676,8 +676,7 @@ fn merge_mutual_pairs(
             _ => ((f32::INFINITY, NONE), NONE),
         }
     };
-    kept.par_iter().map(|&i| neighbour(i as usize).0).collect_into_vec(&mut next.nn);
-    kept.par_iter().map(|&i| neighbour(i as usize).1).collect_into_vec(&mut next.hint);
+    kept.par_iter().map(|&i| neighbour(i as usize)).unzip_into_vecs(&mut next.nn, &mut next.hint);
     todo.clear();
     todo.par_extend((0..kept.len() as u32).into_par_iter().filter(|&k| next.hint[k as usize] != FRESH));
     let new_merges: Vec<Merge> = kept
@@ -747,63 +746,15 @@ fn merged_bounds(refs: &[Reference], merges: &[(u32, u32)]) -> Vec<Aabb> {
 
 /// The one-reference-per-leaf tree of a merge sequence over `refs` (cluster `i < n` is
 /// `refs[i]`, merge k makes cluster `n + k`, the last merge is the root), in depth-first order
-/// (pre-order, a merge's first cluster on the left). `merges` must form one binary tree over all
-/// references.
-///
-/// Rather than walking the tree (a cache miss per node), each cluster's place is computed in
-/// passes over the merges: subtree sizes forwards, then pre-order positions and first leaves
-/// backwards from the root; the nodes are then written in parallel, in position order.
+/// (pre-order, a merge's first cluster on the left): [`bvh_in_merge_order`], reordered.
+/// `merges` must form one binary tree over all references.
 pub fn bvh_from_merges(refs: Vec<Reference>, merges: &[(u32, u32)], info: BuildInfo) -> Bvh {
-    let n = refs.len();
-    assert!(n >= 1 && merges.len() == n - 1, "a merge tree over n references has n − 1 merges");
-    if n == 1 {
-        return Bvh { nodes: vec![Node::leaf(refs[0].bounds, 0, 1)], refs, info };
-    }
-    let clusters = 2 * n - 1;
-    let bounds = merged_bounds(&refs, merges);
-    // nodes in each cluster's subtree (a leaf: 1)
-    let mut size = vec![1u32; clusters];
-    for (k, &(a, b)) in merges.iter().enumerate() {
-        size[n + k] = size[a as usize] + size[b as usize] + 1;
-    }
-    // pre-order position and rank of the first leaf below, top-down (the root is the last merge)
-    let mut pos = vec![0u32; clusters];
-    let mut first_leaf = vec![0u32; clusters];
-    for (k, &(a, b)) in merges.iter().enumerate().rev() {
-        let (c, a, b) = (n + k, a as usize, b as usize);
-        pos[a] = pos[c] + 1;
-        pos[b] = pos[c] + 1 + size[a];
-        first_leaf[a] = first_leaf[c];
-        // a subtree of s nodes has (s + 1) / 2 leaves
-        first_leaf[b] = first_leaf[c] + size[a].div_ceil(2);
-    }
-    drop(size);
-    let mut at = vec![0u32; clusters];
-    for (c, &p) in pos.iter().enumerate() {
-        at[p as usize] = c as u32;
-    }
-    let nodes: Vec<Node> = at
-        .par_iter()
-        .with_min_len(1 << 12)
-        .map(|&c| {
-            let c = c as usize;
-            if c < n {
-                Node::leaf(bounds[c], first_leaf[c], 1)
-            } else {
-                let (a, b) = merges[c - n];
-                Node::inner(bounds[c], pos[a as usize], pos[b as usize])
-            }
-        })
-        .collect();
-    let mut leaf_at = vec![0u32; n];
-    for (c, &r) in first_leaf[..n].iter().enumerate() {
-        leaf_at[r as usize] = c as u32;
-    }
-    let out_refs: Vec<Reference> = leaf_at.iter().map(|&c| refs[c as usize]).collect();
-    Bvh { nodes, refs: out_refs, info }
+    let mut bvh = bvh_in_merge_order(refs, merges, info);
+    bvh.reorder_depth_first();
+    bvh
 }
 
-/// The tree of `bvh_from_merges` laid out by cluster instead: node k is cluster 2n − 2 − k (the
+/// The tree of a merge sequence (see [`bvh_from_merges`]) laid out by cluster: node k is cluster 2n − 2 − k (the
 /// root, the merges from the last to the first, then the leaves from reference n − 1 down to
 /// reference 0, leaf `2n − 2 − i` holding `refs[i]`), so every child comes after its parent.
 /// Linear passes only, for trees that are laid out anew anyway (the leaf collapse emits its
