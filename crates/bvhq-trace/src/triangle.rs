@@ -83,7 +83,11 @@ impl RayPre {
     /// The constants of `ray`.
     #[inline(always)]
     pub fn new(ray: &Ray) -> RayPre {
-        let d = ray.dir;
+        // Read through the reference: a local copy of `dir` is spilled to the stack (it is
+        // indexed by the computed axes below) by two integer stores that the 8-byte loads
+        // of its components then straddle, which stalls every ray on a failed
+        // store-to-load forward.
+        let d = &ray.dir;
         let mut inv = [0.0f32; 3];
         let mut neg = [0usize; 3];
         for a in 0..3 {
@@ -108,10 +112,10 @@ impl RayPre {
             std::mem::swap(&mut kx, &mut ky);
         }
         let shear = [d[kx] / d[kz], d[ky] / d[kz], 1.0 / d[kz]];
-        let o = ray.org;
+        let o = &ray.org;
         RayPre {
-            org: o,
-            dir: d,
+            org: *o,
+            dir: *d,
             inv,
             inv_far: inv.map(|i| i * FAR_SCALE),
             neg,
