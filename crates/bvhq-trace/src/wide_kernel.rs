@@ -372,10 +372,14 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
                 counters.boxes += node.child_count() as u32;
             }
             if ANY && mask & mask.wrapping_sub(1) != 0 {
-                if prefetch {
-                    prefetch_children(nodes, blocks, node, mask);
-                }
                 let far = farthest::<W>(mask, &dist);
+                if prefetch {
+                    // Only the child entered and the one popped after its subtree: the
+                    // query usually ends before the rest, and prefetching every hit child
+                    // (up to 28 lines at a kitchen's root) kept the miss buffers full.
+                    let rest = mask & !(1 << far);
+                    prefetch_children(nodes, blocks, node, 1 << far | rest & rest.wrapping_neg());
+                }
                 // The others in slot order, the lowest on top. SAFETY: see `st`.
                 let mut rest = mask & !(1 << far);
                 while rest != 0 {
@@ -619,7 +623,8 @@ fn dispatch<const W: usize, const COUNT: bool, const ANY: bool>(
 }
 
 /// Whether the kernels prefetch the hit children's nodes and first triangle blocks when a
-/// node has two or more hit children (see docs/performance.md for the measurements).
+/// node has two or more hit children (any-hit queries: only the child entered and the next
+/// one to pop; see docs/performance.md for the measurements).
 pub const PREFETCH_DEFAULT: bool = true;
 
 /// Traces `rays` with the given instruction set (the best supported one at most: an ISA this
