@@ -373,15 +373,15 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
             }
             if ANY && mask & mask.wrapping_sub(1) != 0 {
                 let far = farthest::<W>(mask, &dist);
+                let mut rest = mask & !(1 << far);
                 if prefetch {
-                    // Only the child entered and the one popped after its subtree: the
-                    // query usually ends before the rest, and prefetching every hit child
-                    // (up to 28 lines at a kitchen's root) kept the miss buffers full.
-                    let rest = mask & !(1 << far);
+                    // Only the child entered and the one popped after its subtree (the lowest
+                    // slot of the rest): the query usually ends before the others, and
+                    // prefetching every hit child (up to 28 lines at a kitchen's root) kept
+                    // the miss buffers full.
                     prefetch_children(nodes, blocks, node, 1 << far | rest & rest.wrapping_neg());
                 }
                 // The others in slot order, the lowest on top. SAFETY: see `st`.
-                let mut rest = mask & !(1 << far);
                 while rest != 0 {
                     let c = 31 - rest.leading_zeros() as usize;
                     rest &= !(1 << c);
