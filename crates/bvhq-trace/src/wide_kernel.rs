@@ -27,7 +27,8 @@
 //! Leaves test their triangles four at a time from the layout's pre-gathered blocks with the
 //! watertight test of Woop, Benthin & Wald: lane `l` performs exactly the operations of
 //! [`intersect`] (an exact-zero edge function is redone by [`intersect`] itself) and every
-//! line hit takes its distance from [`plane_distance`], so hit distances are bit-identical to
+//! line hit takes its distance from [`plane_distance`] (in the AVX paths for the block's four
+//! lanes at once, in 4 × f64 with the same operations), so hit distances are bit-identical to
 //! the binary kernels' and the closest hit (smallest distance, ties to the smallest triangle
 //! id) equals theirs and the brute-force reference's, whatever the tree.
 //!
@@ -193,15 +194,21 @@ unsafe fn test_node<const W: usize, const ISA: u8>(
 /// The four triangles of a block: the mask of lanes (below `valid`) whose line hits their
 /// triangle, and each hit lane's [`plane_distance`]. Lane `l` computes what [`intersect`]
 /// computes for `blk.tri(l)`, in the same order (the operations of
-/// [`crate::triangle::intersect4`], with the corners loaded as rows instead of transposed).
+/// [`crate::triangle::intersect4`], with the corners loaded as rows instead of transposed);
+/// the AVX2 / AVX-512 paths take the hit lanes' plane distances from one 4 × f64 pass
+/// ([`plane_distance_block`]), the portable one lane by lane.
+///
+/// # Safety
+/// With `ISA` = AVX2 or AVX-512 the CPU has AVX (the caller is compiled for it).
 #[inline(always)]
-fn intersect_block(pre: &RayPre, blk: &TriBlock, valid: usize) -> (u32, [f32; TRI_BLOCK]) {
+unsafe fn intersect_block<const ISA: u8>(pre: &RayPre, blk: &TriBlock, valid: usize) -> (u32, [f32; TRI_BLOCK]) {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::x86_64::*;
-        // SAFETY: SSE is part of the x86-64 baseline; every load reads one 16-byte aligned
-        // row `blk.v[corner][axis]` (the block is 16-byte aligned, rows are 16 bytes), the
-        // store writes 4 floats into `t`.
+        // SAFETY: SSE is part of the x86-64 baseline, AVX is there for ISA ≠ PORTABLE (the
+        // caller's guarantee); every load reads one 16-byte aligned row `blk.v[corner][axis]`
+        // (the block is 16-byte aligned, rows are 16 bytes), the stores write 4 floats into
+        // `t`.
         unsafe {
             let valid_mask = (1u32 << valid.min(4)) - 1;
             let kx = pre.k[0].min(2);
@@ -239,11 +246,17 @@ fn intersect_block(pre: &RayPre, blk: &TriBlock, valid: usize) -> (u32, [f32; TR
                 _mm_mul_ps(w, _mm_mul_ps(sz, ckz)),
             );
             let mut t = [0.0f32; TRI_BLOCK];
-            _mm_storeu_ps(t.as_mut_ptr(), _mm_div_ps(t_scaled, det));
+            let t_det = _mm_div_ps(t_scaled, det);
+            let mut rest = hit & !exact_zero;
+            if ISA != PORTABLE && rest != 0 {
+                _mm_storeu_ps(t.as_mut_ptr(), plane_distance_block(pre, blk, t_det));
+                rest = 0;
+            } else {
+                _mm_storeu_ps(t.as_mut_ptr(), t_det);
+            }
             if exact_zero != 0 {
                 finish_exact_zeros(pre, blk, exact_zero, &mut hit, &mut t);
             }
-            let mut rest = hit & !exact_zero;
             while rest != 0 {
                 let l = rest.trailing_zeros() as usize;
                 rest &= rest - 1;
@@ -263,6 +276,48 @@ fn intersect_block(pre: &RayPre, blk: &TriBlock, valid: usize) -> (u32, [f32; TR
             }
         }
         (hit, t)
+    }
+}
+
+/// [`plane_distance`] of the block's four triangles at once, lane `l` for triangle `l`: the
+/// same f64 operations in the same order as the scalar function (no fused multiply-adds), so
+/// each lane's distance is bit-identical to it; `fallback`'s lane where the distance is not
+/// finite. One 4 × f64 pass costs about what the scalar function costs for one lane, and
+/// reads the block's rows instead of gathering a triangle from them.
+///
+/// # Safety
+/// The CPU has AVX (the AVX2 / AVX-512 compilations).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn plane_distance_block(
+    pre: &RayPre,
+    blk: &TriBlock,
+    fallback: std::arch::x86_64::__m128,
+) -> std::arch::x86_64::__m128 {
+    use std::arch::x86_64::*;
+    // SAFETY: AVX (the caller's guarantee); every load reads one 16-byte aligned row of the
+    // block.
+    unsafe {
+        let v = &blk.v;
+        let ld = |c: usize, a: usize| _mm256_cvtps_pd(_mm_load_ps(v[c][a].as_ptr()));
+        let (v0, v1, v2) = ([0, 1, 2].map(|a| ld(0, a)), [0, 1, 2].map(|a| ld(1, a)), [0, 1, 2].map(|a| ld(2, a)));
+        let e1 = [0, 1, 2].map(|a| _mm256_sub_pd(v1[a], v0[a]));
+        let e2 = [0, 1, 2].map(|a| _mm256_sub_pd(v2[a], v0[a]));
+        let cross = |i: usize, j: usize| _mm256_sub_pd(_mm256_mul_pd(e1[i], e2[j]), _mm256_mul_pd(e1[j], e2[i]));
+        let n = [cross(1, 2), cross(2, 0), cross(0, 1)];
+        let w = [0, 1, 2].map(|a| _mm256_sub_pd(v0[a], _mm256_set1_pd(pre.org[a] as f64)));
+        let dot = |x: [__m256d; 3]| {
+            _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(n[0], x[0]), _mm256_mul_pd(n[1], x[1])),
+                _mm256_mul_pd(n[2], x[2]),
+            )
+        };
+        let num = dot(w);
+        let den = dot([0, 1, 2].map(|a| _mm256_set1_pd(pre.dir[a] as f64)));
+        let t = _mm256_cvtpd_ps(_mm256_div_pd(num, den));
+        let abs = _mm_and_ps(t, _mm_castsi128_ps(_mm_set1_epi32(0x7fff_ffff)));
+        let finite = _mm_cmplt_ps(abs, _mm_set1_ps(f32::INFINITY));
+        _mm_blendv_ps(fallback, t, finite)
     }
 }
 
@@ -289,10 +344,11 @@ fn finish_exact_zeros(pre: &RayPre, blk: &TriBlock, lanes: u32, hit: &mut u32, t
 /// query found its occluder.
 ///
 /// # Safety
-/// `leaf` is a leaf of the layout whose blocks are `blocks` (see the module notes).
+/// `leaf` is a leaf of the layout whose blocks are `blocks` (see the module notes); with
+/// `ISA` = AVX2 or AVX-512 the CPU has AVX.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-unsafe fn test_leaf<const COUNT: bool, const ANY: bool>(
+unsafe fn test_leaf<const ISA: u8, const COUNT: bool, const ANY: bool>(
     pre: &RayPre,
     blocks: &[TriBlock],
     leaf: ChildRef,
@@ -309,7 +365,8 @@ unsafe fn test_leaf<const COUNT: bool, const ANY: bool>(
         // SAFETY: the leaf's blocks lie inside `blocks` (the caller's guarantee).
         let blk = unsafe { blocks.get_unchecked(first + bi) };
         let valid = (n - done).min(TRI_BLOCK);
-        let (mut mask, t) = intersect_block(pre, blk, valid);
+        // SAFETY: the ISA's features, as the caller guarantees.
+        let (mut mask, t) = unsafe { intersect_block::<ISA>(pre, blk, valid) };
         while mask != 0 {
             let l = mask.trailing_zeros() as usize;
             mask &= mask - 1;
@@ -438,9 +495,9 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
             if COUNT {
                 counters.leaves += 1;
             }
-            // SAFETY: `cur` is a leaf of this layout.
+            // SAFETY: `cur` is a leaf of this layout; the ISA's features, as the caller guarantees.
             if unsafe {
-                test_leaf::<COUNT, ANY>(&pre, blocks, cur, &mut best_t, &mut best_id, &mut far_limit, counters)
+                test_leaf::<ISA, COUNT, ANY>(&pre, blocks, cur, &mut best_t, &mut best_id, &mut far_limit, counters)
             } {
                 return Hit { t: best_t, tri: best_id };
             }
@@ -698,4 +755,74 @@ pub fn trace_wide_rays(layout: &WideLayout, rays: &[Ray], query: Query, counters
 /// type as [`crate::scalar::trace_scalar`], counters with `inner` = wide nodes visited.
 pub fn trace_wide(layout: &WideLayout, rays: &RaySet, counters: bool) -> TraceResult {
     trace_wide_rays(layout, &rays.rays, rays.query(), counters)
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::*;
+    use bvhq_core::rng::Rng;
+
+    /// [`plane_distance_block`] through an AVX compilation (the wide kernels' context).
+    #[target_feature(enable = "avx")]
+    unsafe fn block_distances(pre: &RayPre, blk: &TriBlock, fallback: [f32; 4]) -> [f32; 4] {
+        use std::arch::x86_64::*;
+        let mut out = [0.0f32; 4];
+        // SAFETY: AVX is enabled for this function; `fallback` and `out` hold 4 floats.
+        unsafe { _mm_storeu_ps(out.as_mut_ptr(), plane_distance_block(pre, blk, _mm_loadu_ps(fallback.as_ptr()))) };
+        out
+    }
+
+    /// The 4 × f64 plane distances equal [`plane_distance`]'s bit for bit on random triangles
+    /// at many scales, on degenerate ones (a zero normal: the fallback) and for rays lying in
+    /// a triangle's plane (a zero denominator).
+    #[test]
+    fn block_plane_distances_equal_the_scalar_ones() {
+        if !Isa::Avx2.supported() {
+            // the kernels never call it without AVX
+            assert_eq!(Isa::best(), Isa::Portable);
+            return;
+        }
+        let mut rng = Rng::new(7);
+        let (mut fallbacks, mut finite) = (0, 0);
+        for i in 0..20_000 {
+            let scale = [1e-3f32, 1.0, 1e3, 1e6][i % 4];
+            let mut p = || [0; 3].map(|_| rng.range_f32(-1.0, 1.0) * scale);
+            let org = p();
+            let mut blk = TriBlock { v: [[[0.0; TRI_BLOCK]; 3]; 3], id: [0, 1, 2, 3] };
+            for l in 0..TRI_BLOCK {
+                let mut c = [p(), p(), p()];
+                match (i / 4 + l) % 5 {
+                    0 => c[2] = c[1],                                                   // zero normal
+                    1 => c[2] = [0, 1, 2].map(|a| c[0][a] + 2.0 * (c[1][a] - c[0][a])), // collinear
+                    _ => {}
+                }
+                for (k, corner) in c.iter().enumerate() {
+                    for (a, &x) in corner.iter().enumerate() {
+                        blk.v[k][a][l] = x;
+                    }
+                }
+            }
+            let mut dir = [0; 3].map(|_| rng.range_f32(-1.0, 1.0));
+            if i % 7 == 0 {
+                // along an edge of triangle 0: the ray is parallel to its plane
+                let t = blk.tri(0);
+                dir = [0, 1, 2].map(|a| t.v[1][a] - t.v[0][a]);
+            }
+            let pre = RayPre::new(&Ray { org, dir, t_min: 0.0, t_max: f32::INFINITY });
+            let fallback = [0.5, -1.5, 2.5, 7.0];
+            // SAFETY: AVX2 (and so AVX) is supported here.
+            let got = unsafe { block_distances(&pre, &blk, fallback) };
+            for l in 0..TRI_BLOCK {
+                let want = plane_distance(&pre, &blk.tri(l), fallback[l]);
+                assert_eq!(got[l].to_bits(), want.to_bits(), "case {i} lane {l}: {} vs {want}", got[l]);
+                if want == fallback[l] {
+                    fallbacks += 1;
+                } else {
+                    finite += 1;
+                }
+            }
+        }
+        // both outcomes are exercised
+        assert!(fallbacks > 1000 && finite > 40_000, "{fallbacks} fallbacks, {finite} finite distances");
+    }
 }
