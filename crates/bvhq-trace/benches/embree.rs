@@ -3,7 +3,9 @@
 //! (BVH8 on AVX2, medium build quality) against bvhq's binary scalar kernel on a `sweep_sah`
 //! tree and the wide kernels on that tree collapsed by `bvhq_build::wide` to width 4 (greedy)
 //! and width 8 (greedy; the SAH-optimal DP with its default parameters, and with leaves of up to
-//! 16 triangles and C_inn = 8; the greedy one also with the prefetch of hit children off). The
+//! 16 triangles and C_inn = 8; the greedy one also with the prefetch of hit children off), and
+//! the trees of the builders in `BVHQ_EMBREE_BUILDERS` (default `sbvh`; empty for none) with
+//! that last collapse. The
 //! wide kernels write into the caller's hit buffer as Embree does (`trace_wide_into`); the
 //! binary kernel's time includes allocating and copying its hits. Counters per ray of the
 //! wide trees go to stderr.
@@ -236,12 +238,23 @@ fn main() {
             let wide = collapse(&df, &params).expect("collapse");
             wides.push((format!("bvhq_wide{}_{name}", params.width), WideLayout::from_wide(&wide, &scene).unwrap()));
         }
+        // Other builders' trees with the CPU-sized DP collapse, beside sweep_sah's.
+        let builders = std::env::var("BVHQ_EMBREE_BUILDERS").unwrap_or_else(|_| "sbvh".into());
+        for b in builders.split(',').filter(|b| !b.is_empty()) {
+            let mut t = bvhq_build::make_builder(b, &[])
+                .and_then(|x| x.build(&scene))
+                .unwrap_or_else(|e| panic!("BVHQ_EMBREE_BUILDERS: {b}: {e}"));
+            t.reorder_depth_first();
+            let wide = collapse(&t, &dp_cpu).expect("collapse");
+            let label = format!("bvhq_wide8_{b}_dp_leaf{}_cinn{}", dp_cpu.max_leaf, dp_cpu.c_inn);
+            wides.push((label, WideLayout::from_wide(&wide, &scene).unwrap()));
+        }
         let t_bvhq = t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
         let embree = Embree::new(&scene);
         let t_embree = t0.elapsed().as_secs_f64();
         eprintln!(
-            "{name}: {} triangles; bvhq sweep_sah + collapses {t_bvhq:.1} s, Embree build (1 thread) {t_embree:.1} s",
+            "{name}: {} triangles; bvhq sweep_sah, {builders} and collapses {t_bvhq:.1} s, Embree build (1 thread) {t_embree:.1} s",
             scene.triangle_count()
         );
         for kind in kinds.iter().copied() {
