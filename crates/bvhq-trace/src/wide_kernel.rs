@@ -250,17 +250,16 @@ unsafe fn intersect_block<const ISA: u8>(pre: &RayPre, blk: &TriBlock, valid: us
             let mut rest = hit & !exact_zero;
             if ISA != PORTABLE && rest != 0 {
                 _mm_storeu_ps(t.as_mut_ptr(), plane_distance_block(pre, blk, t_det));
-                rest = 0;
             } else {
                 _mm_storeu_ps(t.as_mut_ptr(), t_det);
+                while rest != 0 {
+                    let l = rest.trailing_zeros() as usize;
+                    rest &= rest - 1;
+                    t[l] = plane_distance(pre, &blk.tri(l), t[l]);
+                }
             }
             if exact_zero != 0 {
                 finish_exact_zeros(pre, blk, exact_zero, &mut hit, &mut t);
-            }
-            while rest != 0 {
-                let l = rest.trailing_zeros() as usize;
-                rest &= rest - 1;
-                t[l] = plane_distance(pre, &blk.tri(l), t[l]);
             }
             (hit, t)
         }
