@@ -80,6 +80,20 @@ pub struct RayPre {
 }
 
 impl RayPre {
+    /// The reciprocal direction [`RayPre::inv`] and the near-plane indices [`RayPre::neg`]
+    /// alone (what a box test needs).
+    #[inline(always)]
+    pub fn reciprocal(ray: &Ray) -> ([f32; 3], [usize; 3]) {
+        let d = &ray.dir;
+        let mut inv = [0.0f32; 3];
+        let mut neg = [0usize; 3];
+        for a in 0..3 {
+            inv[a] = 1.0 / d[a];
+            neg[a] = (inv[a] < 0.0) as usize;
+        }
+        (inv, neg)
+    }
+
     /// The constants of `ray`.
     #[inline(always)]
     pub fn new(ray: &Ray) -> RayPre {
@@ -88,12 +102,7 @@ impl RayPre {
         // of its components then straddle, which stalls every ray on a failed
         // store-to-load forward.
         let d = &ray.dir;
-        let mut inv = [0.0f32; 3];
-        let mut neg = [0usize; 3];
-        for a in 0..3 {
-            inv[a] = 1.0 / d[a];
-            neg[a] = (inv[a] < 0.0) as usize;
-        }
+        let (inv, neg) = Self::reciprocal(ray);
         let ad = [d[0].abs(), d[1].abs(), d[2].abs()];
         let kz = if ad[0] > ad[1] {
             if ad[0] > ad[2] {

@@ -2,7 +2,9 @@
 //! Embree's BVH4/BVH8 kernels), closest hit ([`trace_wide`]) and any hit (occlusion, for
 //! shadow and AO rays), every child box of a node tested at once.
 //!
-//! Per ray, the setup is done once ([`RayPre`]: reciprocal direction, Woop's shear). At an
+//! Per ray, the box test's constants (reciprocal direction) are computed at the start and the
+//! triangle test's ([`RayPre`]: Woop's shear) once the root's children are tested, so that a
+//! ray that misses them all (outside the scene, or culled) pays only for the former. At an
 //! inner node the `W` slab tests run in SIMD lanes: per axis, one load of the near plane row
 //! and one of the far plane row (chosen by the direction's sign), `(plane − org)·inv` as in
 //! the binary kernels' reference test [`crate::scalar::test_children`] (the same operations
@@ -53,7 +55,7 @@ use crate::layout::ChildRef;
 use crate::rays::{Query, Ray, RaySet};
 use crate::scalar::{fmax, fmin, Hit, StackEntry, TraceResult};
 use crate::simd::Isa;
-use crate::triangle::{closer, intersect, plane_distance, RayPre, HIT_SLACK};
+use crate::triangle::{closer, intersect, plane_distance, RayPre, FAR_SCALE, HIT_SLACK};
 use crate::wide_layout::{TriBlock, WideLayout, WideNodes, WideTraceNode, TRI_BLOCK};
 
 /// Per-ray counters of a wide traversal.
@@ -102,15 +104,17 @@ struct BoxConsts {
 }
 
 impl BoxConsts {
+    /// [`RayPre::new`]'s values of the box test, computed alone.
     #[inline(always)]
-    fn new(pre: &RayPre) -> BoxConsts {
+    fn new(ray: &Ray) -> BoxConsts {
+        let (inv, neg) = RayPre::reciprocal(ray);
         BoxConsts {
-            org: pre.org,
-            inv: pre.inv,
-            inv_far: pre.inv_far,
-            near_row: [0, 1, 2].map(|a| a + 3 * (pre.neg[a] & 1)),
-            far_row: [0, 1, 2].map(|a| a + 3 * ((pre.neg[a] & 1) ^ 1)),
-            t_min: pre.t_min,
+            org: ray.org,
+            inv,
+            inv_far: inv.map(|i| i * FAR_SCALE),
+            near_row: [0, 1, 2].map(|a| a + 3 * (neg[a] & 1)),
+            far_row: [0, 1, 2].map(|a| a + 3 * ((neg[a] & 1) ^ 1)),
+            t_min: ray.t_min,
         }
     }
 }
@@ -297,22 +301,34 @@ unsafe fn plane_distance_block(
     // SAFETY: AVX (the caller's guarantee); every load reads one 16-byte aligned row of the
     // block.
     unsafe {
+        // Written out without closures or `array::map`: a helper the compiler leaves out of
+        // line does not have AVX enabled, and the intrinsics in it become calls.
         let v = &blk.v;
-        let ld = |c: usize, a: usize| _mm256_cvtps_pd(_mm_load_ps(v[c][a].as_ptr()));
-        let (v0, v1, v2) = ([0, 1, 2].map(|a| ld(0, a)), [0, 1, 2].map(|a| ld(1, a)), [0, 1, 2].map(|a| ld(2, a)));
-        let e1 = [0, 1, 2].map(|a| _mm256_sub_pd(v1[a], v0[a]));
-        let e2 = [0, 1, 2].map(|a| _mm256_sub_pd(v2[a], v0[a]));
-        let cross = |i: usize, j: usize| _mm256_sub_pd(_mm256_mul_pd(e1[i], e2[j]), _mm256_mul_pd(e1[j], e2[i]));
-        let n = [cross(1, 2), cross(2, 0), cross(0, 1)];
-        let w = [0, 1, 2].map(|a| _mm256_sub_pd(v0[a], _mm256_set1_pd(pre.org[a] as f64)));
-        let dot = |x: [__m256d; 3]| {
-            _mm256_add_pd(
-                _mm256_add_pd(_mm256_mul_pd(n[0], x[0]), _mm256_mul_pd(n[1], x[1])),
-                _mm256_mul_pd(n[2], x[2]),
-            )
-        };
-        let num = dot(w);
-        let den = dot([0, 1, 2].map(|a| _mm256_set1_pd(pre.dir[a] as f64)));
+        let (v0x, v0y, v0z) = (
+            _mm256_cvtps_pd(_mm_load_ps(v[0][0].as_ptr())),
+            _mm256_cvtps_pd(_mm_load_ps(v[0][1].as_ptr())),
+            _mm256_cvtps_pd(_mm_load_ps(v[0][2].as_ptr())),
+        );
+        let (e1x, e1y, e1z) = (
+            _mm256_sub_pd(_mm256_cvtps_pd(_mm_load_ps(v[1][0].as_ptr())), v0x),
+            _mm256_sub_pd(_mm256_cvtps_pd(_mm_load_ps(v[1][1].as_ptr())), v0y),
+            _mm256_sub_pd(_mm256_cvtps_pd(_mm_load_ps(v[1][2].as_ptr())), v0z),
+        );
+        let (e2x, e2y, e2z) = (
+            _mm256_sub_pd(_mm256_cvtps_pd(_mm_load_ps(v[2][0].as_ptr())), v0x),
+            _mm256_sub_pd(_mm256_cvtps_pd(_mm_load_ps(v[2][1].as_ptr())), v0y),
+            _mm256_sub_pd(_mm256_cvtps_pd(_mm_load_ps(v[2][2].as_ptr())), v0z),
+        );
+        let nx = _mm256_sub_pd(_mm256_mul_pd(e1y, e2z), _mm256_mul_pd(e1z, e2y));
+        let ny = _mm256_sub_pd(_mm256_mul_pd(e1z, e2x), _mm256_mul_pd(e1x, e2z));
+        let nz = _mm256_sub_pd(_mm256_mul_pd(e1x, e2y), _mm256_mul_pd(e1y, e2x));
+        let wx = _mm256_sub_pd(v0x, _mm256_set1_pd(pre.org[0] as f64));
+        let wy = _mm256_sub_pd(v0y, _mm256_set1_pd(pre.org[1] as f64));
+        let wz = _mm256_sub_pd(v0z, _mm256_set1_pd(pre.org[2] as f64));
+        let num = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(nx, wx), _mm256_mul_pd(ny, wy)), _mm256_mul_pd(nz, wz));
+        let (dx, dy, dz) =
+            (_mm256_set1_pd(pre.dir[0] as f64), _mm256_set1_pd(pre.dir[1] as f64), _mm256_set1_pd(pre.dir[2] as f64));
+        let den = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(nx, dx), _mm256_mul_pd(ny, dy)), _mm256_mul_pd(nz, dz));
         let t = _mm256_cvtpd_ps(_mm256_div_pd(num, den));
         let abs = _mm_and_ps(t, _mm_castsi128_ps(_mm_set1_epi32(0x7fff_ffff)));
         let finite = _mm_cmplt_ps(abs, _mm_set1_ps(f32::INFINITY));
@@ -390,6 +406,142 @@ unsafe fn test_leaf<const ISA: u8, const COUNT: bool, const ANY: bool>(
     false
 }
 
+/// A ray's place in the traversal between two leaf tests: the node to go on from, the stack
+/// height and the distance limit of the box tests and pops.
+struct Walk {
+    cur: ChildRef,
+    sp: usize,
+    far_limit: f32,
+}
+
+/// From `w.cur` down to the next leaf to test (see the module notes for the order and the
+/// culling): inner nodes have their children tested, a hit child is entered and the others
+/// pushed, and a node with no hit child pops the stack. False when the stack runs out first
+/// (the query is over). With `ONE`, stops after the first inner node (true: `w.cur` is where
+/// to go on).
+///
+/// # Safety
+/// As [`trace_ray`]'s; `st` is its stack, `w.sp` entries high.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn walk_to_leaf<const W: usize, const ISA: u8, const COUNT: bool, const ANY: bool, const ONE: bool>(
+    nodes: &[WideTraceNode<W>],
+    blocks: &[TriBlock],
+    boxes: &BoxConsts,
+    w: &mut Walk,
+    st: *mut StackEntry,
+    counters: &mut WideCounters,
+    prefetch: bool,
+) -> bool {
+    let (mut cur, mut sp, far_limit) = (w.cur, w.sp, w.far_limit);
+    let mut dist = Lanes([0.0f32; W]);
+    // SAFETY (all `st` accesses): `sp` stays below the stack size (module notes).
+    let entry = |r: ChildRef, t: f32| StackEntry { index: r.index, count: r.count, t };
+    let mut first = true;
+    loop {
+        if cur.is_leaf() || ONE && !first {
+            (w.cur, w.sp) = (cur, sp);
+            return true;
+        }
+        first = false;
+        // SAFETY: an inner child index is below the node count (module notes).
+        let node = unsafe { nodes.get_unchecked(cur.index as usize) };
+        // SAFETY: the ISA's features, as the caller guarantees.
+        let mut mask = unsafe { test_node::<W, ISA>(boxes, node, far_limit, &mut dist) };
+        if COUNT {
+            counters.nodes += 1;
+            counters.boxes += node.child_count() as u32;
+        }
+        if ANY && mask & mask.wrapping_sub(1) != 0 {
+            let far = farthest::<W>(mask, &dist);
+            let mut rest = mask & !(1 << far);
+            if prefetch {
+                // Only the child entered and the one popped after its subtree (the lowest
+                // slot of the rest): the query usually ends before the others, and
+                // prefetching every hit child (up to 28 lines at a kitchen's root) kept
+                // the miss buffers full.
+                prefetch_children(nodes, blocks, node, 1 << far | rest & rest.wrapping_neg());
+            }
+            // The others in slot order, the lowest on top. SAFETY: see `st`.
+            while rest != 0 {
+                let c = 31 - rest.leading_zeros() as usize;
+                rest &= !(1 << c);
+                unsafe { st.add(sp).write(entry(node.child_ref(c & (W - 1)), 0.0)) };
+                sp += 1;
+            }
+            cur = node.child_ref(far);
+            continue;
+        }
+        if mask != 0 {
+            let c0 = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            if mask == 0 {
+                cur = node.child_ref(c0 & (W - 1));
+                continue;
+            }
+            if prefetch {
+                prefetch_children(nodes, blocks, node, mask | 1 << c0);
+            }
+            let c1 = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            let (c0, c1) = (c0 & (W - 1), c1 & (W - 1));
+            if mask == 0 {
+                let (t0, t1) = (dist.0[c0], dist.0[c1]);
+                let (near, far, t_far) = if t1 < t0 { (c1, c0, t0) } else { (c0, c1, t1) };
+                // SAFETY: see `st`.
+                unsafe { st.add(sp).write(entry(node.child_ref(far), t_far)) };
+                sp += 1;
+                cur = node.child_ref(near);
+                continue;
+            }
+            // Three or more: push all, sort the pushed run so that the nearest (then the
+            // lowest slot) is on top, and pop it.
+            let base = sp;
+            // SAFETY: see `st`.
+            unsafe {
+                st.add(sp).write(entry(node.child_ref(c0), dist.0[c0]));
+                st.add(sp + 1).write(entry(node.child_ref(c1), dist.0[c1]));
+                sp += 2;
+                while mask != 0 {
+                    let c = mask.trailing_zeros() as usize & (W - 1);
+                    mask &= mask - 1;
+                    st.add(sp).write(entry(node.child_ref(c), dist.0[c]));
+                    sp += 1;
+                }
+                sort_run(st, base, sp);
+                sp -= 1;
+                let e = *st.add(sp);
+                cur = ChildRef { index: e.index, count: e.count };
+            }
+            continue;
+        }
+        // SAFETY: see `st`.
+        if !unsafe { pop::<ANY>(st, &mut sp, &mut cur, far_limit) } {
+            w.sp = sp;
+            return false;
+        }
+    }
+}
+
+/// Pops the next entry that is not farther than `far_limit` (any-hit queries: the next entry)
+/// into `cur`; false when the stack runs out.
+///
+/// # Safety
+/// `st[..sp]` are initialised entries.
+#[inline(always)]
+unsafe fn pop<const ANY: bool>(st: *mut StackEntry, sp: &mut usize, cur: &mut ChildRef, far_limit: f32) -> bool {
+    while *sp > 0 {
+        *sp -= 1;
+        // SAFETY: the caller's guarantee.
+        let e = unsafe { *st.add(*sp) };
+        if ANY || e.t <= far_limit {
+            *cur = ChildRef { index: e.index, count: e.count };
+            return true;
+        }
+    }
+    false
+}
+
 /// Traces one ray (see the module notes for the order and the culling).
 ///
 /// # Safety
@@ -406,113 +558,34 @@ unsafe fn trace_ray<const W: usize, const ISA: u8, const COUNT: bool, const ANY:
     counters: &mut WideCounters,
     prefetch: bool,
 ) -> Hit {
-    let pre = RayPre::new(ray);
-    let boxes = BoxConsts::new(&pre);
+    let boxes = BoxConsts::new(ray);
     let mut best_t = ray.t_max;
     let mut best_id = Hit::NONE;
-    let mut far_limit = best_t * HIT_SLACK;
-    let mut sp = 0usize;
-    let mut cur = root;
-    let mut dist = Lanes([0.0f32; W]);
+    let mut w = Walk { cur: root, sp: 0, far_limit: best_t * HIT_SLACK };
     let st = stack.as_mut_ptr();
-    // SAFETY (all `st` accesses): `sp` stays below the stack size (module notes).
-    let entry = |r: ChildRef, t: f32| StackEntry { index: r.index, count: r.count, t };
+    // The triangle test's constants are computed after the root's children are tested: a ray
+    // that hits none of them (culled, or outside the scene) does not pay for them. (Computed
+    // at the start, the compiler also hoists the leaf test's own constants there and spills
+    // the box test's; computed at the first leaf, they lengthen the path to its test.)
+    // SAFETY (here and below): as this function's.
+    if !unsafe { walk_to_leaf::<W, ISA, COUNT, ANY, true>(nodes, blocks, &boxes, &mut w, st, counters, prefetch) } {
+        return Hit { t: best_t, tri: best_id };
+    }
+    let pre = RayPre::new(ray);
     loop {
-        if !cur.is_leaf() {
-            // SAFETY: an inner child index is below the node count (module notes).
-            let node = unsafe { nodes.get_unchecked(cur.index as usize) };
-            // SAFETY: the ISA's features, as the caller guarantees.
-            let mut mask = unsafe { test_node::<W, ISA>(&boxes, node, far_limit, &mut dist) };
-            if COUNT {
-                counters.nodes += 1;
-                counters.boxes += node.child_count() as u32;
-            }
-            if ANY && mask & mask.wrapping_sub(1) != 0 {
-                let far = farthest::<W>(mask, &dist);
-                let mut rest = mask & !(1 << far);
-                if prefetch {
-                    // Only the child entered and the one popped after its subtree (the lowest
-                    // slot of the rest): the query usually ends before the others, and
-                    // prefetching every hit child (up to 28 lines at a kitchen's root) kept
-                    // the miss buffers full.
-                    prefetch_children(nodes, blocks, node, 1 << far | rest & rest.wrapping_neg());
-                }
-                // The others in slot order, the lowest on top. SAFETY: see `st`.
-                while rest != 0 {
-                    let c = 31 - rest.leading_zeros() as usize;
-                    rest &= !(1 << c);
-                    unsafe { st.add(sp).write(entry(node.child_ref(c & (W - 1)), 0.0)) };
-                    sp += 1;
-                }
-                cur = node.child_ref(far);
-                continue;
-            }
-            if mask != 0 {
-                let c0 = mask.trailing_zeros() as usize;
-                mask &= mask - 1;
-                if mask == 0 {
-                    cur = node.child_ref(c0 & (W - 1));
-                    continue;
-                }
-                if prefetch {
-                    prefetch_children(nodes, blocks, node, mask | 1 << c0);
-                }
-                let c1 = mask.trailing_zeros() as usize;
-                mask &= mask - 1;
-                let (c0, c1) = (c0 & (W - 1), c1 & (W - 1));
-                if mask == 0 {
-                    let (t0, t1) = (dist.0[c0], dist.0[c1]);
-                    let (near, far, t_far) = if t1 < t0 { (c1, c0, t0) } else { (c0, c1, t1) };
-                    // SAFETY: see `st`.
-                    unsafe { st.add(sp).write(entry(node.child_ref(far), t_far)) };
-                    sp += 1;
-                    cur = node.child_ref(near);
-                    continue;
-                }
-                // Three or more: push all, sort the pushed run so that the nearest (then the
-                // lowest slot) is on top, and pop it.
-                let base = sp;
-                // SAFETY: see `st`.
-                unsafe {
-                    st.add(sp).write(entry(node.child_ref(c0), dist.0[c0]));
-                    st.add(sp + 1).write(entry(node.child_ref(c1), dist.0[c1]));
-                    sp += 2;
-                    while mask != 0 {
-                        let c = mask.trailing_zeros() as usize & (W - 1);
-                        mask &= mask - 1;
-                        st.add(sp).write(entry(node.child_ref(c), dist.0[c]));
-                        sp += 1;
-                    }
-                    sort_run(st, base, sp);
-                    sp -= 1;
-                    let e = *st.add(sp);
-                    cur = ChildRef { index: e.index, count: e.count };
-                }
-                continue;
-            }
-        } else {
-            if COUNT {
-                counters.leaves += 1;
-            }
-            // SAFETY: `cur` is a leaf of this layout; the ISA's features, as the caller guarantees.
-            if unsafe {
-                test_leaf::<ISA, COUNT, ANY>(&pre, blocks, cur, &mut best_t, &mut best_id, &mut far_limit, counters)
-            } {
-                return Hit { t: best_t, tri: best_id };
-            }
+        if !unsafe { walk_to_leaf::<W, ISA, COUNT, ANY, false>(nodes, blocks, &boxes, &mut w, st, counters, prefetch) }
+        {
+            return Hit { t: best_t, tri: best_id };
         }
-        // Pop the next entry that is not farther than the current hit.
-        loop {
-            if sp == 0 {
-                return Hit { t: best_t, tri: best_id };
-            }
-            sp -= 1;
-            // SAFETY: see `st`.
-            let e = unsafe { *st.add(sp) };
-            if ANY || e.t <= far_limit {
-                cur = ChildRef { index: e.index, count: e.count };
-                break;
-            }
+        if COUNT {
+            counters.leaves += 1;
+        }
+        // `w.cur` is a leaf of this layout.
+        if unsafe {
+            test_leaf::<ISA, COUNT, ANY>(&pre, blocks, w.cur, &mut best_t, &mut best_id, &mut w.far_limit, counters)
+        } || !unsafe { pop::<ANY>(st, &mut w.sp, &mut w.cur, w.far_limit) }
+        {
+            return Hit { t: best_t, tri: best_id };
         }
     }
 }

@@ -375,4 +375,18 @@ fn hand_worked_counts() {
         assert!(!got.hits[0].is_hit());
         assert_eq!(got.counters.unwrap()[0], WideCounters { nodes: 1, boxes: 3, leaves: 0, tris: 0 });
     }
+    // The same triangles in one leaf at the root: no box test, the leaf's three triangles.
+    let single = WideBvh { nodes: vec![WideNode::leaf(scene.bounds(), 0, 3)], ..wide };
+    let layout = WideLayout::from_wide(&single, &scene).unwrap();
+    for isa in Isa::available() {
+        for query in [Query::Closest, Query::Any] {
+            let got = trace_wide_with(&layout, &[ray], query, isa, true);
+            assert!(got.hits[0].is_hit(), "{isa:?} {query:?}");
+            let c = got.counters.unwrap()[0];
+            assert_eq!((c.nodes, c.boxes, c.leaves), (0, 0, 1), "{isa:?} {query:?}");
+        }
+        let got = trace_wide_with(&layout, &[ray], Query::Closest, isa, true);
+        assert_eq!(got.hits[0], Hit { t: 1.0, tri: 1 }, "{isa:?}");
+        assert_eq!(got.counters.unwrap()[0].tris, 3);
+    }
 }
