@@ -80,10 +80,10 @@ pub struct RayPre {
 }
 
 impl RayPre {
-    /// The reciprocal direction [`RayPre::inv`] and the near-plane indices [`RayPre::neg`]
-    /// alone (what a box test needs).
+    /// The reciprocal direction [`RayPre::inv`], [`RayPre::inv_far`] and the near-plane
+    /// indices [`RayPre::neg`] alone (what a box test needs).
     #[inline(always)]
-    pub fn reciprocal(ray: &Ray) -> ([f32; 3], [usize; 3]) {
+    pub fn reciprocal(ray: &Ray) -> ([f32; 3], [f32; 3], [usize; 3]) {
         let d = &ray.dir;
         let mut inv = [0.0f32; 3];
         let mut neg = [0usize; 3];
@@ -91,7 +91,7 @@ impl RayPre {
             inv[a] = 1.0 / d[a];
             neg[a] = (inv[a] < 0.0) as usize;
         }
-        (inv, neg)
+        (inv, inv.map(|i| i * FAR_SCALE), neg)
     }
 
     /// The constants of `ray`.
@@ -102,7 +102,7 @@ impl RayPre {
         // of its components then straddle, which stalls every ray on a failed
         // store-to-load forward.
         let d = &ray.dir;
-        let (inv, neg) = Self::reciprocal(ray);
+        let (inv, inv_far, neg) = Self::reciprocal(ray);
         let ad = [d[0].abs(), d[1].abs(), d[2].abs()];
         let kz = if ad[0] > ad[1] {
             if ad[0] > ad[2] {
@@ -126,7 +126,7 @@ impl RayPre {
             org: *o,
             dir: *d,
             inv,
-            inv_far: inv.map(|i| i * FAR_SCALE),
+            inv_far,
             neg,
             k: [kx, ky, kz],
             org_k: [o[kx], o[ky], o[kz]],

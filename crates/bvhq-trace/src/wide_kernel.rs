@@ -55,7 +55,7 @@ use crate::layout::ChildRef;
 use crate::rays::{Query, Ray, RaySet};
 use crate::scalar::{fmax, fmin, Hit, StackEntry, TraceResult};
 use crate::simd::Isa;
-use crate::triangle::{closer, intersect, plane_distance, RayPre, FAR_SCALE, HIT_SLACK};
+use crate::triangle::{closer, intersect, plane_distance, RayPre, HIT_SLACK};
 use crate::wide_layout::{TriBlock, WideLayout, WideNodes, WideTraceNode, TRI_BLOCK};
 
 /// Per-ray counters of a wide traversal.
@@ -107,11 +107,11 @@ impl BoxConsts {
     /// [`RayPre::new`]'s values of the box test, computed alone.
     #[inline(always)]
     fn new(ray: &Ray) -> BoxConsts {
-        let (inv, neg) = RayPre::reciprocal(ray);
+        let (inv, inv_far, neg) = RayPre::reciprocal(ray);
         BoxConsts {
             org: ray.org,
             inv,
-            inv_far: inv.map(|i| i * FAR_SCALE),
+            inv_far,
             near_row: [0, 1, 2].map(|a| a + 3 * (neg[a] & 1)),
             far_row: [0, 1, 2].map(|a| a + 3 * ((neg[a] & 1) ^ 1)),
             t_min: ray.t_min,
