@@ -35,11 +35,17 @@
 //! and the same box) tries no spatial split: every plane would give both sides a copy of
 //! every reference, and the same again below, multiplying references without separating any
 //! (and binning them would cost a chopping pass per level for nothing).
+//!
+//! Before chopping, a node bounds each plane's spatial split cost from below with what needs
+//! no chopping (whole boxes of references inside one bin, the fragments' vertices, and the
+//! planes the fragments cross); an axis on which no bound is below the object split's cost
+//! cannot give the winning split and is not chopped. The tree is the one chopping every axis
+//! gives (tested), with less work.
 
 use crate::builders::sweep_sah::{check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
 use crate::params::{invalid, BuildError, Params};
-use crate::split::clip::{chop_into_slab_arrays, split_fragment, Polygon, SlabPlanes};
+use crate::split::clip::{chop_into_slab_arrays, round_down, round_up, split_fragment, Polygon, SlabPlanes};
 use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, Bvh, Node, Reference, Scene, Vec3};
 use rayon::prelude::*;
@@ -165,6 +171,9 @@ struct Context<'a> {
     params: &'a SbvhParams,
     /// α·A(root) in half areas; spatial splits are tried where the overlap reaches it.
     overlap_threshold: f32,
+    /// Bound the spatial splits' costs before chopping ([`spatial_splits`]); off only in the
+    /// test that checks it changes nothing.
+    bound_first: bool,
 }
 
 /// Subtrees with at least this many references are built in parallel with their sibling.
@@ -173,6 +182,9 @@ const PARALLEL_SUBTREE: usize = 1024;
 const PARALLEL_BINNING: usize = 1 << 13;
 /// References per chunk of parallel binning.
 const BINNING_CHUNK: usize = 2048;
+/// Nodes with fewer references chop without bounding first (the bound rarely prunes there and
+/// costs about what their chopping does; docs/performance.md).
+const BOUND_FIRST_MIN_REFS: usize = 4;
 
 /// Order-preserving u32 image of an f32 (−0 taken as +0), as sweep_sah orders centroids.
 #[inline]
@@ -492,9 +504,9 @@ impl SpatialBins {
         }
     }
 
-    /// The cheapest of the K − 1 inner planes of `axis`: (Σ A·N in f32 half areas, plane),
-    /// the lowest plane winning ties; `None` when every plane leaves a side empty.
-    fn best_plane(&self, axis: usize, planes: &AxisPlanes) -> Option<(f32, f32)> {
+    /// The cost (Σ A·N in f32 half areas) of each inner plane `j` (1..K) of `axis`, at index
+    /// `j − 1`; +∞ where the plane leaves a side empty.
+    fn plane_costs(&self, axis: usize) -> Vec<f32> {
         let k = self.k_bins;
         // every bin rounded outward to f32 (as `WideAabb::to_aabb`; an empty bin's ±∞ give
         // `Aabb::EMPTY` exactly, every grown bin has all six coordinates finite)
@@ -507,36 +519,192 @@ impl SpatialBins {
                 out.iter_mut().zip(row).for_each(|(o, &x)| *o = -round_down_fast(-x));
             }
         }
-        let bins: Vec<Aabb> = (0..k)
-            .map(|j| {
-                let r = |c: usize| rounded[c * k + j];
-                Aabb { min: Vec3::new(r(0), r(1), r(2)), max: Vec3::new(r(3), r(4), r(5)) }
-            })
-            .collect();
         let (entries, exits) = (&self.entries[axis * k..][..k], &self.exits[axis * k..][..k]);
-        let mut suffix = vec![(0.0f32, 0u32); k];
-        let (mut b, mut count) = (Aabb::EMPTY, 0u32);
-        for j in (1..k).rev() {
-            b.grow_aabb(&bins[j]);
-            count += exits[j];
-            suffix[j] = (b.half_area(), count);
+        sweep_planes(&rounded, &rounded, entries, exits, None)
+    }
+}
+
+/// The cost of every inner plane `j` (1..K) of a binned axis, at index `j − 1`: the half area
+/// of the union of the bins `..j` of `left` times the references entering bins below `j`,
+/// plus that of the bins `j..` of `right` times those leaving at or above `j` (f32, as
+/// `Aabb::half_area` of `Aabb` unions); +∞ where a side is empty. `left` and `right` hold K
+/// boxes as rows (min x, y, z, max x, y, z; K values each; an empty box ±∞). With the bins'
+/// own boxes on both sides this is the SAH sweep of the chopped bins; with boxes inside them,
+/// a lower bound of it (unions, differences, products and sums of non-negative f32 are
+/// monotone under rounding). `reach` (axis, planes, per plane a count): where the count is
+/// not 0, each side's union is taken to reach the plane on that axis.
+fn sweep_planes(
+    left: &[f32],
+    right: &[f32],
+    entries: &[u32],
+    exits: &[u32],
+    reach: Option<(usize, &[f32], &[i32])>,
+) -> Vec<f32> {
+    let k = entries.len();
+    // the unions of the bins at or above each plane (right), then one pass up the planes
+    // growing the left union; the six coordinates side by side (independent chains), with
+    // NaN-free min / max (no NaN reaches the bins)
+    let (min, max) = (|a: f32, b: f32| if b < a { b } else { a }, |a: f32, b: f32| if b > a { b } else { a });
+    let mut above = vec![[0.0f32; 6]; k];
+    let mut run =
+        [f32::INFINITY, f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY];
+    let mut right_counts = vec![0u32; k];
+    let mut count = 0u32;
+    for j in (1..k).rev() {
+        for c in 0..3 {
+            run[c] = min(run[c], right[c * k + j]);
+            run[c + 3] = max(run[c + 3], right[(c + 3) * k + j]);
         }
-        let (mut b, mut count) = (Aabb::EMPTY, 0u32);
-        let mut best: Option<(f32, f32)> = None;
-        for j in 1..k {
-            b.grow_aabb(&bins[j - 1]);
-            count += entries[j - 1];
-            let (right_area, right_count) = suffix[j];
-            if count == 0 || right_count == 0 {
+        above[j] = run;
+        count += exits[j];
+        right_counts[j] = count;
+    }
+    let mut costs = vec![f32::INFINITY; k - 1];
+    let mut run =
+        [f32::INFINITY, f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY];
+    let mut count = 0u32;
+    for j in 1..k {
+        for c in 0..3 {
+            run[c] = min(run[c], left[c * k + j - 1]);
+            run[c + 3] = max(run[c + 3], left[(c + 3) * k + j - 1]);
+        }
+        count += entries[j - 1];
+        let right_count = right_counts[j];
+        if count == 0 || right_count == 0 {
+            continue;
+        }
+        let (mut l, mut r) = (run, above[j]);
+        if let Some((a, planes, crossing)) = reach {
+            if crossing[j] != 0 {
+                l[3 + a] = max(l[3 + a], planes[j]);
+                r[a] = min(r[a], planes[j]);
+            }
+        }
+        costs[j - 1] = half_area_of(&l) * count as f32 + half_area_of(&r) * right_count as f32;
+    }
+    costs
+}
+
+/// `Aabb::half_area` of a box given as (min x, y, z, max x, y, z): the same operations.
+#[inline(always)]
+fn half_area_of(b: &[f32; 6]) -> f32 {
+    if b[0] > b[3] || b[1] > b[4] || b[2] > b[5] {
+        return 0.0;
+    }
+    let (dx, dy, dz) = (b[3] - b[0], b[4] - b[1], b[5] - b[2]);
+    dx * dy + dy * dz + dz * dx
+}
+
+/// The cheapest of the inner planes: (cost, plane), the lowest plane winning ties; `None`
+/// when every plane leaves a side empty.
+fn cheapest_plane(costs: &[f32], planes: &AxisPlanes) -> Option<(f32, f32)> {
+    let mut best: Option<(f32, f32)> = None;
+    for (j, &cost) in costs.iter().enumerate() {
+        if cost.is_finite() && best.filter(|&(c, _)| c <= cost).is_none() {
+            best = Some((cost, planes.planes[j + 1]));
+        }
+    }
+    best
+}
+
+/// Lower bounds of [`SpatialBins::plane_costs`] for the same references and planes, from
+/// what is known without chopping: a reference inside one bin puts its box there (exactly as
+/// the binning does); one crossing bins puts each vertex of its fragment (the polygon the
+/// binning chops, its vertices clamped to the reference box as there) into the bin the
+/// chopping puts it in, as the smallest f32 box around the point, which every f32 box
+/// holding the point holds. Where a fragment has vertices strictly on both sides of a plane
+/// inside its box, the chopping puts the crossing (exactly on the plane) into both
+/// neighbouring bins, so each side's union reaches the plane on that axis. Each side's bound
+/// is then inside the chopped bins' union and the counts are the binning's, so every plane's
+/// bound is at most its cost. A fragment's vertices
+/// are a few points where the chopping computes every plane crossing, so this costs a small
+/// part of the binning; where no plane's bound is below the object split's cost, no spatial
+/// split on that axis can win and the axis is not chopped (the same tree, less work).
+fn spatial_lower_bounds(scene: &Scene, refs: &[Reference], axes: &[Option<AxisPlanes>; 3]) -> [Option<Vec<f32>>; 3] {
+    let Some(k) = axes.iter().flatten().map(|p| p.planes.len() - 1).next() else { return [None, None, None] };
+    let empty_rows = || {
+        let mut rows = vec![f32::INFINITY; 6 * k];
+        rows[3 * k..].fill(f32::NEG_INFINITY);
+        rows
+    };
+    let mut left = [0, 1, 2].map(|_| empty_rows());
+    let mut right = [0, 1, 2].map(|_| empty_rows());
+    let grow = |rows: &mut [f32], j: usize, b: &Aabb| {
+        for c in 0..3 {
+            let (lo, hi) = (&mut rows[c * k + j], b.min[c]);
+            *lo = if hi < *lo { hi } else { *lo };
+            let (up, hi) = (&mut rows[(c + 3) * k + j], b.max[c]);
+            *up = if hi > *up { hi } else { *up };
+        }
+    };
+    let mut entries = [0, 1, 2].map(|_| vec![0u32; k]);
+    let mut exits = [0, 1, 2].map(|_| vec![0u32; k]);
+    // per axis and plane, the fragments crossing it (as differences: +1 at the first plane,
+    // −1 after the last)
+    let mut straddle = [0, 1, 2].map(|_| vec![0i32; k + 1]);
+    for r in refs {
+        let mut ranges = [(0usize, 0usize); 3];
+        let mut crosses = false;
+        for (a, planes) in axes.iter().enumerate() {
+            let Some(planes) = planes else { continue };
+            let (first, last) = planes.bin_range(r.bounds.min[a], r.bounds.max[a]);
+            entries[a][first] += 1;
+            exits[a][last] += 1;
+            if first == last {
+                grow(&mut left[a], first, &r.bounds);
+                grow(&mut right[a], first, &r.bounds);
+            } else {
+                crosses = true;
+            }
+            ranges[a] = (first, last);
+        }
+        if !crosses {
+            continue;
+        }
+        // no polygon (capacity overflow, not expected): nothing is added, still a bound
+        let Some(poly) = Polygon::triangle(&scene.triangle(r.tri as usize)).try_clip_to_box(&r.bounds) else {
+            continue;
+        };
+        let (lo, hi) = (r.bounds.min.as_dvec3(), r.bounds.max.as_dvec3());
+        for (a, planes) in axes.iter().enumerate() {
+            let Some(planes) = planes else { continue };
+            let (first, last) = ranges[a];
+            if first == last {
                 continue;
             }
-            let cost = b.half_area() * count as f32 + right_area * right_count as f32;
-            if best.filter(|&(c, _)| c <= cost).is_none() {
-                best = Some((cost, planes.planes[j]));
+            let slabs = SlabPlanes { planes: &planes.planes64, lo: planes.lo as f64, scale: planes.scale };
+            // the planes strictly between the vertices' extremes, inside the box's range
+            let (v_lo, v_hi) =
+                poly.vertices().iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| (l.min(v[a]), h.max(v[a])));
+            let j_lo = (first + 1).max(slabs.count_inner(v_lo, false) + 1);
+            let j_hi = last.min(slabs.count_inner(v_hi, true));
+            if j_lo <= j_hi {
+                straddle[a][j_lo] += 1;
+                straddle[a][j_hi + 1] -= 1;
+            }
+            for v in poly.vertices() {
+                // the chopping's slab of the vertex, and the one below when it lies on its plane
+                let s = slabs.count_inner(v[a], false).clamp(first, last);
+                let below = if s > first && v[a] == planes.planes64[s] { s - 1 } else { s };
+                let c = v.clamp(lo, hi);
+                let point = Aabb {
+                    min: Vec3::new(round_down(c.x), round_down(c.y), round_down(c.z)),
+                    max: Vec3::new(round_up(c.x), round_up(c.y), round_up(c.z)),
+                };
+                grow(&mut left[a], below, &point);
+                grow(&mut right[a], s, &point);
             }
         }
-        best
     }
+    [0, 1, 2].map(|a| {
+        let planes = axes[a].as_ref()?;
+        let mut crossing = 0;
+        for d in straddle[a].iter_mut() {
+            crossing += *d;
+            *d = crossing;
+        }
+        Some(sweep_planes(&left[a], &right[a], &entries[a], &exits[a], Some((a, &planes.planes, &straddle[a]))))
+    })
 }
 
 /// `crate::split::clip::round_down` (the largest f32 at or below `x`) without branches, so
@@ -553,10 +721,25 @@ fn round_down_fast(x: f64) -> f32 {
     f32::from_bits((bits & !up) | (stepped & up))
 }
 
-/// The cheapest spatial split of each axis: (Σ A·N in f32 half areas, plane position).
-fn spatial_splits(ctx: &Context, refs: &[Reference], bounds: &Aabb) -> [Option<(f32, f32)>; 3] {
+/// The cheapest spatial split of each axis that could beat `object_cost`: (Σ A·N in f32 half
+/// areas, plane position); `None` for an axis whose every plane costs at least that much.
+/// Nodes of [`BOUND_FIRST_MIN_REFS`] to [`PARALLEL_BINNING`] references first bound every
+/// plane's cost ([`spatial_lower_bounds`]) and chop only the axes where some bound is below
+/// `object_cost`; the result is the same as chopping every axis.
+fn spatial_splits(ctx: &Context, refs: &[Reference], bounds: &Aabb, object_cost: f32) -> [Option<(f32, f32)>; 3] {
     let k_bins = ctx.params.spatial_bins as usize;
-    let axes = [0, 1, 2].map(|a| AxisPlanes::new(bounds, a, k_bins));
+    let mut axes = [0, 1, 2].map(|a| AxisPlanes::new(bounds, a, k_bins));
+    if ctx.bound_first && (BOUND_FIRST_MIN_REFS..PARALLEL_BINNING).contains(&refs.len()) {
+        let lower = spatial_lower_bounds(ctx.scene, refs, &axes);
+        for (axis, lower) in axes.iter_mut().zip(lower) {
+            if lower.is_some_and(|costs| costs.iter().all(|&c| c >= object_cost)) {
+                *axis = None;
+            }
+        }
+        if axes.iter().all(Option::is_none) {
+            return [None, None, None];
+        }
+    }
     let bins = if refs.len() >= PARALLEL_BINNING {
         refs.par_chunks(BINNING_CHUNK)
             .map(|chunk| {
@@ -571,7 +754,7 @@ fn spatial_splits(ctx: &Context, refs: &[Reference], bounds: &Aabb) -> [Option<(
         bins.add(ctx.scene, refs, &axes);
         bins
     };
-    [0, 1, 2].map(|a| axes[a].as_ref().and_then(|planes| bins.best_plane(a, planes)))
+    [0, 1, 2].map(|a| axes[a].as_ref().and_then(|planes| cheapest_plane(&bins.plane_costs(a), planes)))
 }
 
 /// The two sides of a spatial split at `axis = pos`, with straddlers unsplit or duplicated
@@ -737,7 +920,7 @@ fn build_node(ctx: &Context, node: NodeRefs, bounds: Aabb, depth: u32, allowance
         let overlap = union_of(&node.refs, &order[..k]).intersection(&union_of(&node.refs, &order[k..]));
         // a node of copies of one fragment is left to object splits (see the module notes)
         if !overlap.is_empty() && overlap.half_area() >= ctx.overlap_threshold && !coincident(ctx.scene, &node.refs) {
-            for (a, s) in spatial_splits(ctx, &node.refs, &bounds).into_iter().enumerate() {
+            for (a, s) in spatial_splits(ctx, &node.refs, &bounds, object_cost).into_iter().enumerate() {
                 if let Some((cost, pos)) = s {
                     if cost < object_cost && spatial.filter(|&(c, _, _)| c <= cost).is_none() {
                         spatial = Some((cost, a, pos));
@@ -820,17 +1003,28 @@ pub fn sbvh_from_refs(
     let info = build_info(scene, builder_name, builder_params, Some(params.max_leaf_size), true);
     let bounds =
         refs.par_iter().fold(|| Aabb::EMPTY, |b, r| b.union(&r.bounds)).reduce(|| Aabb::EMPTY, |a, b| a.union(&b));
-    let overlap_threshold =
-        if params.spatial_enabled() { (params.alpha * bounds.half_area() as f64) as f32 } else { f32::INFINITY };
     let allowance = if params.spatial_enabled() {
         params.reference_limit(scene.triangle_count()).saturating_sub(refs.len() as u64)
     } else {
         0
     };
-    let ctx = Context { scene, params, overlap_threshold };
-    let tree = build_node(&ctx, NodeRefs::new(refs), bounds, 0, allowance);
-    let (nodes, refs) = flatten(tree);
+    let (nodes, refs) = build_tree(scene, refs, params, bounds, allowance, true);
     Bvh { nodes, refs, info }
+}
+
+/// The tree of [`sbvh_from_refs`], flattened; `bound_first` as in [`Context`].
+fn build_tree(
+    scene: &Scene,
+    refs: Vec<Reference>,
+    params: &SbvhParams,
+    bounds: Aabb,
+    allowance: u64,
+    bound_first: bool,
+) -> (Vec<Node>, Vec<Reference>) {
+    let overlap_threshold =
+        if params.spatial_enabled() { (params.alpha * bounds.half_area() as f64) as f32 } else { f32::INFINITY };
+    let ctx = Context { scene, params, overlap_threshold, bound_first };
+    flatten(build_node(&ctx, NodeRefs::new(refs), bounds, 0, allowance))
 }
 
 #[cfg(test)]
@@ -855,7 +1049,7 @@ mod tests {
     }
 
     fn context<'a>(scene: &'a Scene, params: &'a SbvhParams) -> Context<'a> {
-        Context { scene, params, overlap_threshold: 0.0 }
+        Context { scene, params, overlap_threshold: 0.0, bound_first: true }
     }
 
     /// Every order of `node` is its references sorted afresh by (key, position).
@@ -1008,6 +1202,68 @@ mod tests {
                 let d = (got.min - want.min).abs().max_element().max((got.max - want.max).abs().max_element());
                 assert!(d <= 1e-6, "axis {a} bin {j}: {got:?} vs {want:?}");
             }
+        }
+    }
+
+    /// Every plane's lower bound is at most its cost from the chopped bins, on every axis, for
+    /// nodes of whole triangles and of fragments, at two bin counts; and the bounds are not
+    /// vacuous (most planes' bounds are positive).
+    #[test]
+    fn lower_bounds_never_exceed_the_chopped_costs() {
+        let (mut planes_seen, mut positive) = (0usize, 0usize);
+        for seed in 0..6 {
+            let scene = slivers(400, 20 + seed);
+            let mut refs = triangle_references(&scene);
+            for (i, r) in refs.iter_mut().enumerate().filter(|(i, _)| i % 3 != 0) {
+                let axis = i % 3;
+                let mid = r.bounds.center()[axis];
+                let side = split_fragment(&scene.triangle(r.tri as usize), &r.bounds, axis, mid);
+                if let Some(b) = if i % 2 == 0 { side.below } else { side.above } {
+                    r.bounds = b;
+                }
+            }
+            // the whole set, and a sub-box's worth as a deeper node sees it
+            let cell = Aabb::new(Vec3::splat(0.2), Vec3::splat(0.6));
+            let inner: Vec<Reference> = refs.iter().filter(|r| cell.contains_aabb(&r.bounds)).copied().collect();
+            for node in [&refs, &inner] {
+                let bounds = node.iter().fold(Aabb::EMPTY, |b, r| b.union(&r.bounds));
+                for k in [16, 128] {
+                    let axes = [0, 1, 2].map(|a| AxisPlanes::new(&bounds, a, k));
+                    let mut bins = SpatialBins::new(k);
+                    bins.add(&scene, node, &axes);
+                    let lower = spatial_lower_bounds(&scene, node, &axes);
+                    for a in 0..3 {
+                        let lower = lower[a].as_ref().unwrap();
+                        let costs = bins.plane_costs(a);
+                        assert_eq!(lower.len(), costs.len());
+                        for (j, (&l, &c)) in lower.iter().zip(&costs).enumerate() {
+                            assert!(l <= c, "seed {seed} k {k} axis {a} plane {j}: bound {l} > cost {c}");
+                            assert_eq!(l.is_finite(), c.is_finite(), "the same empty sides");
+                            planes_seen += 1;
+                            positive += (l > 0.0) as usize;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(positive * 10 > planes_seen * 9, "{positive} of {planes_seen} bounds positive");
+    }
+
+    /// Bounding before chopping skips work, never changes the tree: the same nodes and
+    /// references with and without it, on scenes where spatial splits are made.
+    #[test]
+    fn bounding_first_gives_the_same_tree() {
+        for seed in 0..4 {
+            let scene = slivers(1500, 40 + seed);
+            let params = SbvhParams::default();
+            let refs = triangle_references(&scene);
+            let bounds = refs.iter().fold(Aabb::EMPTY, |b, r| b.union(&r.bounds));
+            let allowance = params.reference_limit(scene.triangle_count()) - refs.len() as u64;
+            let with = build_tree(&scene, refs.clone(), &params, bounds, allowance, true);
+            let without = build_tree(&scene, refs.clone(), &params, bounds, allowance, false);
+            assert!(with.1.len() > refs.len(), "seed {seed}: no spatial split made");
+            assert_eq!(with.0, without.0, "seed {seed}: nodes");
+            assert_eq!(with.1, without.1, "seed {seed}: references");
         }
     }
 }
