@@ -99,6 +99,33 @@ impl TriBlock {
     }
 }
 
+/// `v` copied into memory the kernel is asked to back with transparent huge pages (Linux
+/// `madvise(MADV_HUGEPAGE)` before the copy first touches it; elsewhere, or where the kernel
+/// declines, `v` as it is). The kernels read nodes and blocks at random places of arrays of
+/// many megabytes, so with 4 KB pages most reads also miss the TLB; Embree backs its trees
+/// with huge pages too. No effect on results.
+fn on_huge_pages<T: Copy>(v: Vec<T>) -> Vec<T> {
+    const HUGE: usize = 2 << 20;
+    let bytes = std::mem::size_of_val(&v[..]);
+    if !cfg!(target_os = "linux") || bytes < 2 * HUGE {
+        return v;
+    }
+    let mut out: Vec<T> = Vec::with_capacity(v.len());
+    #[cfg(target_os = "linux")]
+    {
+        // the whole 2 MB extents inside the new buffer, not yet touched
+        let start = (out.as_ptr() as usize).next_multiple_of(HUGE);
+        let end = (out.as_ptr() as usize + bytes) / HUGE * HUGE;
+        if end > start {
+            // SAFETY: the range lies inside `out`'s allocation; the advice changes how the
+            // kernel backs the pages, never their contents.
+            unsafe { libc::madvise(start as *mut libc::c_void, end - start, libc::MADV_HUGEPAGE) };
+        }
+    }
+    out.extend_from_slice(&v);
+    out
+}
+
 /// The nodes of a wide layout, by lane count.
 #[derive(Clone, Debug)]
 pub enum WideNodes {
@@ -164,10 +191,10 @@ impl WideLayout {
         };
         let (nodes, root) = if wide.width == 8 {
             let (n, r) = b.convert::<8>()?;
-            (WideNodes::W8(n), r)
+            (WideNodes::W8(on_huge_pages(n)), r)
         } else {
             let (n, r) = b.convert::<4>()?;
-            (WideNodes::W4(n), r)
+            (WideNodes::W4(on_huge_pages(n)), r)
         };
         let inner_count = match &nodes {
             WideNodes::W4(n) => n.len(),
@@ -176,7 +203,7 @@ impl WideLayout {
         Ok(WideLayout {
             width: wide.width,
             nodes,
-            blocks: b.blocks,
+            blocks: on_huge_pages(b.blocks),
             root,
             root_bounds: wide.nodes[0].bounds,
             max_depth: b.max_depth,
@@ -403,5 +430,15 @@ mod tests {
         assert!(WideLayout::from_wide(&wide, &scene).is_err());
         wide.width = 2;
         assert!(WideLayout::from_wide(&wide, &scene).unwrap_err().to_string().contains("3 children"));
+    }
+
+    /// The copy onto huge pages keeps every element, in order, for arrays above and below its
+    /// size threshold.
+    #[test]
+    fn huge_page_copy_keeps_the_contents() {
+        for n in [0usize, 3, 1 << 20, (5 << 20) + 7] {
+            let v: Vec<u32> = (0..n as u32).map(|i| i.wrapping_mul(2_654_435_761)).collect();
+            assert_eq!(on_huge_pages(v.clone()), v, "{n} elements");
+        }
     }
 }
