@@ -519,26 +519,49 @@ impl SpatialBins {
                 out.iter_mut().zip(row).for_each(|(o, &x)| *o = -round_down_fast(-x));
             }
         }
+        let bins: Vec<Aabb> = (0..k)
+            .map(|j| {
+                let r = |c: usize| rounded[c * k + j];
+                Aabb { min: Vec3::new(r(0), r(1), r(2)), max: Vec3::new(r(3), r(4), r(5)) }
+            })
+            .collect();
         let (entries, exits) = (&self.entries[axis * k..][..k], &self.exits[axis * k..][..k]);
-        sweep_planes(&rounded, &rounded, entries, exits, None)
+        let mut suffix = vec![(0.0f32, 0u32); k];
+        let (mut b, mut count) = (Aabb::EMPTY, 0u32);
+        for j in (1..k).rev() {
+            b.grow_aabb(&bins[j]);
+            count += exits[j];
+            suffix[j] = (b.half_area(), count);
+        }
+        let (mut b, mut count) = (Aabb::EMPTY, 0u32);
+        let mut costs = vec![f32::INFINITY; k - 1];
+        for j in 1..k {
+            b.grow_aabb(&bins[j - 1]);
+            count += entries[j - 1];
+            let (right_area, right_count) = suffix[j];
+            if count > 0 && right_count > 0 {
+                costs[j - 1] = b.half_area() * count as f32 + right_area * right_count as f32;
+            }
+        }
+        costs
     }
 }
 
-/// The cost of every inner plane `j` (1..K) of a binned axis, at index `j − 1`: the half area
-/// of the union of the bins `..j` of `left` times the references entering bins below `j`,
-/// plus that of the bins `j..` of `right` times those leaving at or above `j` (f32, as
-/// `Aabb::half_area` of `Aabb` unions); +∞ where a side is empty. `left` and `right` hold K
-/// boxes as rows (min x, y, z, max x, y, z; K values each; an empty box ±∞). With the bins'
-/// own boxes on both sides this is the SAH sweep of the chopped bins; with boxes inside them,
-/// a lower bound of it (unions, differences, products and sums of non-negative f32 are
-/// monotone under rounding). `reach` (axis, planes, per plane a count): where the count is
-/// not 0, each side's union is taken to reach the plane on that axis.
-fn sweep_planes(
+/// [`SpatialBins::plane_costs`]'s sweep over boxes inside the chopped bins, which bounds its
+/// costs from below (unions, differences, products and sums of non-negative f32 are monotone
+/// under rounding): per inner plane `j` (1..K), at index `j − 1`, the half area of the union
+/// of the bins `..j` of `left` times the references entering bins below `j`, plus that of the
+/// bins `j..` of `right` times those leaving at or above `j` (the operations of
+/// `Aabb::half_area`); +∞ where a side is empty. `left` and `right` hold K boxes as rows (min
+/// x, y, z, max x, y, z; K values each; an empty box ±∞). `reach` (axis, planes, per plane a
+/// count): where the count is not 0, each side's union is taken to reach the plane on that
+/// axis.
+fn bound_sweep(
     left: &[f32],
     right: &[f32],
     entries: &[u32],
     exits: &[u32],
-    reach: Option<(usize, &[f32], &[i32])>,
+    reach: (usize, &[f32], &[i32]),
 ) -> Vec<f32> {
     let k = entries.len();
     // the unions of the bins at or above each plane (right), then one pass up the planes
@@ -574,11 +597,10 @@ fn sweep_planes(
             continue;
         }
         let (mut l, mut r) = (run, above[j]);
-        if let Some((a, planes, crossing)) = reach {
-            if crossing[j] != 0 {
-                l[3 + a] = max(l[3 + a], planes[j]);
-                r[a] = min(r[a], planes[j]);
-            }
+        let (a, planes, crossing) = reach;
+        if crossing[j] != 0 {
+            l[3 + a] = max(l[3 + a], planes[j]);
+            r[a] = min(r[a], planes[j]);
         }
         costs[j - 1] = half_area_of(&l) * count as f32 + half_area_of(&r) * right_count as f32;
     }
@@ -703,7 +725,7 @@ fn spatial_lower_bounds(scene: &Scene, refs: &[Reference], axes: &[Option<AxisPl
             crossing += *d;
             *d = crossing;
         }
-        Some(sweep_planes(&left[a], &right[a], &entries[a], &exits[a], Some((a, &planes.planes, &straddle[a]))))
+        Some(bound_sweep(&left[a], &right[a], &entries[a], &exits[a], (a, &planes.planes, &straddle[a])))
     })
 }
 
@@ -721,23 +743,60 @@ fn round_down_fast(x: f64) -> f32 {
     f32::from_bits((bits & !up) | (stepped & up))
 }
 
+/// Whether a node bounds its spatial splits before chopping, from what bounding did above it
+/// on its path: after a bound that skipped no axis, the next 1, 3, 7, then 15 levels chop
+/// without one, so that where spatial splits win everywhere (the zoo's hair) bounding costs
+/// little, and where they rarely do it goes on. Only the work depends on it, not the tree.
+#[derive(Clone, Copy, Debug, Default)]
+struct BoundPace {
+    /// Levels left to chop without bounding.
+    skip: u8,
+    /// Bounds in a row that skipped nothing (0–4).
+    misses: u8,
+}
+
+impl BoundPace {
+    /// The pace for the children: after bounding (`Some(skipped an axis)`) or not (`None`).
+    fn next(self, bounded: Option<bool>) -> BoundPace {
+        match bounded {
+            Some(true) => BoundPace::default(),
+            Some(false) => {
+                let misses = (self.misses + 1).min(4);
+                BoundPace { skip: (1 << misses) - 1, misses }
+            }
+            None => BoundPace { skip: self.skip.saturating_sub(1), misses: self.misses },
+        }
+    }
+}
+
 /// The cheapest spatial split of each axis that could beat `object_cost`: (Σ A·N in f32 half
 /// areas, plane position); `None` for an axis whose every plane costs at least that much.
-/// Nodes of [`BOUND_FIRST_MIN_REFS`] to [`PARALLEL_BINNING`] references first bound every
-/// plane's cost ([`spatial_lower_bounds`]) and chop only the axes where some bound is below
-/// `object_cost`; the result is the same as chopping every axis.
-fn spatial_splits(ctx: &Context, refs: &[Reference], bounds: &Aabb, object_cost: f32) -> [Option<(f32, f32)>; 3] {
+/// Nodes of [`BOUND_FIRST_MIN_REFS`] to [`PARALLEL_BINNING`] references whose `pace` allows
+/// first bound every plane's cost ([`spatial_lower_bounds`]) and chop only the axes where some
+/// bound is below `object_cost`; the result is the same as chopping every axis. Also returns
+/// whether the node bounded and, if so, whether that skipped an axis.
+fn spatial_splits(
+    ctx: &Context,
+    refs: &[Reference],
+    bounds: &Aabb,
+    object_cost: f32,
+    pace: BoundPace,
+) -> ([Option<(f32, f32)>; 3], Option<bool>) {
     let k_bins = ctx.params.spatial_bins as usize;
     let mut axes = [0, 1, 2].map(|a| AxisPlanes::new(bounds, a, k_bins));
-    if ctx.bound_first && (BOUND_FIRST_MIN_REFS..PARALLEL_BINNING).contains(&refs.len()) {
+    let mut bounded = None;
+    if ctx.bound_first && pace.skip == 0 && (BOUND_FIRST_MIN_REFS..PARALLEL_BINNING).contains(&refs.len()) {
         let lower = spatial_lower_bounds(ctx.scene, refs, &axes);
+        let mut skipped = 0;
         for (axis, lower) in axes.iter_mut().zip(lower) {
             if lower.is_some_and(|costs| costs.iter().all(|&c| c >= object_cost)) {
                 *axis = None;
+                skipped += 1;
             }
         }
+        bounded = Some(skipped > 0);
         if axes.iter().all(Option::is_none) {
-            return [None, None, None];
+            return ([None, None, None], bounded);
         }
     }
     let bins = if refs.len() >= PARALLEL_BINNING {
@@ -754,7 +813,7 @@ fn spatial_splits(ctx: &Context, refs: &[Reference], bounds: &Aabb, object_cost:
         bins.add(ctx.scene, refs, &axes);
         bins
     };
-    [0, 1, 2].map(|a| axes[a].as_ref().and_then(|planes| cheapest_plane(&bins.plane_costs(a), planes)))
+    ([0, 1, 2].map(|a| axes[a].as_ref().and_then(|planes| cheapest_plane(&bins.plane_costs(a), planes))), bounded)
 }
 
 /// The two sides of a spatial split at `axis = pos`, with straddlers unsplit or duplicated
@@ -890,7 +949,7 @@ fn make_leaf(bounds: Aabb, mut refs: Vec<Reference>) -> Tree {
     Tree::Leaf(bounds, refs)
 }
 
-fn build_node(ctx: &Context, node: NodeRefs, bounds: Aabb, depth: u32, allowance: u64) -> Tree {
+fn build_node(ctx: &Context, node: NodeRefs, bounds: Aabb, depth: u32, allowance: u64, pace: BoundPace) -> Tree {
     let n = node.len();
     let p = ctx.params;
     if n <= 1 {
@@ -915,12 +974,15 @@ fn build_node(ctx: &Context, node: NodeRefs, bounds: Aabb, depth: u32, allowance
 
     // A spatial split where the object split's children overlap enough.
     let mut spatial: Option<(f32, usize, f32)> = None;
+    let mut bounded = None;
     if sweeps && allowance > 0 && depth < p.max_spatial_depth && object_cost.is_finite() {
         let (order, k) = (&node.orders[axis], best[axis].1);
         let overlap = union_of(&node.refs, &order[..k]).intersection(&union_of(&node.refs, &order[k..]));
         // a node of copies of one fragment is left to object splits (see the module notes)
         if !overlap.is_empty() && overlap.half_area() >= ctx.overlap_threshold && !coincident(ctx.scene, &node.refs) {
-            for (a, s) in spatial_splits(ctx, &node.refs, &bounds, object_cost).into_iter().enumerate() {
+            let (splits, b) = spatial_splits(ctx, &node.refs, &bounds, object_cost, pace);
+            bounded = b;
+            for (a, s) in splits.into_iter().enumerate() {
                 if let Some((cost, pos)) = s {
                     if cost < object_cost && spatial.filter(|&(c, _, _)| c <= cost).is_none() {
                         spatial = Some((cost, a, pos));
@@ -950,10 +1012,14 @@ fn build_node(ctx: &Context, node: NodeRefs, bounds: Aabb, depth: u32, allowance
         }
     };
     let (al, ar) = share(rest, left.len(), right.len());
+    let pace = pace.next(bounded);
     let (l, r) = if n >= PARALLEL_SUBTREE {
-        rayon::join(|| build_node(ctx, left, lb, depth + 1, al), || build_node(ctx, right, rb, depth + 1, ar))
+        rayon::join(
+            || build_node(ctx, left, lb, depth + 1, al, pace),
+            || build_node(ctx, right, rb, depth + 1, ar, pace),
+        )
     } else {
-        (build_node(ctx, left, lb, depth + 1, al), build_node(ctx, right, rb, depth + 1, ar))
+        (build_node(ctx, left, lb, depth + 1, al, pace), build_node(ctx, right, rb, depth + 1, ar, pace))
     };
     Tree::Inner(bounds, Box::new((l, r)))
 }
@@ -1024,7 +1090,7 @@ fn build_tree(
     let overlap_threshold =
         if params.spatial_enabled() { (params.alpha * bounds.half_area() as f64) as f32 } else { f32::INFINITY };
     let ctx = Context { scene, params, overlap_threshold, bound_first };
-    flatten(build_node(&ctx, NodeRefs::new(refs), bounds, 0, allowance))
+    flatten(build_node(&ctx, NodeRefs::new(refs), bounds, 0, allowance, BoundPace::default()))
 }
 
 #[cfg(test)]
@@ -1265,5 +1331,25 @@ mod tests {
             assert_eq!(with.0, without.0, "seed {seed}: nodes");
             assert_eq!(with.1, without.1, "seed {seed}: references");
         }
+    }
+
+    /// Bounds that skip nothing make the next bound 2, 4, 8, then 16 levels further down; one
+    /// that skips an axis brings it back to the next level.
+    #[test]
+    fn bound_pace_backs_off_and_recovers() {
+        let mut pace = BoundPace::default();
+        let mut gaps = Vec::new();
+        for _ in 0..5 {
+            pace = pace.next(Some(false));
+            let mut levels = 1;
+            while pace.skip > 0 {
+                pace = pace.next(None);
+                levels += 1;
+            }
+            gaps.push(levels);
+        }
+        assert_eq!(gaps, [2, 4, 8, 16, 16]);
+        let pace = pace.next(Some(true));
+        assert_eq!((pace.skip, pace.misses), (0, 0));
     }
 }
