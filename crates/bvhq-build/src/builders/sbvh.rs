@@ -40,7 +40,8 @@
 //! no chopping (whole boxes of references inside one bin, the fragments' vertices, and the
 //! planes the fragments cross); an axis on which no bound is below the object split's cost
 //! cannot give the winning split and is not chopped. The tree is the one chopping every axis
-//! gives (tested), with less work.
+//! gives (tested), with less work. Where bounding skips nothing (spatial splits winning at
+//! most nodes, as in hair), the levels below chop without it for a while (`BoundPace`).
 
 use crate::builders::sweep_sah::{check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
@@ -638,10 +639,10 @@ fn cheapest_plane(costs: &[f32], planes: &AxisPlanes) -> Option<(f32, f32)> {
 /// inside its box, the chopping puts the crossing (exactly on the plane) into both
 /// neighbouring bins, so each side's union reaches the plane on that axis. Each side's bound
 /// is then inside the chopped bins' union and the counts are the binning's, so every plane's
-/// bound is at most its cost. A fragment's vertices
-/// are a few points where the chopping computes every plane crossing, so this costs a small
-/// part of the binning; where no plane's bound is below the object split's cost, no spatial
-/// split on that axis can win and the axis is not chopped (the same tree, less work).
+/// bound is at most its cost. A fragment's vertices are a few points where the chopping
+/// computes every plane crossing, so this costs a part of the binning; where no plane's bound
+/// is below the object split's cost, no spatial split on that axis can win and the axis is not
+/// chopped (the same tree, less work).
 fn spatial_lower_bounds(scene: &Scene, refs: &[Reference], axes: &[Option<AxisPlanes>; 3]) -> [Option<Vec<f32>>; 3] {
     let Some(k) = axes.iter().flatten().map(|p| p.planes.len() - 1).next() else { return [None, None, None] };
     let empty_rows = || {
