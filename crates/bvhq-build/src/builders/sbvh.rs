@@ -386,6 +386,20 @@ impl AxisPlanes {
     }
 }
 
+/// Per axis, the first and last bin of `r`'s box (`(0, 0)` on an axis without planes), and
+/// whether the box crosses bins on some axis.
+fn bin_ranges(axes: &[Option<AxisPlanes>; 3], r: &Reference) -> ([(usize, usize); 3], bool) {
+    let mut ranges = [(0, 0); 3];
+    let mut crosses = false;
+    for (a, planes) in axes.iter().enumerate() {
+        if let Some(planes) = planes {
+            ranges[a] = planes.bin_range(r.bounds.min[a], r.bounds.max[a]);
+            crosses |= ranges[a].0 != ranges[a].1;
+        }
+    }
+    (ranges, crosses)
+}
+
 /// Chopped bins of the three axes: per axis and bin, the box of the reference pieces in the
 /// bin (in f64, rounded outward when read) and the counts of references entering (first bin)
 /// and leaving (last bin) there. The boxes are arrays per axis and coordinate
@@ -460,19 +474,14 @@ impl SpatialBins {
     fn add(&mut self, scene: &Scene, refs: &[Reference], axes: &[Option<AxisPlanes>; 3]) {
         let k = self.k_bins;
         for r in refs {
-            let mut ranges = [(0usize, 0usize); 3];
-            let mut crosses = false;
-            for (a, planes) in axes.iter().enumerate() {
-                let Some(planes) = planes else { continue };
-                let (first, last) = planes.bin_range(r.bounds.min[a], r.bounds.max[a]);
+            let (ranges, crosses) = bin_ranges(axes, r);
+            for a in (0..3).filter(|&a| axes[a].is_some()) {
+                let (first, last) = ranges[a];
                 self.entries[a * k + first] += 1;
                 self.exits[a * k + last] += 1;
                 if first == last {
                     self.grow_bin(a, first, &r.bounds);
-                } else {
-                    crosses = true;
                 }
-                ranges[a] = (first, last);
             }
             if !crosses {
                 continue;
@@ -666,20 +675,15 @@ fn spatial_lower_bounds(scene: &Scene, refs: &[Reference], axes: &[Option<AxisPl
     // −1 after the last)
     let mut straddle = [0, 1, 2].map(|_| vec![0i32; k + 1]);
     for r in refs {
-        let mut ranges = [(0usize, 0usize); 3];
-        let mut crosses = false;
-        for (a, planes) in axes.iter().enumerate() {
-            let Some(planes) = planes else { continue };
-            let (first, last) = planes.bin_range(r.bounds.min[a], r.bounds.max[a]);
+        let (ranges, crosses) = bin_ranges(axes, r);
+        for a in (0..3).filter(|&a| axes[a].is_some()) {
+            let (first, last) = ranges[a];
             entries[a][first] += 1;
             exits[a][last] += 1;
             if first == last {
                 grow(&mut left[a], first, &r.bounds);
                 grow(&mut right[a], first, &r.bounds);
-            } else {
-                crosses = true;
             }
-            ranges[a] = (first, last);
         }
         if !crosses {
             continue;
