@@ -46,7 +46,9 @@
 use crate::builders::sweep_sah::{check_sah_params, decide, Decision};
 use crate::common::{build_info, triangle_references};
 use crate::params::{invalid, BuildError, Params};
-use crate::split::clip::{chop_into_slab_arrays, round_down, round_up, split_fragment, Polygon, SlabPlanes};
+use crate::split::clip::{
+    chop_into_slab_arrays, round_down, round_up, split_fragment, Polygon, SlabPlanes, MAX_POLYGON,
+};
 use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, Bvh, Node, Reference, Scene, Vec3};
 use rayon::prelude::*;
@@ -692,7 +694,17 @@ fn spatial_lower_bounds(scene: &Scene, refs: &[Reference], axes: &[Option<AxisPl
         let Some(poly) = Polygon::triangle(&scene.triangle(r.tri as usize)).try_clip_to_box(&r.bounds) else {
             continue;
         };
+        // each vertex clamped to the reference box as the chopping does, as the smallest f32
+        // box around it (the same on every axis)
         let (lo, hi) = (r.bounds.min.as_dvec3(), r.bounds.max.as_dvec3());
+        let mut points = [Aabb::EMPTY; MAX_POLYGON];
+        for (p, v) in points.iter_mut().zip(poly.vertices()) {
+            let c = v.clamp(lo, hi);
+            *p = Aabb {
+                min: Vec3::new(round_down(c.x), round_down(c.y), round_down(c.z)),
+                max: Vec3::new(round_up(c.x), round_up(c.y), round_up(c.z)),
+            };
+        }
         for (a, planes) in axes.iter().enumerate() {
             let Some(planes) = planes else { continue };
             let (first, last) = ranges[a];
@@ -709,17 +721,12 @@ fn spatial_lower_bounds(scene: &Scene, refs: &[Reference], axes: &[Option<AxisPl
                 straddle[a][j_lo] += 1;
                 straddle[a][j_hi + 1] -= 1;
             }
-            for v in poly.vertices() {
+            for (v, point) in poly.vertices().iter().zip(&points) {
                 // the chopping's slab of the vertex, and the one below when it lies on its plane
                 let s = slabs.count_inner(v[a], false).clamp(first, last);
                 let below = if s > first && v[a] == planes.planes64[s] { s - 1 } else { s };
-                let c = v.clamp(lo, hi);
-                let point = Aabb {
-                    min: Vec3::new(round_down(c.x), round_down(c.y), round_down(c.z)),
-                    max: Vec3::new(round_up(c.x), round_up(c.y), round_up(c.z)),
-                };
-                grow(&mut left[a], below, &point);
-                grow(&mut right[a], s, &point);
+                grow(&mut left[a], below, point);
+                grow(&mut right[a], s, point);
             }
         }
     }
