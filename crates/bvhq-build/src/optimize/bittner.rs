@@ -1,7 +1,7 @@
 //! Insertion-based optimisation: Bittner, Hapala & Havran, *Fast Insertion-Based Optimization
 //! of Bounding Volume Hierarchies* (CGF 2013). Started from LBVH, ended with the SAH leaf
 //! collapse. Defaults: batch 1% of the inner nodes per iteration, every 2nd batch round-robin,
-//! stop after 30 iterations without a new best SAH (or 1000 iterations), C_inn = 1.2,
+//! stop after 50 iterations without a new best SAH (or 1000 iterations), C_inn = 1.2,
 //! C_tri = 1.0.
 //!
 //! Each iteration ranks the inner nodes (root excluded) by the combined inefficiency
@@ -23,9 +23,12 @@
 //! moves the cost by up to ~1% either way, so a new best is a rare event long before convergence: the best
 //! tree of zoo:scanned:100000:1 keeps improving for thousands of iterations (SAH 49.59 after
 //! stopping at patience 10, 47.03 at 30, 45.83 at 300 with 3000 iterations; sweep SAH 45.58).
-//! `patience = 30` (30% of the inner nodes reinserted without a new best) is our choice; on the
-//! Stanford dragon it gives 56.80, stopping after 602 iterations (patience 10: 57.79; paper:
-//! 57.26, BBVH 56.74), and on zoo:atrium:100000:1 52.04 (10: 53.11). Selection by M alone
+//! `patience = 50` (half the inner nodes reinserted without a new best) is our choice. The cost
+//! has plateaus: on the Stanford dragon the best stands still for 30–40 iterations after about
+//! 240, so patience 30 stopped there in one run (SAH 57.68 after 272 iterations) and went past
+//! it in another whose searches broke cost ties differently (56.80 after 602); patience 50 gives
+//! 56.81 after 658 (paper: 57.26, BBVH 56.74). zoo:scanned:100000:1 gives 46.87 (patience 30:
+//! 47.03), zoo:atrium:100000:1 51.96 (runs to the cap either way). Selection by M alone
 //! stalls: zoo:scanned:100000:1 with `round_robin_every = 0` ends at 50.59 (patience 10) and
 //! 50.34 (patience 50).
 //!
@@ -33,9 +36,10 @@
 //! one left); what is not: one parallel pass per iteration ranks the nodes and sums the cost
 //! (in fixed chunks, so the sum and the tree are the same for any thread count). Refits stop at
 //! the first box that does not change, the best tree is kept by copying only the slots written
-//! since it was last copied, and the search prefetches the children it queues. Reinserting a
-//! group's children in parallel against a tree missing the group's other subtrees degrades the
-//! tree instead (docs/performance.md).
+//! since it was last copied, the ranking pass prefetches the children it reads, and the search
+//! queues inner nodes whose two children it evaluates together (so leaves are never queued),
+//! keyed by single integers. Reinserting a group's children in parallel against a tree missing
+//! the group's other subtrees degrades the tree instead (docs/performance.md).
 
 use crate::builders::lbvh::LbvhParams;
 use crate::optimize::treelet::check_costs;
@@ -45,7 +49,7 @@ use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Bvh, Node, NodeKind, Scene, C_INN, C_TRI};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::cmp::Ordering;
+use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
 const NONE: u32 = u32::MAX;
@@ -80,7 +84,7 @@ impl Default for BittnerParams {
         BittnerParams {
             batch_fraction: 0.01,
             round_robin_every: 2,
-            patience: 30,
+            patience: 50,
             max_iterations: 1000,
             max_leaf_size: 0,
             c_inn: C_INN,
@@ -109,6 +113,9 @@ impl Params for BittnerParams {
 /// Nodes summed per chunk of the cost pass (fixed, so the sum is the same for any thread count).
 const SUM_CHUNK: usize = 8192;
 
+/// How many nodes ahead the ranking pass prefetches the children it will read.
+const PREFETCH_AHEAD: usize = 16;
+
 /// A tree: nodes with parent links and a root that may move.
 #[derive(Clone)]
 struct Tree {
@@ -136,30 +143,43 @@ impl Tree {
 
     /// The node beside which inserting `x` costs least (branch and bound, see module notes).
     /// `queue` is scratch space.
-    fn best_sibling(&self, x: u32, queue: &mut BinaryHeap<Candidate>) -> u32 {
+    ///
+    /// The queue holds inner nodes whose children are still to be evaluated, keyed by the
+    /// children's induced cost; popping one evaluates both children at once (their boxes were
+    /// prefetched when the node was queued), and only inner children that can still beat the
+    /// best are queued. Nodes are evaluated in the order of the classic queue of single nodes
+    /// keyed by their own induced cost (a node's two children share that key), and the search
+    /// stops at the same point, so the result is the same but where two positions' costs are
+    /// exactly equal; leaves, half the nodes, never enter the queue.
+    fn best_sibling(&self, x: u32, queue: &mut SearchQueue) -> u32 {
         let bx = self.nodes[x as usize].bounds;
         let ax = bx.surface_area_f64();
-        let mut best = (f64::INFINITY, self.root);
+        let root = &self.nodes[self.root as usize];
+        let root_cost = root.bounds.union(&bx).surface_area_f64();
+        let mut best = (root_cost, self.root);
         queue.clear();
-        queue.push(Candidate { induced: 0.0, node: self.root });
-        while let Some(Candidate { induced, node }) = queue.pop() {
+        if root.children().is_some() {
+            queue.push(root_cost - root.bounds.surface_area_f64(), self.root);
+        }
+        while let Some((induced, node)) = queue.pop() {
             if induced + ax >= best.0 {
                 break;
             }
-            let nb = self.nodes[node as usize].bounds;
-            let union_area = nb.union(&bx).surface_area_f64();
-            let cost = induced + union_area;
-            if cost < best.0 {
-                best = (cost, node);
-            }
-            if let Some([l, r]) = self.nodes[node as usize].children() {
-                let child_induced = cost - nb.surface_area_f64();
-                if child_induced + ax < best.0 {
-                    // the children are read when popped, usually a few pops later
-                    prefetch(&self.nodes[l as usize]);
-                    prefetch(&self.nodes[r as usize]);
-                    queue.push(Candidate { induced: child_induced, node: l });
-                    queue.push(Candidate { induced: child_induced, node: r });
+            let [l, r] = self.nodes[node as usize].children().expect("queued nodes are inner");
+            for c in [l, r] {
+                let n = &self.nodes[c as usize];
+                let cost = induced + n.bounds.union(&bx).surface_area_f64();
+                if cost < best.0 {
+                    best = (cost, c);
+                }
+                if let Some([cl, cr]) = n.children() {
+                    let child_induced = cost - n.bounds.surface_area_f64();
+                    if child_induced + ax < best.0 {
+                        // evaluated when popped, usually a few pops later
+                        prefetch(&self.nodes[cl as usize]);
+                        prefetch(&self.nodes[cr as usize]);
+                        queue.push(child_induced, c);
+                    }
                 }
             }
         }
@@ -191,6 +211,13 @@ impl Tree {
                 let mut sum = 0.0;
                 let mut part = Vec::new();
                 for (k, node) in chunk.iter().enumerate() {
+                    if with_inefficiency {
+                        // the children of a node a few places ahead, read at random
+                        if let Some([l, r]) = chunk.get(k + PREFETCH_AHEAD).and_then(|n| n.children()) {
+                            prefetch(&self.nodes[l as usize]);
+                            prefetch(&self.nodes[r as usize]);
+                        }
+                    }
                     if node.is_leaf() {
                         continue;
                     }
@@ -314,7 +341,7 @@ impl Work {
     /// Removes inner node `n` and its parent (n's sibling takes the parent's place) and
     /// reinserts n's children, the larger first, each beside the node where it costs least,
     /// using the two freed slots. Nothing to do for the root. `queue` is scratch space.
-    fn remove_and_reinsert(&mut self, n: u32, queue: &mut BinaryHeap<Candidate>) {
+    fn remove_and_reinsert(&mut self, n: u32, queue: &mut SearchQueue) {
         let p = self.tree.parent[n as usize];
         let Some([a, b]) = self.tree.nodes[n as usize].children() else { return };
         if p == NONE {
@@ -347,24 +374,48 @@ fn prefetch<T>(p: *const T) {
     let _ = p;
 }
 
-#[derive(PartialEq)]
-struct Candidate {
-    induced: f64,
-    node: u32,
+/// The search's priority queue: the smallest induced cost first, ties to the smallest node
+/// index. Induced costs are sums of area increases, never negative (nor −0, NaN or ∞), so
+/// their f64 bit patterns order as the values do, and each entry is one `u128` key (the bits
+/// above the node index): a key compare is two integer compares, where comparing (f64, u32)
+/// pairs with `total_cmp` took most of the search's time. The smallest key pushed since the
+/// last pop waits outside the heap (most searches pop next what they pushed last), so a pop
+/// that returns it costs one compare. The order is strict (a node is queued at most once per
+/// search), so the pops are those of any queue with that order.
+#[derive(Default)]
+struct SearchQueue {
+    heap: BinaryHeap<Reverse<u128>>,
+    held: Option<u128>,
 }
 
-impl Eq for Candidate {}
-
-impl Ord for Candidate {
-    /// Max-heap order reversed: the smallest induced cost first, ties by node index.
-    fn cmp(&self, other: &Self) -> Ordering {
-        other.induced.total_cmp(&self.induced).then_with(|| other.node.cmp(&self.node))
+impl SearchQueue {
+    fn clear(&mut self) {
+        self.heap.clear();
+        self.held = None;
     }
-}
 
-impl PartialOrd for Candidate {
-    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
-        Some(self.cmp(other))
+    fn push(&mut self, induced: f64, node: u32) {
+        debug_assert!(induced >= 0.0 && induced.is_finite() && induced.to_bits() >> 63 == 0, "{induced}");
+        let key = (induced.to_bits() as u128) << 32 | node as u128;
+        match self.held {
+            None => self.held = Some(key),
+            Some(h) => {
+                self.heap.push(Reverse(h.max(key)));
+                self.held = Some(h.min(key));
+            }
+        }
+    }
+
+    fn pop(&mut self) -> Option<(f64, u32)> {
+        let key = match (self.held, self.heap.peek()) {
+            (Some(h), Some(&Reverse(top))) if top < h => self.heap.pop().map(|Reverse(k)| k),
+            (Some(h), _) => {
+                self.held = None;
+                Some(h)
+            }
+            (None, _) => self.heap.pop().map(|Reverse(k)| k),
+        }?;
+        Some((f64::from_bits((key >> 32) as u64), key as u32))
     }
 }
 
@@ -388,7 +439,7 @@ pub fn optimize_by_insertion(
     let mut since_best = 0;
     let mut iterations = 0;
     let mut ranked: Vec<(f64, u32)> = Vec::with_capacity(inner_count);
-    let mut queue = BinaryHeap::new();
+    let mut queue = SearchQueue::default();
     let mut cursor = 0usize;
     loop {
         let round_robin = round_robin_every > 0 && (iterations + 1) % round_robin_every == 0;
@@ -495,30 +546,75 @@ mod tests {
 
     #[test]
     fn branch_and_bound_finds_the_cheapest_position() {
+        let mut queue = SearchQueue::default();
+        let mut searches = 0;
         for seed in 0..10 {
             let (_, bvh) = shuffled_tree(60, seed);
-            let mut w = Work::new(Tree::from_bvh(&bvh));
-            // detach a leaf: its sibling takes its parent's place
-            let leaf = (0..w.tree.nodes.len() as u32).find(|&i| w.tree.nodes[i as usize].is_leaf() && i > 10).unwrap();
-            let p = w.tree.parent[leaf as usize];
-            let [a, b] = w.tree.nodes[p as usize].children().unwrap();
-            let sibling = if a == leaf { b } else { a };
-            let g = w.tree.parent[p as usize];
-            w.take_place(g, p, sibling);
-            w.refit_up(g);
-            let s = w.tree.best_sibling(leaf, &mut BinaryHeap::new());
-            let t = &w.tree;
-            let bx = t.nodes[leaf as usize].bounds;
-            // cost of the chosen position, recomputed along its ancestors
-            let mut cost = t.nodes[s as usize].bounds.union(&bx).surface_area_f64();
-            let mut up = t.parent[s as usize];
-            while up != NONE {
-                let nb = t.nodes[up as usize].bounds;
-                cost += nb.union(&bx).surface_area_f64() - nb.surface_area_f64();
-                up = t.parent[up as usize];
+            let leaves: Vec<u32> = (1..bvh.nodes.len() as u32).filter(|&i| bvh.nodes[i as usize].is_leaf()).collect();
+            for &leaf in &leaves {
+                // detach the leaf: its sibling takes its parent's place
+                let mut w = Work::new(Tree::from_bvh(&bvh));
+                let p = w.tree.parent[leaf as usize];
+                let [a, b] = w.tree.nodes[p as usize].children().unwrap();
+                let sibling = if a == leaf { b } else { a };
+                let g = w.tree.parent[p as usize];
+                w.take_place(g, p, sibling);
+                w.refit_up(g);
+                let s = w.tree.best_sibling(leaf, &mut queue);
+                let t = &w.tree;
+                let bx = t.nodes[leaf as usize].bounds;
+                // cost of the chosen position, recomputed along its ancestors
+                let mut cost = t.nodes[s as usize].bounds.union(&bx).surface_area_f64();
+                let mut up = t.parent[s as usize];
+                while up != NONE {
+                    let nb = t.nodes[up as usize].bounds;
+                    cost += nb.union(&bx).surface_area_f64() - nb.surface_area_f64();
+                    up = t.parent[up as usize];
+                }
+                assert_ne!(s, p, "the freed parent is not in the tree");
+                let brute = brute_best_cost(t, leaf);
+                assert!((cost - brute).abs() <= 1e-9 * brute, "seed {seed}, leaf {leaf}: {cost} vs {brute}");
+                searches += 1;
             }
-            let brute = brute_best_cost(t, leaf);
-            assert!((cost - brute).abs() <= 1e-9 * brute, "seed {seed}: {cost} vs {brute}");
+        }
+        assert!(searches > 300, "{searches} searches");
+    }
+
+    /// The queue pops the smallest (induced cost, node) first, as a sorted list does, with
+    /// pushes and pops interleaved and many equal costs.
+    #[test]
+    fn the_search_queue_pops_in_order() {
+        let mut rng = bvhq_core::rng::Rng::new(7);
+        let mut queue = SearchQueue::default();
+        for round in 0..200 {
+            queue.clear();
+            let mut reference: Vec<(f64, u32)> = Vec::new();
+            let mut next_node = 0u32;
+            let mut last = 0.0f64;
+            for _ in 0..rng.below(60) + 1 {
+                if rng.below(3) > 0 || reference.is_empty() {
+                    // costs from a small set (ties), never below the last popped (as in the search)
+                    let induced = last + rng.below(4) as f64 * 0.25;
+                    let node = (next_node * 7919) % 1000;
+                    next_node += 1;
+                    queue.push(induced, node);
+                    reference.push((induced, node));
+                } else {
+                    let (i, &min) = reference
+                        .iter()
+                        .enumerate()
+                        .min_by(|a, b| a.1 .0.total_cmp(&b.1 .0).then(a.1 .1.cmp(&b.1 .1)))
+                        .unwrap();
+                    reference.swap_remove(i);
+                    assert_eq!(queue.pop(), Some(min), "round {round}");
+                    last = min.0;
+                }
+            }
+            reference.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            for &e in &reference {
+                assert_eq!(queue.pop(), Some(e), "round {round}, draining");
+            }
+            assert_eq!(queue.pop(), None);
         }
     }
 
@@ -569,7 +665,7 @@ mod tests {
         let (first, second) = if area(t, a) >= area(t, b) { (a, b) } else { (b, a) };
         for (x, free) in [(first, n), (second, p)] {
             t.parent[x as usize] = NONE;
-            let s = t.best_sibling(x, &mut BinaryHeap::new());
+            let s = t.best_sibling(x, &mut SearchQueue::default());
             let up = t.parent[s as usize];
             hang(t, up, s, free);
             t.parent[s as usize] = free;
@@ -589,7 +685,7 @@ mod tests {
             let mut plain = Tree::from_bvh(&bvh);
             let inner: Vec<u32> =
                 (1..plain.nodes.len() as u32).filter(|&i| !plain.nodes[i as usize].is_leaf()).collect();
-            let mut queue = BinaryHeap::new();
+            let mut queue = SearchQueue::default();
             for &n in inner.iter().cycle().take(2 * inner.len()) {
                 plain_remove_and_reinsert(&mut plain, n);
                 w.remove_and_reinsert(n, &mut queue);
@@ -613,7 +709,7 @@ mod tests {
                 let mut synced = w.tree.clone();
                 let inner: Vec<u32> =
                     (1..w.tree.nodes.len() as u32).filter(|&i| !w.tree.nodes[i as usize].is_leaf()).collect();
-                let mut queue = BinaryHeap::new();
+                let mut queue = SearchQueue::default();
                 for &n in inner.iter().cycle().take(moves * inner.len()) {
                     w.remove_and_reinsert(n, &mut queue);
                 }
