@@ -46,7 +46,7 @@ use crate::optimize::treelet::check_costs;
 use crate::optimize::{optimise_lbvh, LeafCollapse};
 use crate::params::{invalid, BuildError, Params};
 use crate::{BuilderParams, ParamBuilder};
-use bvhq_core::{Bvh, Node, NodeKind, Scene, C_INN, C_TRI};
+use bvhq_core::{Aabb, Bvh, Node, NodeKind, Scene, C_INN, C_TRI};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::cmp::Reverse;
@@ -110,8 +110,8 @@ impl Params for BittnerParams {
     }
 }
 
-/// Nodes summed per chunk of the cost pass (fixed, so the sum is the same for any thread count).
-const SUM_CHUNK: usize = 8192;
+/// Nodes per parallel task of the ranking pass.
+const RANK_CHUNK: usize = 8192;
 
 /// How many nodes ahead the ranking pass prefetches the children it will read.
 const PREFETCH_AHEAD: usize = 16;
@@ -125,11 +125,17 @@ struct Tree {
 }
 
 /// The tree under edit, with the slots written since the best tree seen was last brought up to
-/// date (the best tree is kept by copying only those, not the whole array, at every new best).
+/// date (the best tree is kept by copying only those, not the whole array, at every new best),
+/// and the cost the optimisation lowers: Σ of inner-node areas, kept up to date through the
+/// box writes of each step. Areas are summed in fixed point, each rounded to a multiple of
+/// A_root / 2^50, so that the sum kept up to date equals a fresh one exactly, in any order
+/// (and is the same for any thread count) without a pass over the nodes per iteration.
 struct Work {
     tree: Tree,
     dirty: Vec<u32>,
     is_dirty: Vec<bool>,
+    area_scale: f64,
+    area_sum: u128,
 }
 
 fn area(t: &Tree, i: u32) -> f64 {
@@ -197,46 +203,35 @@ impl Tree {
         a * a * a / ((al + ar).max(1e-6 * a) * al.min(ar).max(1e-6 * a))
     }
 
-    /// One pass over the nodes: returns Σ of inner-node areas (the part of the SAH that
-    /// insertion changes) and fills `ranked` with every inner node but the root, in index
-    /// order, with its inefficiency (or 0 when `with_inefficiency` is false). Every node of the
-    /// array is in the tree between iterations (removal reuses the slots it frees), so a pass
-    /// in index order sees each inner node once.
-    fn survey(&self, with_inefficiency: bool, ranked: &mut Vec<(f64, u32)>) -> f64 {
-        let parts: Vec<(f64, Vec<(f64, u32)>)> = self
+    /// One parallel pass over the nodes: fills `ranked` with every inner node but the root, in
+    /// index order, with its inefficiency. Every node of the array is in the tree between
+    /// iterations (removal reuses the slots it frees), so a pass in index order sees each inner
+    /// node once.
+    fn rank(&self, ranked: &mut Vec<(f64, u32)>) {
+        let parts: Vec<Vec<(f64, u32)>> = self
             .nodes
-            .par_chunks(SUM_CHUNK)
+            .par_chunks(RANK_CHUNK)
             .enumerate()
             .map(|(c, chunk)| {
-                let mut sum = 0.0;
                 let mut part = Vec::new();
                 for (k, node) in chunk.iter().enumerate() {
-                    if with_inefficiency {
-                        // the children of a node a few places ahead, read at random
-                        if let Some([l, r]) = chunk.get(k + PREFETCH_AHEAD).and_then(|n| n.children()) {
-                            prefetch(&self.nodes[l as usize]);
-                            prefetch(&self.nodes[r as usize]);
-                        }
+                    // the children of a node a few places ahead, read at random
+                    if let Some([l, r]) = chunk.get(k + PREFETCH_AHEAD).and_then(|n| n.children()) {
+                        prefetch(&self.nodes[l as usize]);
+                        prefetch(&self.nodes[r as usize]);
                     }
-                    if node.is_leaf() {
-                        continue;
-                    }
-                    sum += node.bounds.surface_area_f64();
-                    let i = (c * SUM_CHUNK + k) as u32;
-                    if i != self.root {
-                        part.push((if with_inefficiency { self.inefficiency(i) } else { 0.0 }, i));
+                    let i = (c * RANK_CHUNK + k) as u32;
+                    if !node.is_leaf() && i != self.root {
+                        part.push((self.inefficiency(i), i));
                     }
                 }
-                (sum, part)
+                part
             })
             .collect();
         ranked.clear();
-        let mut total = 0.0;
-        for (sum, part) in parts {
-            total += sum;
+        for part in parts {
             ranked.extend(part);
         }
-        total
     }
 
     /// Back to a `Bvh` node array: the root moved to index 0, then depth-first order.
@@ -264,7 +259,29 @@ impl Tree {
 impl Work {
     fn new(tree: Tree) -> Work {
         let n = tree.nodes.len();
-        Work { tree, dirty: Vec::new(), is_dirty: vec![false; n] }
+        let root_area = area(&tree, tree.root);
+        let area_scale = if root_area > 0.0 { (1u64 << 50) as f64 / root_area } else { 1.0 };
+        let mut w = Work { tree, dirty: Vec::new(), is_dirty: vec![false; n], area_scale, area_sum: 0 };
+        w.area_sum = w.fresh_area_sum();
+        w
+    }
+
+    /// An area in the fixed point of `area_sum`.
+    fn fixed_area(&self, b: &Aabb) -> u128 {
+        (b.surface_area_f64() * self.area_scale).round() as u128
+    }
+
+    /// Σ of the inner nodes' fixed-point areas, summed afresh.
+    fn fresh_area_sum(&self) -> u128 {
+        self.tree.nodes.iter().filter(|n| !n.is_leaf()).map(|n| self.fixed_area(&n.bounds)).sum()
+    }
+
+    /// Writes a box of an inner node in the tree, keeping `area_sum` up to date.
+    fn set_bounds(&mut self, i: u32, bounds: Aabb) {
+        let old = self.tree.nodes[i as usize].bounds;
+        self.area_sum += self.fixed_area(&bounds);
+        self.area_sum -= self.fixed_area(&old);
+        self.tree.nodes[i as usize].bounds = bounds;
     }
 
     fn touch(&mut self, i: u32) {
@@ -311,7 +328,7 @@ impl Work {
             if bounds == self.tree.nodes[i as usize].bounds {
                 break;
             }
-            self.tree.nodes[i as usize].bounds = bounds;
+            self.set_bounds(i, bounds);
             self.touch(i);
             i = self.tree.parent[i as usize];
         }
@@ -334,7 +351,9 @@ impl Work {
         self.set_parent(sibling, free);
         self.set_parent(x, free);
         let bounds = self.tree.nodes[sibling as usize].bounds.union(&self.tree.nodes[x as usize].bounds);
-        self.tree.nodes[free as usize] = Node::inner(bounds, sibling, x);
+        // `free` was an inner node of the tree (N or P of the step), its area still counted
+        self.set_bounds(free, bounds);
+        self.tree.nodes[free as usize].kind = NodeKind::Inner { left: sibling, right: x };
         self.refit_up(up);
     }
 
@@ -435,7 +454,9 @@ pub fn optimize_by_insertion(
     let mut work = Work::new(Tree::from_bvh(bvh));
     let mut best = work.tree.clone();
     let batch = ((batch_fraction * inner_count as f64).ceil() as usize).clamp(1, inner_count);
-    let mut best_cost = f64::INFINITY;
+    // inner slots stay inner and leaves stay leaves (removal reuses the slots it frees)
+    let inner: Vec<u32> = (0..bvh.nodes.len() as u32).filter(|&i| !bvh.nodes[i as usize].is_leaf()).collect();
+    let mut best_cost = u128::MAX;
     let mut since_best = 0;
     let mut iterations = 0;
     let mut ranked: Vec<(f64, u32)> = Vec::with_capacity(inner_count);
@@ -443,7 +464,7 @@ pub fn optimize_by_insertion(
     let mut cursor = 0usize;
     loop {
         let round_robin = round_robin_every > 0 && (iterations + 1) % round_robin_every == 0;
-        let cost = work.tree.survey(!round_robin, &mut ranked);
+        let cost = work.area_sum;
         if cost < best_cost {
             best_cost = cost;
             work.sync(&mut best);
@@ -455,16 +476,16 @@ pub fn optimize_by_insertion(
             break;
         }
         iterations += 1;
-        let take = batch.min(ranked.len());
-        if take == 0 {
-            break;
-        }
+        // the inner nodes but the root
+        let candidates = inner_count - 1;
+        let take = batch.min(candidates);
         if round_robin {
-            // a window of the inner nodes in index order, moving on each time
-            let start = cursor % ranked.len();
+            // a window of the inner nodes but the root in index order, moving on each time
+            let start = cursor % candidates;
             cursor = start + take;
-            ranked.rotate_left(start);
+            round_robin_window(&inner, work.tree.root, start, take, &mut ranked);
         } else {
+            work.tree.rank(&mut ranked);
             let by_worst = |a: &(f64, u32), b: &(f64, u32)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
             if take < ranked.len() {
                 ranked.select_nth_unstable_by(take - 1, by_worst);
@@ -476,6 +497,18 @@ pub fn optimize_by_insertion(
         }
     }
     (best.into_bvh(bvh), iterations)
+}
+
+/// The `take` inner nodes from place `start` on (cyclically) of the list of inner slots `inner`
+/// (sorted) without `root`, into `out` (with inefficiency 0).
+fn round_robin_window(inner: &[u32], root: u32, start: usize, take: usize, out: &mut Vec<(f64, u32)>) {
+    let r = inner.binary_search(&root).expect("the root is an inner slot");
+    let len = inner.len() - 1;
+    out.clear();
+    out.extend((start..start + take).map(|j| {
+        let j = j % len;
+        (0.0, inner[j + usize::from(j >= r)])
+    }));
 }
 
 /// The `bittner` builder.
@@ -497,7 +530,7 @@ impl BuilderParams for BittnerParams {
 mod tests {
     use super::*;
     use crate::optimize::leaf_collapse::sah_sum;
-    use bvhq_core::{Aabb, BuildInfo, Reference};
+    use bvhq_core::{BuildInfo, Reference};
 
     /// A poor tree: references in random order, split in halves (so siblings are far apart).
     fn shuffled_tree(n: usize, seed: u64) -> (Scene, Bvh) {
@@ -696,10 +729,11 @@ mod tests {
         }
     }
 
-    /// The area sum in index order (used every iteration) presumes that removal and
-    /// reinsertion keep every node of the array in the tree: check it against a walk from the
-    /// root after many moves, that the tree stays valid, and that the best-tree copy kept by
-    /// syncing the written slots equals the tree.
+    /// The ranking pass in index order presumes that removal and reinsertion keep every node of
+    /// the array in the tree: check it against a walk from the root after many moves, that the
+    /// area sum kept through the steps equals a fresh one (exactly) and the walk's (to rounding),
+    /// that the tree stays valid, and that the best-tree copy kept by syncing the written slots
+    /// equals the tree.
     #[test]
     fn reinsertion_keeps_every_node_in_the_tree() {
         for seed in 0..4 {
@@ -724,8 +758,9 @@ mod tests {
                     }
                 }
                 assert_eq!(reached, w.tree.nodes.len(), "seed {seed}, {moves} rounds: a node fell out of the tree");
-                let sum = w.tree.survey(false, &mut Vec::new());
-                assert!((sum - walked).abs() <= 1e-9 * walked, "seed {seed}, {moves} rounds");
+                assert_eq!(w.area_sum, w.fresh_area_sum(), "seed {seed}, {moves} rounds: the kept sum");
+                let sum = w.area_sum as f64 / w.area_scale;
+                assert!((sum - walked).abs() <= 1e-9 * walked, "seed {seed}, {moves} rounds: {sum} vs {walked}");
                 w.sync(&mut synced);
                 assert_eq!(synced.nodes, w.tree.nodes);
                 assert_eq!(synced.parent, w.tree.parent);
@@ -743,6 +778,25 @@ mod tests {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             let (out, _) = pool.install(|| optimize_by_insertion(&bvh, 0.05, 2, 5, 20));
             assert_eq!(out.nodes, reference.nodes, "{threads} threads");
+        }
+    }
+
+    /// The window equals the list without the root, rotated to `start`, cut to `take`.
+    #[test]
+    fn the_round_robin_window_skips_the_root() {
+        let inner: Vec<u32> = vec![0, 3, 4, 8, 9, 12, 20];
+        let mut out = Vec::new();
+        for &root in &inner {
+            let others: Vec<u32> = inner.iter().copied().filter(|&i| i != root).collect();
+            for start in 0..others.len() {
+                for take in 1..=others.len() {
+                    let mut rotated = others.clone();
+                    rotated.rotate_left(start);
+                    round_robin_window(&inner, root, start, take, &mut out);
+                    let got: Vec<u32> = out.iter().map(|e| e.1).collect();
+                    assert_eq!(got, rotated[..take], "root {root}, start {start}, take {take}");
+                }
+            }
         }
     }
 
