@@ -136,6 +136,8 @@ struct Work {
     is_dirty: Vec<bool>,
     area_scale: f64,
     area_sum: u128,
+    /// Every node's area (the ranking reads these instead of the children's 36-byte nodes).
+    areas: Vec<f64>,
 }
 
 fn area(t: &Tree, i: u32) -> f64 {
@@ -192,14 +194,14 @@ impl Tree {
         best.1
     }
 
-    /// Combined inefficiency of an inner node.
-    fn inefficiency(&self, i: u32) -> f64 {
+    /// Combined inefficiency of an inner node; `areas` are the nodes' areas.
+    fn inefficiency(&self, areas: &[f64], i: u32) -> f64 {
         let [l, r] = self.nodes[i as usize].children().expect("inner");
-        let a = area(self, i);
+        let a = areas[i as usize];
         if a <= 0.0 {
             return 0.0;
         }
-        let (al, ar) = (area(self, l), area(self, r));
+        let (al, ar) = (areas[l as usize], areas[r as usize]);
         a * a * a / ((al + ar).max(1e-6 * a) * al.min(ar).max(1e-6 * a))
     }
 
@@ -207,7 +209,7 @@ impl Tree {
     /// index order, with its inefficiency. Every node of the array is in the tree between
     /// iterations (removal reuses the slots it frees), so a pass in index order sees each inner
     /// node once.
-    fn rank(&self, ranked: &mut Vec<(f64, u32)>) {
+    fn rank(&self, areas: &[f64], ranked: &mut Vec<(f64, u32)>) {
         let parts: Vec<Vec<(f64, u32)>> = self
             .nodes
             .par_chunks(RANK_CHUNK)
@@ -217,12 +219,12 @@ impl Tree {
                 for (k, node) in chunk.iter().enumerate() {
                     // the children of a node a few places ahead, read at random
                     if let Some([l, r]) = chunk.get(k + PREFETCH_AHEAD).and_then(|n| n.children()) {
-                        prefetch(&self.nodes[l as usize]);
-                        prefetch(&self.nodes[r as usize]);
+                        prefetch(&areas[l as usize]);
+                        prefetch(&areas[r as usize]);
                     }
                     let i = (c * RANK_CHUNK + k) as u32;
                     if !node.is_leaf() && i != self.root {
-                        part.push((self.inefficiency(i), i));
+                        part.push((self.inefficiency(areas, i), i));
                     }
                 }
                 part
@@ -261,7 +263,8 @@ impl Work {
         let n = tree.nodes.len();
         let root_area = area(&tree, tree.root);
         let area_scale = if root_area > 0.0 { (1u64 << 50) as f64 / root_area } else { 1.0 };
-        let mut w = Work { tree, dirty: Vec::new(), is_dirty: vec![false; n], area_scale, area_sum: 0 };
+        let areas = tree.nodes.iter().map(|n| n.bounds.surface_area_f64()).collect();
+        let mut w = Work { tree, dirty: Vec::new(), is_dirty: vec![false; n], area_scale, area_sum: 0, areas };
         w.area_sum = w.fresh_area_sum();
         w
     }
@@ -282,6 +285,7 @@ impl Work {
         self.area_sum += self.fixed_area(&bounds);
         self.area_sum -= self.fixed_area(&old);
         self.tree.nodes[i as usize].bounds = bounds;
+        self.areas[i as usize] = bounds.surface_area_f64();
     }
 
     fn touch(&mut self, i: u32) {
@@ -485,7 +489,7 @@ pub fn optimize_by_insertion(
             cursor = start + take;
             round_robin_window(&inner, work.tree.root, start, take, &mut ranked);
         } else {
-            work.tree.rank(&mut ranked);
+            work.tree.rank(&work.areas, &mut ranked);
             let by_worst = |a: &(f64, u32), b: &(f64, u32)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
             if take < ranked.len() {
                 ranked.select_nth_unstable_by(take - 1, by_worst);
@@ -759,6 +763,8 @@ mod tests {
                 }
                 assert_eq!(reached, w.tree.nodes.len(), "seed {seed}, {moves} rounds: a node fell out of the tree");
                 assert_eq!(w.area_sum, w.fresh_area_sum(), "seed {seed}, {moves} rounds: the kept sum");
+                let areas: Vec<f64> = w.tree.nodes.iter().map(|n| n.bounds.surface_area_f64()).collect();
+                assert_eq!(w.areas, areas, "seed {seed}, {moves} rounds: the kept areas");
                 let sum = w.area_sum as f64 / w.area_scale;
                 assert!((sum - walked).abs() <= 1e-9 * walked, "seed {seed}, {moves} rounds: {sum} vs {walked}");
                 w.sync(&mut synced);
