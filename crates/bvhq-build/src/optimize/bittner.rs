@@ -206,11 +206,11 @@ impl Tree {
     }
 
     /// One parallel pass over the nodes: fills `ranked` with every inner node but the root, in
-    /// index order, with its inefficiency. Every node of the array is in the tree between
+    /// index order, as [`worst_first_key`]s. Every node of the array is in the tree between
     /// iterations (removal reuses the slots it frees), so a pass in index order sees each inner
     /// node once.
-    fn rank(&self, areas: &[f64], ranked: &mut Vec<(f64, u32)>) {
-        let parts: Vec<Vec<(f64, u32)>> = self
+    fn rank(&self, areas: &[f64], ranked: &mut Vec<u128>) {
+        let parts: Vec<Vec<u128>> = self
             .nodes
             .par_chunks(RANK_CHUNK)
             .enumerate()
@@ -224,7 +224,7 @@ impl Tree {
                     }
                     let i = (c * RANK_CHUNK + k) as u32;
                     if !node.is_leaf() && i != self.root {
-                        part.push((self.inefficiency(areas, i), i));
+                        part.push(worst_first_key(self.inefficiency(areas, i), i));
                     }
                 }
                 part
@@ -463,7 +463,8 @@ pub fn optimize_by_insertion(
     let mut best_cost = u128::MAX;
     let mut since_best = 0;
     let mut iterations = 0;
-    let mut ranked: Vec<(f64, u32)> = Vec::with_capacity(inner_count);
+    let mut ranked: Vec<u128> = Vec::with_capacity(inner_count);
+    let mut nodes: Vec<u32> = Vec::with_capacity(batch);
     let mut queue = SearchQueue::default();
     let mut cursor = 0usize;
     loop {
@@ -487,16 +488,18 @@ pub fn optimize_by_insertion(
             // a window of the inner nodes but the root in index order, moving on each time
             let start = cursor % candidates;
             cursor = start + take;
-            round_robin_window(&inner, work.tree.root, start, take, &mut ranked);
+            round_robin_window(&inner, work.tree.root, start, take, &mut nodes);
         } else {
+            // the `take` most inefficient, the worst first (ties: the lower index first)
             work.tree.rank(&work.areas, &mut ranked);
-            let by_worst = |a: &(f64, u32), b: &(f64, u32)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
             if take < ranked.len() {
-                ranked.select_nth_unstable_by(take - 1, by_worst);
+                ranked.select_nth_unstable(take - 1);
             }
-            ranked[..take].sort_unstable_by(by_worst);
+            ranked[..take].sort_unstable();
+            nodes.clear();
+            nodes.extend(ranked[..take].iter().map(|&k| k as u32));
         }
-        for &(_, node) in &ranked[..take] {
+        for &node in &nodes {
             work.remove_and_reinsert(node, &mut queue);
         }
     }
@@ -505,14 +508,23 @@ pub fn optimize_by_insertion(
 
 /// The `take` inner nodes from place `start` on (cyclically) of the list of inner slots `inner`
 /// (sorted) without `root`, into `out` (with inefficiency 0).
-fn round_robin_window(inner: &[u32], root: u32, start: usize, take: usize, out: &mut Vec<(f64, u32)>) {
+fn round_robin_window(inner: &[u32], root: u32, start: usize, take: usize, out: &mut Vec<u32>) {
     let r = inner.binary_search(&root).expect("the root is an inner slot");
     let len = inner.len() - 1;
     out.clear();
     out.extend((start..start + take).map(|j| {
         let j = j % len;
-        (0.0, inner[j + usize::from(j >= r)])
+        inner[j + usize::from(j >= r)]
     }));
+}
+
+/// The ranking key of node `i` with inefficiency `m` (≥ 0, finite): keys in increasing order
+/// are the nodes by decreasing `m`, then increasing index. (The complement of a non-negative
+/// f64's bits orders as its value, reversed; one integer compare, not a `total_cmp` and an
+/// index compare, in the selection.)
+fn worst_first_key(m: f64, i: u32) -> u128 {
+    debug_assert!(m >= 0.0 && m.is_finite() && m.to_bits() >> 63 == 0, "{m}");
+    (!m.to_bits() as u128) << 32 | i as u128
 }
 
 /// The `bittner` builder.
@@ -787,6 +799,24 @@ mod tests {
         }
     }
 
+    /// The ranking key orders as the comparison it replaces: larger inefficiency first, then
+    /// the lower index.
+    #[test]
+    fn the_ranking_key_puts_the_worst_first() {
+        let ms = [0.0, 1e-300, 0.5, 1.0, 1.0, 3.0, 1e300];
+        let mut entries: Vec<(f64, u32)> = Vec::new();
+        for (k, &m) in ms.iter().enumerate() {
+            for i in [7u32, 0, 3] {
+                entries.push((m, i * 10 + k as u32));
+            }
+        }
+        let mut by_compare = entries.clone();
+        by_compare.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        let mut by_key = entries.clone();
+        by_key.sort_by_key(|&(m, i)| worst_first_key(m, i));
+        assert_eq!(by_key, by_compare);
+    }
+
     /// The window equals the list without the root, rotated to `start`, cut to `take`.
     #[test]
     fn the_round_robin_window_skips_the_root() {
@@ -799,8 +829,7 @@ mod tests {
                     let mut rotated = others.clone();
                     rotated.rotate_left(start);
                     round_robin_window(&inner, root, start, take, &mut out);
-                    let got: Vec<u32> = out.iter().map(|e| e.1).collect();
-                    assert_eq!(got, rotated[..take], "root {root}, start {start}, take {take}");
+                    assert_eq!(out, rotated[..take], "root {root}, start {start}, take {take}");
                 }
             }
         }
