@@ -33,13 +33,14 @@
 //! 50.34 (patience 50).
 //!
 //! Speed. The removals and reinsertions are sequential (each search sees the tree the previous
-//! one left); what is not: one parallel pass per iteration ranks the nodes and sums the cost
-//! (in fixed chunks, so the sum and the tree are the same for any thread count). Refits stop at
-//! the first box that does not change, the best tree is kept by copying only the slots written
-//! since it was last copied, the ranking pass prefetches the children it reads, and the search
-//! queues inner nodes whose two children it evaluates together (so leaves are never queued),
-//! keyed by single integers. Reinserting a group's children in parallel against a tree missing
-//! the group's other subtrees degrades the tree instead (docs/performance.md).
+//! one left); what is not: the pass that ranks the nodes (parallel, every iteration that selects
+//! by M). The cost is kept up to date through the steps' box writes, in fixed point (`Work`), so
+//! it is the same for any thread count and needs no pass. Refits stop at the first box that
+//! does not change, the best tree is kept by copying only the slots written since it was last
+//! copied, the ranking reads the areas from an array kept with the boxes, and the search queues
+//! inner nodes whose two children it evaluates together (so leaves are never queued), keyed by
+//! single integers. Reinserting a group's children in parallel against a tree missing the
+//! group's other subtrees degrades the tree instead (docs/performance.md).
 
 use crate::builders::lbvh::LbvhParams;
 use crate::optimize::treelet::check_costs;
