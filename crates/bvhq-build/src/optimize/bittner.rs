@@ -167,8 +167,11 @@ impl Tree {
         let root_cost = root.bounds.union(&bx).surface_area_f64();
         let mut best = (root_cost, self.root);
         queue.clear();
-        if root.children().is_some() {
-            queue.push(root_cost - root.bounds.surface_area_f64(), self.root);
+        // the root's children, if they can beat it (as every node's below; the condition also
+        // keeps out the NaN of an area that overflowed, ∞ − ∞)
+        let root_children = root_cost - root.bounds.surface_area_f64();
+        if root.children().is_some() && root_children + ax < best.0 {
+            queue.push(root_children, self.root);
         }
         while let Some((induced, node)) = queue.pop() {
             if induced + ax >= best.0 {
@@ -195,7 +198,8 @@ impl Tree {
         best.1
     }
 
-    /// Combined inefficiency of an inner node; `areas` are the nodes' areas.
+    /// Combined inefficiency of an inner node; `areas` are the nodes' areas. 0 where it is not
+    /// a number (areas that overflowed: ∞ / ∞).
     fn inefficiency(&self, areas: &[f64], i: u32) -> f64 {
         let [l, r] = self.nodes[i as usize].children().expect("inner");
         let a = areas[i as usize];
@@ -203,7 +207,12 @@ impl Tree {
             return 0.0;
         }
         let (al, ar) = (areas[l as usize], areas[r as usize]);
-        a * a * a / ((al + ar).max(1e-6 * a) * al.min(ar).max(1e-6 * a))
+        let m = a * a * a / ((al + ar).max(1e-6 * a) * al.min(ar).max(1e-6 * a));
+        if m.is_nan() {
+            0.0
+        } else {
+            m
+        }
     }
 
     /// One parallel pass over the nodes: fills `ranked` with every inner node but the root, in
@@ -519,12 +528,12 @@ fn round_robin_window(inner: &[u32], root: u32, start: usize, take: usize, out: 
     }));
 }
 
-/// The ranking key of node `i` with inefficiency `m` (≥ 0, finite): keys in increasing order
+/// The ranking key of node `i` with inefficiency `m` (≥ 0, possibly ∞): keys in increasing order
 /// are the nodes by decreasing `m`, then increasing index. (The complement of a non-negative
 /// f64's bits orders as its value, reversed; one integer compare, not a `total_cmp` and an
 /// index compare, in the selection.)
 fn worst_first_key(m: f64, i: u32) -> u128 {
-    debug_assert!(m >= 0.0 && m.is_finite() && m.to_bits() >> 63 == 0, "{m}");
+    debug_assert!(m >= 0.0 && m.to_bits() >> 63 == 0, "{m}");
     (!m.to_bits() as u128) << 32 | i as u128
 }
 
@@ -804,7 +813,7 @@ mod tests {
     /// the lower index.
     #[test]
     fn the_ranking_key_puts_the_worst_first() {
-        let ms = [0.0, 1e-300, 0.5, 1.0, 1.0, 3.0, 1e300];
+        let ms = [0.0, 1e-300, 0.5, 1.0, 1.0, 3.0, 1e300, f64::INFINITY];
         let mut entries: Vec<(f64, u32)> = Vec::new();
         for (k, &m) in ms.iter().enumerate() {
             for i in [7u32, 0, 3] {
