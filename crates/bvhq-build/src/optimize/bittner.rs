@@ -517,7 +517,7 @@ pub fn optimize_by_insertion(
 }
 
 /// The `take` inner nodes from place `start` on (cyclically) of the list of inner slots `inner`
-/// (sorted) without `root`, into `out` (with inefficiency 0).
+/// (sorted) without `root`, into `out`.
 fn round_robin_window(inner: &[u32], root: u32, start: usize, take: usize, out: &mut Vec<u32>) {
     let r = inner.binary_search(&root).expect("the root is an inner slot");
     let len = inner.len() - 1;
