@@ -280,22 +280,23 @@ impl Work {
     }
 
     /// An area in the fixed point of `area_sum`.
-    fn fixed_area(&self, b: &Aabb) -> u128 {
-        (b.surface_area_f64() * self.area_scale).round() as u128
+    fn fixed_area(&self, area: f64) -> u128 {
+        (area * self.area_scale).round() as u128
     }
 
     /// Σ of the inner nodes' fixed-point areas, summed afresh.
     fn fresh_area_sum(&self) -> u128 {
-        self.tree.nodes.iter().filter(|n| !n.is_leaf()).map(|n| self.fixed_area(&n.bounds)).sum()
+        self.tree.nodes.iter().filter(|n| !n.is_leaf()).map(|n| self.fixed_area(n.bounds.surface_area_f64())).sum()
     }
 
     /// Writes a box of an inner node in the tree, keeping `area_sum` up to date.
     fn set_bounds(&mut self, i: u32, bounds: Aabb) {
-        let old = self.tree.nodes[i as usize].bounds;
-        self.area_sum += self.fixed_area(&bounds);
-        self.area_sum -= self.fixed_area(&old);
+        // the old area is `areas[i]`, kept with the box
+        let new = bounds.surface_area_f64();
+        self.area_sum += self.fixed_area(new);
+        self.area_sum -= self.fixed_area(self.areas[i as usize]);
         self.tree.nodes[i as usize].bounds = bounds;
-        self.areas[i as usize] = bounds.surface_area_f64();
+        self.areas[i as usize] = new;
     }
 
     fn touch(&mut self, i: u32) {
