@@ -36,7 +36,11 @@
 //! of d(q, x) over the clusters x under a node is the half area of the smallest box holding q
 //! and one point of the node's box; branch and bound visits the nearest child first, seeded
 //! with the clusters next to q in position order and, where q's neighbour merged, the merged
-//! cluster.
+//! cluster. A round's queries run in packets of 8 consecutive ones: one walk of the search
+//! tree for the packet, each node evaluated for the queries still open there, each query
+//! pruned against its own best, so every result is the one its own search finds. Neighbouring
+//! queries visit mostly the same nodes (on the Stanford dragon a packet walk visits 92 nodes,
+//! a query alone 53), so the walk's branches and loads are paid once for the packet.
 //!
 //! One triangle per leaf, then the SAH leaf collapse (`optimize::leaf_collapse`). Defaults:
 //! C_inn = 1.2, C_tri = 1.0, no leaf-size cap (`max_leaf_size = 0`; the paper's
@@ -47,7 +51,7 @@ use crate::optimize::leaf_collapse::collapse_leaves;
 use crate::params::{invalid, BuildError, Params};
 use crate::{BuilderParams, ParamBuilder};
 use bvhq_core::{Aabb, BuildInfo, Bvh, Node, Reference, Scene};
-use glam::{Vec3, Vec4};
+use glam::{Mat4, Vec3, Vec4};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -330,6 +334,35 @@ struct SearchTree {
 /// `(distance, position)` of a candidate; smaller is nearer (positions break ties).
 type Candidate = (f32, u32);
 
+/// Queries searched together by [`SearchTree::nearest_packet`]: `GROUPS` groups of four SIMD
+/// lanes, one lane per query. On the Stanford dragon packets of 8 and 12 measured alike, 4
+/// and 16 slower (docs/performance.md).
+const GROUPS: usize = 2;
+const PACKET: usize = 4 * GROUPS;
+
+/// One value per query of a packet.
+type PacketLanes = [Vec4; GROUPS];
+
+/// Bit k set where `cmp` holds for query k's lanes of `a` and `b`.
+#[inline]
+fn packet_mask(a: &PacketLanes, b: &PacketLanes, cmp: fn(Vec4, Vec4) -> glam::BVec4A) -> u32 {
+    let mut mask = 0;
+    for g in 0..GROUPS {
+        mask |= cmp(a[g], b[g]).bitmask() << (4 * g);
+    }
+    mask
+}
+
+/// A node waiting in a packet search: its lower bound for each query, and the queries still
+/// open when it was pushed (a node pruned for a query stays pruned for it below: the bounds
+/// grow towards the leaves and the bests only shrink).
+#[derive(Clone, Copy)]
+struct PacketEntry {
+    bounds: PacketLanes,
+    node: u32,
+    open: u32,
+}
+
 #[inline]
 fn nearer(d: f32, j: u32, best: Candidate) -> bool {
     d < best.0 || (d == best.0 && j < best.1)
@@ -472,6 +505,121 @@ impl SearchTree {
         best
     }
 
+    /// [`SearchTree::nearest`] for the clusters at positions `owns` (at most [`PACKET`]),
+    /// `starts` their candidates known beforehand: one walk of the tree for all of them. A
+    /// node is visited while any query may find a nearer cluster under it, and the queries
+    /// still open there are evaluated together (each against its own best, so each result is
+    /// exactly what its own search returns). Consecutive positions lie close together, so
+    /// their searches visit mostly the same nodes, and the walk's branches and loads are paid
+    /// once for all of them.
+    fn nearest_packet(
+        &self,
+        owns: &[usize],
+        starts: &[Candidate],
+        stack: &mut Vec<PacketEntry>,
+    ) -> [Candidate; PACKET] {
+        let p = owns.len();
+        debug_assert!((1..=PACKET).contains(&p) && starts.len() == p);
+        let mut qs = [Box4::EMPTY; PACKET];
+        let mut best = [(f32::INFINITY, NONE); PACKET];
+        for k in 0..p {
+            qs[k] = Box4::splat(&self.elems[owns[k]]);
+            best[k] = starts[k];
+        }
+        stack.clear();
+        stack.push(PacketEntry { bounds: [Vec4::ZERO; GROUPS], node: 0, open: (1 << p) - 1 });
+        while let Some(e) = stack.pop() {
+            let node = e.node as usize;
+            // the queries for which the node is not pruned (see `pruned`)
+            let best_d: PacketLanes =
+                std::array::from_fn(|g| Vec4::from_array(std::array::from_fn(|l| best[4 * g + l].0)));
+            let mut open = packet_mask(&e.bounds, &best_d, Vec4::cmplt) & e.open;
+            let mut ties = packet_mask(&e.bounds, &best_d, Vec4::cmpeq) & e.open;
+            if ties != 0 {
+                let first = self.first_position(node);
+                while ties != 0 {
+                    let k = ties.trailing_zeros() as usize;
+                    ties &= ties - 1;
+                    if first <= best[k].1 {
+                        open |= 1 << k;
+                    }
+                }
+            }
+            if open == 0 {
+                continue;
+            }
+            if node >= self.inner {
+                let bucket = node - self.inner;
+                let b = &self.buckets[bucket];
+                let occupied = b.occupied();
+                // every query's distances (as for the bounds below), then the few lanes that
+                // are at least as near as an open query's best
+                let d: [Vec4; PACKET] = std::array::from_fn(|k| b.distances(&qs[k]));
+                let lanes: [u32; PACKET] = std::array::from_fn(|k| {
+                    let own =
+                        if owns.get(k).is_some_and(|&o| o / WIDTH == bucket) { 1 << (owns[k] % WIDTH) } else { 0 };
+                    let open = 0u32.wrapping_sub((open >> k) & 1);
+                    d[k].cmple(Vec4::splat(best[k].0)).bitmask() & occupied & !own & open
+                });
+                if lanes.iter().all(|&l| l == 0) {
+                    continue;
+                }
+                for k in 0..p {
+                    let mut lanes = lanes[k];
+                    let d = d[k].to_array();
+                    while lanes != 0 {
+                        let lane = lanes.trailing_zeros() as usize;
+                        lanes &= lanes - 1;
+                        let j = (bucket * WIDTH + lane) as u32;
+                        if nearer(d[lane], j, best[k]) {
+                            best[k] = (d[lane], j);
+                        }
+                    }
+                }
+                continue;
+            }
+            let children = &self.nodes[node];
+            let occupied = children.occupied();
+            // Every query's four bounds (closed and missing queries too: evaluating them costs
+            // less than branching around them), transposed to each child's bounds for the
+            // queries, and per child the open queries that keep it.
+            let per_query: [Mat4; GROUPS] = std::array::from_fn(|g| {
+                Mat4::from_cols(
+                    children.lower_bounds(&qs[4 * g]),
+                    children.lower_bounds(&qs[4 * g + 1]),
+                    children.lower_bounds(&qs[4 * g + 2]),
+                    children.lower_bounds(&qs[4 * g + 3]),
+                )
+                .transpose()
+            });
+            let per_child: [PacketLanes; WIDTH] = std::array::from_fn(|c| std::array::from_fn(|g| per_query[g].col(c)));
+            let keep: [u32; WIDTH] = std::array::from_fn(|c| {
+                let occupied = 0u32.wrapping_sub((occupied >> c) & 1);
+                packet_mask(&per_child[c], &best_d, Vec4::cmple) & open & occupied
+            });
+            // the kept children by increasing smallest bound (only the order of the walk)
+            let mut kept = [(0f32, 0usize); WIDTH];
+            let mut count = 0;
+            for (c, &queries) in keep.iter().enumerate() {
+                if queries == 0 {
+                    continue;
+                }
+                let d = per_child[c].iter().fold(Vec4::INFINITY, |m, &v| m.min(v)).min_element();
+                let mut k = count;
+                while k > 0 && kept[k - 1].0 > d {
+                    kept[k] = kept[k - 1];
+                    k -= 1;
+                }
+                kept[k] = (d, c);
+                count += 1;
+            }
+            for &(_, c) in kept[..count].iter().rev() {
+                stack.push(PacketEntry { bounds: per_child[c], node: (WIDTH * node + 1 + c) as u32, open: keep[c] });
+            }
+        }
+        best
+    }
+
     /// Whether child `c` of inner node `node` holds no cluster.
     #[inline]
     fn child_empty(&self, node: usize, c: usize) -> bool {
@@ -539,18 +687,26 @@ fn reciprocal_rounds(boxes: &[Aabb]) -> Vec<Merge> {
             break;
         }
         tree.rebuild(&cur.boxes);
-        let found: Vec<Candidate> = todo
-            .par_iter()
-            .with_min_len(QUERY_GRAIN)
-            .map_init(Vec::new, |stack, &i| {
-                let i = i as usize;
-                let h = cur.hint[i] as usize;
-                let start = tree.seed(i, [h, i.wrapping_sub(1), i + 1], (f32::INFINITY, NONE));
-                tree.nearest(i, start, stack)
+        let found: Vec<[Candidate; PACKET]> = todo
+            .par_chunks(PACKET)
+            .with_min_len(QUERY_GRAIN / PACKET)
+            .map_init(Vec::new, |stack, packet| {
+                let mut owns = [0usize; PACKET];
+                let mut starts = [(f32::INFINITY, NONE); PACKET];
+                for (k, &i) in packet.iter().enumerate() {
+                    let i = i as usize;
+                    let h = cur.hint[i] as usize;
+                    owns[k] = i;
+                    starts[k] = tree.seed(i, [h, i.wrapping_sub(1), i + 1], (f32::INFINITY, NONE));
+                }
+                let p = packet.len();
+                tree.nearest_packet(&owns[..p], &starts[..p], stack)
             })
             .collect();
-        for (&i, &c) in todo.iter().zip(&found) {
-            cur.nn[i as usize] = c;
+        for (packet, f) in todo.chunks(PACKET).zip(&found) {
+            for (&i, &c) in packet.iter().zip(f) {
+                cur.nn[i as usize] = c;
+            }
         }
         let pairs = merge_mutual_pairs(&cur, n, &mut merges, &mut next, &mut todo, &mut scratch);
         std::mem::swap(&mut cur, &mut next);
@@ -778,4 +934,95 @@ pub fn bvh_in_merge_order(refs: Vec<Reference>, merges: &[(u32, u32)], info: Bui
         })
         .collect();
     Bvh { nodes, refs, info }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bvhq_core::rng::Rng;
+    use bvhq_core::testing::{awkward_soup, random_soup};
+
+    /// The nearest cluster to position `own` by brute force, under the order (distance,
+    /// position), over the non-empty positions of `elems`.
+    fn brute_nearest(elems: &[Aabb], own: usize) -> Candidate {
+        let mut best = (f32::INFINITY, NONE);
+        for (j, b) in elems.iter().enumerate() {
+            if j != own && !b.is_empty() {
+                let d = cluster_distance(&elems[own], b);
+                if nearer(d, j as u32, best) {
+                    best = (d, j as u32);
+                }
+            }
+        }
+        best
+    }
+
+    /// Box sets with many exactly tied distances (corners on a coarse grid, duplicates),
+    /// degenerate boxes, and coordinates whose areas overflow f32 (+∞ distances).
+    fn box_sets() -> Vec<Vec<Aabb>> {
+        let of = |scene: bvhq_core::Scene| (0..scene.triangle_count()).map(|t| scene.triangle_bounds(t)).collect();
+        let mut sets: Vec<Vec<Aabb>> = vec![of(random_soup(300, 0.05, 7)), of(awkward_soup(200, 3))];
+        let mut r = Rng::new(11);
+        let grid = |r: &mut Rng| Vec3::new(r.below(6) as f32, r.below(6) as f32, r.below(6) as f32);
+        sets.push(
+            (0..250)
+                .map(|_| {
+                    let (a, b) = (grid(&mut r), grid(&mut r));
+                    Aabb::new(a.min(b), a.max(b))
+                })
+                .collect(),
+        );
+        sets.push(
+            (0..120)
+                .map(|k| {
+                    let c = Vec3::splat(if k % 3 == 0 { 1e38 } else { -1e38 }) * (k % 5) as f32 / 4.0;
+                    Aabb::new(c, c + Vec3::splat((k % 2) as f32))
+                })
+                .collect(),
+        );
+        sets
+    }
+
+    #[test]
+    fn packet_queries_equal_single_queries_and_brute_force() {
+        let mut r = Rng::new(5);
+        let (mut single_stack, mut packet_stack) = (Vec::new(), Vec::new());
+        for boxes in box_sets() {
+            let mut tree = SearchTree::new();
+            tree.rebuild(&boxes);
+            // some positions without a cluster, as after merges
+            for pos in (3..boxes.len()).step_by(7) {
+                tree.set(pos, Aabb::EMPTY);
+            }
+            let active: Vec<usize> = (0..boxes.len()).filter(|&i| !tree.elems[i].is_empty()).collect();
+            for seeded in [false, true] {
+                let start = |i: usize| {
+                    if seeded {
+                        tree.seed(i, [i.wrapping_sub(1), i + 1], (f32::INFINITY, NONE))
+                    } else {
+                        (f32::INFINITY, NONE)
+                    }
+                };
+                // consecutive packets of every size, then packets of scattered positions
+                let mut packets: Vec<Vec<usize>> = Vec::new();
+                for size in 1..=PACKET {
+                    packets.extend(active.chunks(size).map(<[usize]>::to_vec));
+                }
+                for _ in 0..active.len() {
+                    let size = 1 + r.below(PACKET as u64) as usize;
+                    packets.push((0..size).map(|_| active[r.below(active.len() as u64) as usize]).collect());
+                }
+                for owns in packets {
+                    let starts: Vec<Candidate> = owns.iter().map(|&i| start(i)).collect();
+                    let together = tree.nearest_packet(&owns, &starts, &mut packet_stack);
+                    for (k, &own) in owns.iter().enumerate() {
+                        let alone = tree.nearest(own, starts[k], &mut single_stack);
+                        let expected = brute_nearest(&tree.elems, own);
+                        assert_eq!(alone, expected, "single query at {own}");
+                        assert_eq!(together[k], expected, "query {k} of packet {owns:?}");
+                    }
+                }
+            }
+        }
+    }
 }
