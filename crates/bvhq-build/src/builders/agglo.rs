@@ -363,6 +363,19 @@ struct PacketEntry {
     open: u32,
 }
 
+/// Inserts `x` into the first `count` entries of `kept`, sorted by increasing bound (an equal
+/// bound after the earlier ones), and counts it.
+#[inline]
+fn insert_by_bound(kept: &mut [(f32, usize); WIDTH], count: &mut usize, x: (f32, usize)) {
+    let mut k = *count;
+    while k > 0 && kept[k - 1].0 > x.0 {
+        kept[k] = kept[k - 1];
+        k -= 1;
+    }
+    kept[k] = x;
+    *count += 1;
+}
+
 #[inline]
 fn nearer(d: f32, j: u32, best: Candidate) -> bool {
     d < best.0 || (d == best.0 && j < best.1)
@@ -489,13 +502,7 @@ impl SearchTree {
                 if self.pruned(child, d, best) || (d == f32::INFINITY && self.child_empty(node, lane)) {
                     continue;
                 }
-                let mut k = count;
-                while k > 0 && kept[k - 1].0 > d {
-                    kept[k] = kept[k - 1];
-                    k -= 1;
-                }
-                kept[k] = (d, child);
-                count += 1;
+                insert_by_bound(&mut kept, &mut count, (d, child));
             }
             // the nearest is searched first
             for &(d, child) in kept[..count].iter().rev() {
@@ -605,13 +612,7 @@ impl SearchTree {
                     continue;
                 }
                 let d = per_child[c].iter().fold(Vec4::INFINITY, |m, &v| m.min(v)).min_element();
-                let mut k = count;
-                while k > 0 && kept[k - 1].0 > d {
-                    kept[k] = kept[k - 1];
-                    k -= 1;
-                }
-                kept[k] = (d, c);
-                count += 1;
+                insert_by_bound(&mut kept, &mut count, (d, c));
             }
             for &(_, c) in kept[..count].iter().rev() {
                 stack.push(PacketEntry { bounds: per_child[c], node: (WIDTH * node + 1 + c) as u32, open: keep[c] });
