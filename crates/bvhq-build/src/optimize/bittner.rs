@@ -215,11 +215,11 @@ impl Tree {
         }
     }
 
-    /// One parallel pass over the nodes: fills `ranked` with every inner node but the root, in
-    /// index order, as [`worst_first_key`]s. Every node of the array is in the tree between
-    /// iterations (removal reuses the slots it frees), so a pass in index order sees each inner
-    /// node once.
-    fn rank(&self, areas: &[f64], ranked: &mut Vec<u128>) {
+    /// One parallel pass over the nodes: fills `ranked` with every inner node but the root whose
+    /// [`worst_first_key`] is at most `bound`, in index order, as those keys. Every node of the
+    /// array is in the tree between iterations (removal reuses the slots it frees), so a pass in
+    /// index order sees each inner node once.
+    fn rank(&self, areas: &[f64], bound: u128, ranked: &mut Vec<u128>) {
         let parts: Vec<Vec<u128>> = self
             .nodes
             .par_chunks(RANK_CHUNK)
@@ -234,7 +234,10 @@ impl Tree {
                     }
                     let i = (c * RANK_CHUNK + k) as u32;
                     if !node.is_leaf() && i != self.root {
-                        part.push(worst_first_key(self.inefficiency(areas, i), i));
+                        let key = worst_first_key(self.inefficiency(areas, i), i);
+                        if key <= bound {
+                            part.push(key);
+                        }
                     }
                 }
                 part
@@ -244,6 +247,31 @@ impl Tree {
         for part in parts {
             ranked.extend(part);
         }
+    }
+
+    /// The `take` (≥ 1, at most the inner nodes but the root) most inefficient inner nodes but
+    /// the root into `out`, the worst first (ties: the lower index first); `ranked` is scratch
+    /// space. The ranking pass keeps only the keys up to `bound`: while at least `take` keys
+    /// pass it, the `take` smallest among them are those among all nodes. `bound` is the key of
+    /// rank 2 · take in the last pass over all keys, made again whenever too few pass (0 at
+    /// first: none pass). On the dragon's default run, about one pass in twenty.
+    fn worst(&self, areas: &[f64], take: usize, bound: &mut u128, ranked: &mut Vec<u128>, out: &mut Vec<u32>) {
+        if *bound > 0 {
+            self.rank(areas, *bound, ranked);
+        }
+        if *bound == 0 || ranked.len() < take {
+            self.rank(areas, u128::MAX, ranked);
+            let wide = (2 * take).min(ranked.len());
+            ranked.select_nth_unstable(wide - 1);
+            *bound = ranked[wide - 1];
+            ranked.truncate(wide);
+        }
+        if take < ranked.len() {
+            ranked.select_nth_unstable(take - 1);
+        }
+        ranked[..take].sort_unstable();
+        out.clear();
+        out.extend(ranked[..take].iter().map(|&k| k as u32));
     }
 
     /// Back to a `Bvh` node array: the root moved to index 0, then depth-first order.
@@ -478,6 +506,8 @@ pub fn optimize_by_insertion(
     let mut nodes: Vec<u32> = Vec::with_capacity(batch);
     let mut queue = SearchQueue::default();
     let mut cursor = 0usize;
+    // the keys the ranking pass keeps (`Tree::worst`)
+    let mut bound = 0u128;
     loop {
         let round_robin = round_robin_every > 0 && (iterations + 1) % round_robin_every == 0;
         let cost = work.area_sum;
@@ -501,14 +531,7 @@ pub fn optimize_by_insertion(
             cursor = start + take;
             round_robin_window(&inner, work.tree.root, start, take, &mut nodes);
         } else {
-            // the `take` most inefficient, the worst first (ties: the lower index first)
-            work.tree.rank(&work.areas, &mut ranked);
-            if take < ranked.len() {
-                ranked.select_nth_unstable(take - 1);
-            }
-            ranked[..take].sort_unstable();
-            nodes.clear();
-            nodes.extend(ranked[..take].iter().map(|&k| k as u32));
+            work.tree.worst(&work.areas, take, &mut bound, &mut ranked, &mut nodes);
         }
         for &node in &nodes {
             work.remove_and_reinsert(node, &mut queue);
@@ -754,6 +777,40 @@ mod tests {
                 assert_eq!(w.tree.root, plain.root);
             }
         }
+    }
+
+    /// The batch from the bounded ranking pass equals the `take` worst of a full ranking sorted
+    /// by the key, through a run of reinsertions that changes the inefficiencies, both with the
+    /// bound reused and with it made anew.
+    #[test]
+    fn the_bounded_ranking_selects_the_worst() {
+        let (mut reused, mut renewed) = (0, 0);
+        for (seed, take) in [(0, 1), (1, 5), (2, 37), (3, 99)] {
+            let (_, bvh) = shuffled_tree(200, seed);
+            let mut w = Work::new(Tree::from_bvh(&bvh));
+            let mut queue = SearchQueue::default();
+            let (mut bound, mut ranked, mut batch) = (0u128, Vec::new(), Vec::new());
+            for _ in 0..30 {
+                let before = bound;
+                w.tree.worst(&w.areas, take, &mut bound, &mut ranked, &mut batch);
+                if before == bound {
+                    reused += 1;
+                } else {
+                    renewed += 1;
+                }
+                let mut keys: Vec<u128> = (0..w.tree.nodes.len() as u32)
+                    .filter(|&i| !w.tree.nodes[i as usize].is_leaf() && i != w.tree.root)
+                    .map(|i| worst_first_key(w.tree.inefficiency(&w.areas, i), i))
+                    .collect();
+                keys.sort_unstable();
+                let expected: Vec<u32> = keys[..take].iter().map(|&k| k as u32).collect();
+                assert_eq!(batch, expected, "seed {seed}, take {take}");
+                for &n in &batch {
+                    w.remove_and_reinsert(n, &mut queue);
+                }
+            }
+        }
+        assert!(reused > 0 && renewed > 0, "both paths taken ({reused} reused, {renewed} renewed)");
     }
 
     /// The ranking pass in index order presumes that removal and reinsertion keep every node of
