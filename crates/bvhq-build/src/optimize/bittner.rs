@@ -37,7 +37,8 @@
 //! by M). The cost is kept up to date through the steps' box writes, in fixed point (`Work`), so
 //! it is the same for any thread count and needs no pass. Refits stop at the first box that
 //! does not change, the best tree is kept by copying only the slots written since it was last
-//! copied, the ranking reads the areas from an array kept with the boxes, and the search queues
+//! copied, the ranking reads the areas from an array kept with the boxes and keeps only the
+//! keys below a bound that holds a batch (`Tree::worst`), and the search queues
 //! inner nodes whose two children it evaluates together (so leaves are never queued), keyed by
 //! single integers. Reinserting a group's children in parallel against a tree missing the
 //! group's other subtrees degrades the tree instead (docs/performance.md).
@@ -254,7 +255,7 @@ impl Tree {
     /// space. The ranking pass keeps only the keys up to `bound`: while at least `take` keys
     /// pass it, the `take` smallest among them are those among all nodes. `bound` is the key of
     /// rank 2 · take in the last pass over all keys, made again whenever too few pass (0 at
-    /// first: none pass). On the dragon's default run, about one pass in twenty.
+    /// first: none pass). On the dragon, 3 of the first 50 passes are full ones.
     fn worst(&self, areas: &[f64], take: usize, bound: &mut u128, ranked: &mut Vec<u128>, out: &mut Vec<u32>) {
         if *bound > 0 {
             self.rank(areas, *bound, ranked);
