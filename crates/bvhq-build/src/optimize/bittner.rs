@@ -415,7 +415,7 @@ impl Work {
         let g = self.tree.parent[p as usize];
         self.take_place(g, p, sibling);
         self.refit_up(g);
-        let (first, second) = if area(&self.tree, a) >= area(&self.tree, b) { (a, b) } else { (b, a) };
+        let (first, second) = if self.areas[a as usize] >= self.areas[b as usize] { (a, b) } else { (b, a) };
         for (x, free) in [(first, n), (second, p)] {
             self.set_parent(x, NONE);
             let s = self.tree.best_sibling(x, queue);
