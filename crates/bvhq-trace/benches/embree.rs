@@ -5,7 +5,8 @@
 //! and width 8 (greedy; the SAH-optimal DP with its default parameters, and with leaves of up to
 //! 16 triangles and C_inn = 8; the greedy one also with the prefetch of hit children off), and
 //! the trees of the builders in `BVHQ_EMBREE_BUILDERS` (default `sbvh`; empty for none) with
-//! that last collapse. The
+//! that last collapse, and Embree's own BVH8 (its builder through `rtcBuildBVH`) traced by
+//! bvhq's 8-wide kernel. The
 //! wide kernels write into the caller's hit buffer as Embree does (`trace_wide_into`); the
 //! binary kernel's time includes allocating and copying its hits. Counters per ray of the
 //! wide trees go to stderr.
@@ -249,6 +250,11 @@ fn main() {
             let label = format!("bvhq_wide8_{b}_dp_leaf{}_cinn{}", dp_cpu.max_leaf, dp_cpu.c_inn);
             wides.push((label, WideLayout::from_wide(&wide, &scene).unwrap()));
         }
+        // Embree's own BVH8 (its builder through `rtcBuildBVH`) under bvhq's kernel: is a gap
+        // to Embree in the tree or in the kernel?
+        let embree_tree = embree_tree::build(&scene);
+        embree_tree.validate(&scene).expect("Embree's tree is a valid wide tree");
+        wides.push(("bvhq_wide8_on_embree_tree".into(), WideLayout::from_wide(&embree_tree, &scene).unwrap()));
         let t_bvhq = t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
         let embree = Embree::new(&scene);
@@ -350,6 +356,196 @@ fn main() {
                     s(|x| x.tris)
                 );
             }
+        }
+    }
+}
+
+/// Embree's own 8-wide tree as a bvhq [`WideBvh`]: `rtcBuildBVH` at medium quality with the
+/// settings of Embree's BVH8 triangle scene builder (binned SAH, costs counted in blocks of 4
+/// triangles, traversal and intersection cost 1, leaves of at least 4 triangles), its nodes and
+/// leaves made by the callbacks below and then copied depth first.
+mod embree_tree {
+    use super::ffi;
+    use bvhq_core::wide::{WideBvh, WideNode, MAX_WIDTH};
+    use bvhq_core::{Aabb, BuildInfo, Reference, Scene, Vec3};
+    use std::ffi::c_void;
+
+    /// `rtcBuildBVH`'s largest leaf (RTC_BUILD_MAX_PRIMITIVES_PER_LEAF).
+    const MAX_LEAF: usize = 32;
+    const INNER: u32 = 0;
+    const LEAF: u32 = 1;
+
+    /// Both node kinds start with the tag, so a child pointer can be read as either.
+    #[repr(C)]
+    struct Inner {
+        tag: u32,
+        count: u32,
+        children: [*const u32; MAX_WIDTH],
+        bounds: [Aabb; MAX_WIDTH],
+    }
+
+    #[repr(C)]
+    struct Leaf {
+        tag: u32,
+        count: u32,
+        prims: [u32; MAX_LEAF],
+    }
+
+    unsafe extern "C" fn create_node(a: ffi::RTCThreadLocalAllocator, count: u32, _: *mut c_void) -> *mut c_void {
+        assert!(count as usize <= MAX_WIDTH, "maxBranchingFactor is {MAX_WIDTH}");
+        // SAFETY: Embree's allocator hands out `size_of::<Inner>()` bytes, 16-byte aligned.
+        unsafe {
+            let p = ffi::rtcThreadLocalAlloc(a, std::mem::size_of::<Inner>(), 16) as *mut Inner;
+            p.write(Inner {
+                tag: INNER,
+                count,
+                children: [std::ptr::null(); MAX_WIDTH],
+                bounds: [Aabb::EMPTY; MAX_WIDTH],
+            });
+            p as *mut _
+        }
+    }
+
+    unsafe extern "C" fn set_children(node: *mut c_void, children: *mut *mut c_void, count: u32, _: *mut c_void) {
+        // SAFETY: `node` came from `create_node`; `children` holds `count` ≤ MAX_WIDTH pointers.
+        unsafe {
+            let n = &mut *(node as *mut Inner);
+            n.count = count;
+            for (i, c) in n.children[..count as usize].iter_mut().enumerate() {
+                *c = *children.add(i) as *const u32;
+            }
+        }
+    }
+
+    unsafe extern "C" fn set_bounds(node: *mut c_void, bounds: *mut *const ffi::RTCBounds, count: u32, _: *mut c_void) {
+        // SAFETY: `node` came from `create_node`; `bounds` holds `count` valid pointers.
+        unsafe {
+            let n = &mut *(node as *mut Inner);
+            for (i, nb) in n.bounds[..count as usize].iter_mut().enumerate() {
+                let b = &**bounds.add(i);
+                *nb = Aabb::new(Vec3::new(b.lower_x, b.lower_y, b.lower_z), Vec3::new(b.upper_x, b.upper_y, b.upper_z));
+            }
+        }
+    }
+
+    unsafe extern "C" fn create_leaf(
+        a: ffi::RTCThreadLocalAllocator,
+        prims: *const ffi::RTCBuildPrimitive,
+        count: usize,
+        _: *mut c_void,
+    ) -> *mut c_void {
+        assert!(count <= MAX_LEAF, "maxLeafSize is {MAX_LEAF}");
+        // SAFETY: `prims` holds `count` primitives; the allocation as in `create_node`.
+        unsafe {
+            let mut leaf = Leaf { tag: LEAF, count: count as u32, prims: [0; MAX_LEAF] };
+            for (i, p) in leaf.prims[..count].iter_mut().enumerate() {
+                *p = (*prims.add(i)).primID;
+            }
+            let p = ffi::rtcThreadLocalAlloc(a, std::mem::size_of::<Leaf>(), 16) as *mut Leaf;
+            p.write(leaf);
+            p as *mut _
+        }
+    }
+
+    /// Copies the subtree at `p` (box `bounds`) depth first; returns its node index.
+    ///
+    /// # Safety
+    /// `p` is a node made by the callbacks of a live build.
+    unsafe fn copy(
+        scene: &Scene,
+        p: *const u32,
+        bounds: Aabb,
+        nodes: &mut Vec<WideNode>,
+        refs: &mut Vec<Reference>,
+    ) -> u32 {
+        let at = nodes.len() as u32;
+        // SAFETY: the caller's guarantee; the tag says which node it is.
+        unsafe {
+            if *p == LEAF {
+                let leaf = &*(p as *const Leaf);
+                let first = refs.len() as u32;
+                refs.extend(
+                    leaf.prims[..leaf.count as usize]
+                        .iter()
+                        .map(|&t| Reference { tri: t, bounds: scene.triangle_bounds(t as usize) }),
+                );
+                nodes.push(WideNode::leaf(bounds, first, leaf.count));
+            } else {
+                let n = &*(p as *const Inner);
+                nodes.push(WideNode::leaf(bounds, 0, 0)); // its place; made inner below
+                let kids: Vec<u32> =
+                    (0..n.count as usize).map(|i| copy(scene, n.children[i], n.bounds[i], nodes, refs)).collect();
+                nodes[at as usize] = WideNode::inner(bounds, &kids);
+            }
+        }
+        at
+    }
+
+    /// Builds the tree (one thread).
+    pub fn build(scene: &Scene) -> WideBvh {
+        let n = scene.triangle_count();
+        let mut prims: Vec<ffi::RTCBuildPrimitive> = (0..n)
+            .map(|i| {
+                let b = scene.triangle_bounds(i);
+                ffi::RTCBuildPrimitive {
+                    lower_x: b.min.x,
+                    lower_y: b.min.y,
+                    lower_z: b.min.z,
+                    geomID: 0,
+                    upper_x: b.max.x,
+                    upper_y: b.max.y,
+                    upper_z: b.max.z,
+                    primID: i as u32,
+                }
+            })
+            .collect();
+        // SAFETY: the arguments follow rtcore_builder.h (callbacks of the declared signatures,
+        // no splits, so the capacity is the count); the nodes live until `rtcReleaseBVH`, after
+        // the copy.
+        unsafe {
+            let device = ffi::rtcNewDevice(c"threads=1".as_ptr());
+            assert!(!device.is_null(), "rtcNewDevice failed");
+            let bvh = ffi::rtcNewBVH(device);
+            let args = ffi::RTCBuildArguments {
+                byteSize: std::mem::size_of::<ffi::RTCBuildArguments>(),
+                buildQuality: ffi::RTC_BUILD_QUALITY_MEDIUM,
+                buildFlags: ffi::RTC_BUILD_FLAG_NONE,
+                maxBranchingFactor: MAX_WIDTH as u32,
+                maxDepth: 1024,
+                sahBlockSize: 4,
+                minLeafSize: 4,
+                maxLeafSize: MAX_LEAF as u32,
+                traversalCost: 1.0,
+                intersectionCost: 1.0,
+                bvh,
+                primitives: prims.as_mut_ptr(),
+                primitiveCount: n,
+                primitiveArrayCapacity: n,
+                createNode: Some(create_node),
+                setNodeChildren: Some(set_children),
+                setNodeBounds: Some(set_bounds),
+                createLeaf: Some(create_leaf),
+                splitPrimitive: None,
+                buildProgress: None,
+                userPtr: std::ptr::null_mut(),
+            };
+            let root = ffi::rtcBuildBVH(&args) as *const u32;
+            assert!(!root.is_null(), "rtcBuildBVH failed (error {})", ffi::rtcGetDeviceError(device));
+            let root_bounds = if *root == LEAF {
+                scene.bounds()
+            } else {
+                let r = &*(root as *const Inner);
+                r.bounds[..r.count as usize].iter().fold(Aabb::EMPTY, |a, b| a.union(b))
+            };
+            let (mut nodes, mut refs) = (Vec::new(), Vec::new());
+            copy(scene, root, root_bounds, &mut nodes, &mut refs);
+            ffi::rtcReleaseBVH(bvh);
+            ffi::rtcReleaseDevice(device);
+            let mut info = BuildInfo::manual(scene);
+            info.builder = "embree_rtcBuildBVH".into();
+            let collapse = serde_json::json!({"collapse": "none", "quality": "medium", "sah_block_size": 4,
+                "min_leaf": 4, "max_leaf": MAX_LEAF, "traversal_cost": 1.0, "intersection_cost": 1.0});
+            WideBvh { width: MAX_WIDTH as u32, nodes, refs, info, collapse }
         }
     }
 }
