@@ -202,16 +202,7 @@ impl<'a> EmbreeBuilder<'a> {
             .map(|t| {
                 let b = Aabb::from_points(&scene.triangle(t));
                 root_bounds.grow_aabb(&b);
-                ffi::RTCBuildPrimitive {
-                    lower_x: b.min.x,
-                    lower_y: b.min.y,
-                    lower_z: b.min.z,
-                    geomID: 0,
-                    upper_x: b.max.x,
-                    upper_y: b.max.y,
-                    upper_z: b.max.z,
-                    primID: t as u32,
-                }
+                ffi::RTCBuildPrimitive::new(&b, t as u32)
             })
             .collect();
         EmbreeBuilder { device, scene, prims, root_bounds }

@@ -484,21 +484,8 @@ mod embree_tree {
     /// Builds the tree (one thread).
     pub fn build(scene: &Scene) -> WideBvh {
         let n = scene.triangle_count();
-        let mut prims: Vec<ffi::RTCBuildPrimitive> = (0..n)
-            .map(|i| {
-                let b = scene.triangle_bounds(i);
-                ffi::RTCBuildPrimitive {
-                    lower_x: b.min.x,
-                    lower_y: b.min.y,
-                    lower_z: b.min.z,
-                    geomID: 0,
-                    upper_x: b.max.x,
-                    upper_y: b.max.y,
-                    upper_z: b.max.z,
-                    primID: i as u32,
-                }
-            })
-            .collect();
+        let mut prims: Vec<ffi::RTCBuildPrimitive> =
+            (0..n).map(|i| ffi::RTCBuildPrimitive::new(&scene.triangle_bounds(i), i as u32)).collect();
         // SAFETY: the arguments follow rtcore_builder.h (callbacks of the declared signatures,
         // no splits, so the capacity is the count); the nodes live until `rtcReleaseBVH`, after
         // the copy.

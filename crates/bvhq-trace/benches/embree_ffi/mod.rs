@@ -81,6 +81,22 @@ pub struct RTCBuildPrimitive {
     pub primID: c_uint,
 }
 
+impl RTCBuildPrimitive {
+    /// Primitive `prim_id` of geometry 0 with box `b`.
+    pub fn new(b: &bvhq_core::Aabb, prim_id: u32) -> RTCBuildPrimitive {
+        RTCBuildPrimitive {
+            lower_x: b.min.x,
+            lower_y: b.min.y,
+            lower_z: b.min.z,
+            geomID: 0,
+            upper_x: b.max.x,
+            upper_y: b.max.y,
+            upper_z: b.max.z,
+            primID: prim_id,
+        }
+    }
+}
+
 #[repr(C, align(16))]
 #[derive(Clone, Copy, Debug)]
 pub struct RTCBounds {
