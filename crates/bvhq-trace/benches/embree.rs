@@ -362,8 +362,9 @@ fn main() {
 
 /// Embree's own 8-wide tree as a bvhq [`WideBvh`]: `rtcBuildBVH` at medium quality with the
 /// settings of Embree's BVH8 triangle scene builder (binned SAH, costs counted in blocks of 4
-/// triangles, traversal and intersection cost 1, leaves of at least 4 triangles), its nodes and
-/// leaves made by the callbacks below and then copied depth first.
+/// triangles, traversal and intersection cost 1, minimum leaf size 4; leaves of at most 32, the
+/// most `rtcBuildBVH` takes), its nodes and leaves made by the callbacks below and then copied
+/// depth first.
 mod embree_tree {
     use super::ffi;
     use bvhq_core::wide::{WideBvh, WideNode, MAX_WIDTH};
